@@ -1,0 +1,1 @@
+//! hitchbench-can: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! hitchbench-ecu: see ARCHITECTURE.md.

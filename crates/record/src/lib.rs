@@ -1,0 +1,1 @@
+//! hitchbench-record: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! hitchbench-service: see ARCHITECTURE.md.

@@ -1,0 +1,4 @@
+//! One module per subcommand.
+pub mod can;
+pub mod ecu;
+pub mod operating_point;

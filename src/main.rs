@@ -1,0 +1,56 @@
+//! `hitchbench`: the command-line front end. It only wires the crates together.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "hitchbench",
+    version,
+    about = "Model-in-the-loop test bench for tractor hitch controllers"
+)]
+struct Cli {
+    /// Log filter (tracing env-filter syntax), also read from RUST_LOG.
+    #[arg(long, global = true, default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Steady state of the plant at one operating point.
+    OperatingPoint(cmd::operating_point::Args),
+    /// CAN tools (monitor).
+    #[command(subcommand)]
+    Can(cmd::can::CanCommand),
+    /// The emulated hitch ECU as its own process on a CAN interface.
+    Ecu(cmd::ecu::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&cli.log));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::OperatingPoint(args) => cmd::operating_point::run(args),
+        Command::Can(c) => cmd::can::run(c),
+        Command::Ecu(args) => cmd::ecu::run(args),
+    }
+}

@@ -1,1 +1,829 @@
-//! TODO
+//! Plant configuration: what the TOML says, checked once, then plain values.
+//!
+//! [`PlantConfig::from_toml_str`] parses (serde, `deny_unknown_fields`, so a misspelt key is an
+//! error with its line and column) and then [`PlantConfig::validate`] checks every number against
+//! a physically sensible range, naming the key (`tractor.rear_axle.vertical_stiffness_n_per_m`)
+//! and the range expected. After that the core uses the fields directly: no `Option`s left
+//! except for genuinely optional parts (the gauge wheel).
+//!
+//! Frames (planar, x forward, y up, angles counter-clockwise, as in the paper's Fig. 4):
+//! - tractor frame: origin at the rear axle centre, x along the tractor towards the front axle;
+//! - plough frame: origin at the lower hitch points (the lower-link balls), x forward, y up;
+//!   with phi = 0 the plough frame is parallel to the tractor's level frame.
+//!
+//! Sources of the numbers are tagged as in `plant-model.md`: [S] read in a cited source, [D]
+//! derived from [S], [T] textbook knowledge kept configurable.
+
+use crate::plough::{PloughModel, SoilTexture};
+use crate::soil::Soil;
+use crate::tire::BrixiusConstants;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A point [x, y] in a body frame [m].
+pub type Point2 = [f64; 2];
+
+/// Most plough bodies the plant supports (fixed-size arrays keep the step allocation-free).
+pub const MAX_BODIES: usize = 8;
+
+/// Errors from reading or checking a plant configuration.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The TOML did not parse or did not match the schema (message has line and column).
+    #[error("{source_name}: {message}")]
+    Parse {
+        source_name: String,
+        message: String,
+    },
+    /// A value is outside its physically sensible range.
+    #[error("{key} = {value} is out of range: expected {expected}")]
+    OutOfRange {
+        key: String,
+        value: f64,
+        expected: String,
+    },
+    /// A structural rule is broken (list lengths, ordering, missing preset values).
+    #[error("{key}: {message}")]
+    Invalid { key: String, message: String },
+}
+
+impl ConfigError {
+    fn invalid(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Checks `lo <= value <= hi` (and finiteness), naming the key on failure.
+fn check_range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key: key.to_string(),
+            value,
+            expected: format!("{lo} ..= {hi} {unit}").trim_end().to_string(),
+        })
+    }
+}
+
+fn check_point(key: &str, p: Point2, lim_m: f64) -> Result<(), ConfigError> {
+    check_range(&format!("{key}[0]"), p[0], -lim_m, lim_m, "m")?;
+    check_range(&format!("{key}[1]"), p[1], -lim_m, lim_m, "m")
+}
+
+/// The whole plant: tractor, hitch, plough, soil, traction, actuator and solver settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    pub tractor: TractorConfig,
+    pub hitch: HitchConfig,
+    pub plough: PloughConfig,
+    /// Reference soil (used for a uniform field and by `operating-point`).
+    pub soil: Soil,
+    /// Brixius constants for every driven tire.
+    #[serde(default)]
+    pub traction: BrixiusConstants,
+    /// Hitch actuator (position command -> lift-arm motion).
+    pub actuator: ActuatorConfig,
+    #[serde(default)]
+    pub solver: SolverConfig,
+}
+
+impl PlantConfig {
+    /// Parses and validates a TOML text; `source_name` (a file name) prefixes parse errors.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<Self, ConfigError> {
+        let cfg: PlantConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every value against its range; the error names the key and the range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.tractor.validate("tractor")?;
+        self.hitch.validate("hitch")?;
+        self.plough.validate("plough")?;
+        validate_soil("soil", &self.soil)?;
+        let t = &self.traction;
+        check_range("traction.a", t.a, 0.1, 2.0, "")?;
+        check_range("traction.b", t.b, 0.001, 2.0, "")?;
+        check_range("traction.c", t.c, 0.1, 50.0, "")?;
+        check_range("traction.d", t.d, 0.0, 0.5, "")?;
+        check_range("traction.e", t.e, 0.0, 5.0, "")?;
+        self.actuator.validate("actuator")?;
+        self.solver.validate("solver")
+    }
+
+    /// Total mass of all six bodies [kg].
+    pub fn total_mass_kg(&self) -> f64 {
+        self.tractor.mass_kg
+            + self.hitch.lower_link_mass_kg
+            + self.hitch.top_link_mass_kg
+            + self.hitch.lift_arm_mass_kg
+            + self.hitch.lift_rod_mass_kg
+            + self.plough.mass_kg
+    }
+}
+
+/// Soil ranges: wide enough for sand to heavy clay, narrow enough to catch unit mistakes.
+pub fn validate_soil(key: &str, s: &Soil) -> Result<(), ConfigError> {
+    check_range(
+        &format!("{key}.bulk_unit_weight_n_m3"),
+        s.bulk_unit_weight_n_m3,
+        5_000.0,
+        25_000.0,
+        "N/m^3",
+    )?;
+    check_range(
+        &format!("{key}.cohesion_pa"),
+        s.cohesion_pa,
+        0.0,
+        200_000.0,
+        "Pa",
+    )?;
+    check_range(
+        &format!("{key}.friction_angle_deg"),
+        s.friction_angle_deg,
+        0.0,
+        50.0,
+        "deg",
+    )?;
+    check_range(
+        &format!("{key}.soil_metal_friction_deg"),
+        s.soil_metal_friction_deg,
+        0.0,
+        45.0,
+        "deg",
+    )?;
+    check_range(
+        &format!("{key}.adhesion_pa"),
+        s.adhesion_pa,
+        0.0,
+        100_000.0,
+        "Pa",
+    )?;
+    check_range(
+        &format!("{key}.cone_index_kpa"),
+        s.cone_index_kpa,
+        50.0,
+        5_000.0,
+        "kPa",
+    )
+}
+
+/// The tractor body: mass, CG and the two axles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TractorConfig {
+    /// Operating mass including ballast [kg].
+    pub mass_kg: f64,
+    /// Centre of gravity in the tractor frame [m] (origin rear axle centre).
+    pub cg_m: Point2,
+    /// Wheelbase: front axle centre is at x = wheelbase_m in the tractor frame [m].
+    pub wheelbase_m: f64,
+    /// Height of the front axle centre above the rear axle centre in the tractor frame [m]
+    /// (negative: smaller front wheels).
+    pub front_axle_dy_m: f64,
+    pub front_axle: AxleConfig,
+    pub rear_axle: AxleConfig,
+    /// Add the undriven wheels' rolling resistance to the pull demand and invert the driven
+    /// tires' gross traction instead of net traction (never counted twice, see `equilibrium`).
+    #[serde(default)]
+    pub rolling_resistance: bool,
+}
+
+impl TractorConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_range(
+            &format!("{key}.mass_kg"),
+            self.mass_kg,
+            1_000.0,
+            40_000.0,
+            "kg",
+        )?;
+        check_point(&format!("{key}.cg_m"), self.cg_m, 5.0)?;
+        check_range(
+            &format!("{key}.wheelbase_m"),
+            self.wheelbase_m,
+            1.5,
+            5.0,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.front_axle_dy_m"),
+            self.front_axle_dy_m,
+            -1.0,
+            1.0,
+            "m",
+        )?;
+        self.front_axle.validate(&format!("{key}.front_axle"))?;
+        self.rear_axle.validate(&format!("{key}.rear_axle"))?;
+        if !self.front_axle.driven && !self.rear_axle.driven {
+            return Err(ConfigError::invalid(
+                format!("{key}.rear_axle.driven"),
+                "at least one axle must be driven",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The two axles, front first.
+    pub fn axles(&self) -> [&AxleConfig; 2] {
+        [&self.front_axle, &self.rear_axle]
+    }
+}
+
+/// One axle: its tires (all alike) and whether it is driven.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxleConfig {
+    /// Tires on the axle (2 for single wheels).
+    pub tire_count: u32,
+    /// Tire section width b [m].
+    pub section_width_m: f64,
+    /// Tire overall (unloaded) diameter d [m].
+    pub overall_diameter_m: f64,
+    /// Tire section height h [m].
+    pub section_height_m: f64,
+    /// Static loaded radius SLR [m]; the rolling radius follows from it (plant-model.md s.4)
+    /// unless `rolling_radius_m` is given.
+    pub static_loaded_radius_m: f64,
+    /// Rolling radius [m], overriding the one derived from the static loaded radius.
+    #[serde(default)]
+    pub rolling_radius_m: Option<f64>,
+    /// Vertical stiffness of the whole axle (all its tires together) [N/m].
+    pub vertical_stiffness_n_per_m: f64,
+    /// Whether the axle is driven (its tires pull; Brixius applies).
+    pub driven: bool,
+}
+
+impl AxleConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_range(
+            &format!("{key}.tire_count"),
+            f64::from(self.tire_count),
+            1.0,
+            8.0,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.section_width_m"),
+            self.section_width_m,
+            0.15,
+            1.2,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.overall_diameter_m"),
+            self.overall_diameter_m,
+            0.5,
+            2.5,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.section_height_m"),
+            self.section_height_m,
+            0.05,
+            0.8,
+            "m",
+        )?;
+        let r = self.overall_diameter_m / 2.0;
+        check_range(
+            &format!("{key}.static_loaded_radius_m"),
+            self.static_loaded_radius_m,
+            0.7 * r,
+            r,
+            "m (0.7 .. 1.0 of the unloaded radius)",
+        )?;
+        if let Some(rr) = self.rolling_radius_m {
+            check_range(&format!("{key}.rolling_radius_m"), rr, 0.7 * r, r, "m")?;
+        }
+        check_range(
+            &format!("{key}.vertical_stiffness_n_per_m"),
+            self.vertical_stiffness_n_per_m,
+            5.0e4,
+            1.0e7,
+            "N/m",
+        )
+    }
+
+    /// Unloaded radius R = d / 2 [m].
+    pub fn free_radius_m(&self) -> f64 {
+        self.overall_diameter_m / 2.0
+    }
+}
+
+/// ISO 730 hitch category.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum HitchCategory {
+    #[serde(rename = "II")]
+    II,
+    #[serde(rename = "III")]
+    III,
+    #[serde(rename = "IV")]
+    IV,
+}
+
+/// Three-point hitch geometry (planar: left and right links lumped into one body each).
+///
+/// In TOML give `category = "III"` to start from the ISO 730 preset and override any key, or
+/// give every key without a category.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawHitch", into = "RawHitch")]
+pub struct HitchConfig {
+    /// Category the values started from (None: all given explicitly).
+    pub category: Option<HitchCategory>,
+    /// Lower-link pivot on the tractor, tractor frame [m].
+    pub lower_link_pivot_m: Point2,
+    /// Top-link pivot on the tractor, tractor frame [m].
+    pub top_link_pivot_m: Point2,
+    /// Lift-arm (rocker) pivot on the tractor, tractor frame [m].
+    pub lift_arm_pivot_m: Point2,
+    /// Lower link, pivot to hitch ball [m].
+    pub lower_link_length_m: f64,
+    /// Lift-rod joint on the lower link, distance from the lower-link pivot [m].
+    pub lift_rod_attachment_m: f64,
+    /// Top link, pivot to plough pin [m].
+    pub top_link_length_m: f64,
+    /// Lift arm, pivot to lift-rod joint [m].
+    pub lift_arm_length_m: f64,
+    /// Lift rod, lift-arm joint to lower-link joint [m].
+    pub lift_rod_length_m: f64,
+    /// Lift-arm angle to the tractor x axis at hitch position 0 (fully lowered) [deg].
+    pub lift_arm_angle_lowered_deg: f64,
+    /// Lift-arm angle to the tractor x axis at hitch position 1 (fully raised) [deg].
+    pub lift_arm_angle_raised_deg: f64,
+    /// Lower hitch-point span (ISO 730), informational for the side-load split [m].
+    pub lower_hitch_span_m: f64,
+    /// Both lower links together [kg].
+    pub lower_link_mass_kg: f64,
+    /// Top link [kg].
+    pub top_link_mass_kg: f64,
+    /// Both lift arms together [kg].
+    pub lift_arm_mass_kg: f64,
+    /// Both lift rods together [kg].
+    pub lift_rod_mass_kg: f64,
+    /// Share of the lower-link draft carried by the left pin (0.5: symmetric, the default).
+    pub left_pin_fraction: f64,
+}
+
+impl HitchConfig {
+    /// ISO 730 preset. Span and category range are [S] (Lemken manual table, plant-model.md);
+    /// link lengths follow the [T] ranges there (Cat III lower links 0.95-1.10 m, top link
+    /// 0.6-0.9 m), scaled by span for Cat II and IV [T]. Pivot positions and lift-arm geometry
+    /// are [T] values for a typical tractor of the class (measure and override for a real one).
+    pub fn iso730(category: HitchCategory) -> Self {
+        // Scale from Cat III by the lower hitch-point span ([S] 825 / 965 / 1166 mm).
+        let (span_m, k, mass_k) = match category {
+            HitchCategory::II => (0.825, 0.90, 0.7),
+            HitchCategory::III => (0.965, 1.0, 1.0),
+            HitchCategory::IV => (1.166, 1.12, 1.5),
+        };
+        Self {
+            category: Some(category),
+            lower_link_pivot_m: [-0.20 * k, -0.48 * k],
+            top_link_pivot_m: [-0.62 * k, 0.22 * k],
+            lift_arm_pivot_m: [-0.15 * k, 0.42 * k],
+            lower_link_length_m: 1.02 * k,
+            lift_rod_attachment_m: 0.55 * k,
+            top_link_length_m: 0.60 * k,
+            lift_arm_length_m: 0.72 * k,
+            lift_rod_length_m: 0.88 * k,
+            lift_arm_angle_lowered_deg: 184.0,
+            lift_arm_angle_raised_deg: 156.0,
+            lower_hitch_span_m: span_m,
+            lower_link_mass_kg: 70.0 * mass_k,
+            top_link_mass_kg: 25.0 * mass_k,
+            lift_arm_mass_kg: 50.0 * mass_k,
+            lift_rod_mass_kg: 20.0 * mass_k,
+            left_pin_fraction: 0.5,
+        }
+    }
+
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_point(
+            &format!("{key}.lower_link_pivot_m"),
+            self.lower_link_pivot_m,
+            3.0,
+        )?;
+        check_point(
+            &format!("{key}.top_link_pivot_m"),
+            self.top_link_pivot_m,
+            3.0,
+        )?;
+        check_point(
+            &format!("{key}.lift_arm_pivot_m"),
+            self.lift_arm_pivot_m,
+            3.0,
+        )?;
+        let lengths = [
+            ("lower_link_length_m", self.lower_link_length_m),
+            ("top_link_length_m", self.top_link_length_m),
+            ("lift_arm_length_m", self.lift_arm_length_m),
+            ("lift_rod_length_m", self.lift_rod_length_m),
+        ];
+        for (name, v) in lengths {
+            check_range(&format!("{key}.{name}"), v, 0.2, 2.0, "m")?;
+        }
+        check_range(
+            &format!("{key}.lift_rod_attachment_m"),
+            self.lift_rod_attachment_m,
+            0.05,
+            self.lower_link_length_m,
+            "m (within the lower link)",
+        )?;
+        check_range(
+            &format!("{key}.lift_arm_angle_lowered_deg"),
+            self.lift_arm_angle_lowered_deg,
+            -360.0,
+            360.0,
+            "deg",
+        )?;
+        check_range(
+            &format!("{key}.lift_arm_angle_raised_deg"),
+            self.lift_arm_angle_raised_deg,
+            -360.0,
+            360.0,
+            "deg",
+        )?;
+        if (self.lift_arm_angle_raised_deg - self.lift_arm_angle_lowered_deg).abs() < 1.0 {
+            return Err(ConfigError::invalid(
+                format!("{key}.lift_arm_angle_raised_deg"),
+                "must differ from lift_arm_angle_lowered_deg by at least 1 deg",
+            ));
+        }
+        check_range(
+            &format!("{key}.lower_hitch_span_m"),
+            self.lower_hitch_span_m,
+            0.5,
+            1.5,
+            "m",
+        )?;
+        for (name, v) in [
+            ("lower_link_mass_kg", self.lower_link_mass_kg),
+            ("top_link_mass_kg", self.top_link_mass_kg),
+            ("lift_arm_mass_kg", self.lift_arm_mass_kg),
+            ("lift_rod_mass_kg", self.lift_rod_mass_kg),
+        ] {
+            check_range(&format!("{key}.{name}"), v, 0.0, 500.0, "kg")?;
+        }
+        check_range(
+            &format!("{key}.left_pin_fraction"),
+            self.left_pin_fraction,
+            0.0,
+            1.0,
+            "",
+        )
+    }
+
+    /// Lift-arm angle relative to the tractor for a hitch position fraction (0 lowered,
+    /// 1 raised), linear in between [rad]; the fraction is clamped to 0..=1.
+    pub fn lift_arm_angle_rad(&self, position_fraction: f64) -> f64 {
+        let f = position_fraction.clamp(0.0, 1.0);
+        let lo = self.lift_arm_angle_lowered_deg;
+        let hi = self.lift_arm_angle_raised_deg;
+        (lo + (hi - lo) * f).to_radians()
+    }
+}
+
+/// The TOML shape of [`HitchConfig`]: optional keys over a category preset.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHitch {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    category: Option<HitchCategory>,
+    lower_link_pivot_m: Option<Point2>,
+    top_link_pivot_m: Option<Point2>,
+    lift_arm_pivot_m: Option<Point2>,
+    lower_link_length_m: Option<f64>,
+    lift_rod_attachment_m: Option<f64>,
+    top_link_length_m: Option<f64>,
+    lift_arm_length_m: Option<f64>,
+    lift_rod_length_m: Option<f64>,
+    lift_arm_angle_lowered_deg: Option<f64>,
+    lift_arm_angle_raised_deg: Option<f64>,
+    lower_hitch_span_m: Option<f64>,
+    lower_link_mass_kg: Option<f64>,
+    top_link_mass_kg: Option<f64>,
+    lift_arm_mass_kg: Option<f64>,
+    lift_rod_mass_kg: Option<f64>,
+    left_pin_fraction: Option<f64>,
+}
+
+impl TryFrom<RawHitch> for HitchConfig {
+    type Error = String;
+
+    fn try_from(r: RawHitch) -> Result<Self, String> {
+        let base = r.category.map(HitchConfig::iso730);
+        macro_rules! pick {
+            ($f:ident) => {
+                match (r.$f, base.as_ref()) {
+                    (Some(v), _) => v,
+                    (None, Some(b)) => b.$f,
+                    (None, None) => {
+                        return Err(format!(
+                            "hitch.{} is missing (give it, or `category = \"III\"` for the ISO 730 preset)",
+                            stringify!($f)
+                        ));
+                    }
+                }
+            };
+        }
+        Ok(HitchConfig {
+            category: r.category,
+            lower_link_pivot_m: pick!(lower_link_pivot_m),
+            top_link_pivot_m: pick!(top_link_pivot_m),
+            lift_arm_pivot_m: pick!(lift_arm_pivot_m),
+            lower_link_length_m: pick!(lower_link_length_m),
+            lift_rod_attachment_m: pick!(lift_rod_attachment_m),
+            top_link_length_m: pick!(top_link_length_m),
+            lift_arm_length_m: pick!(lift_arm_length_m),
+            lift_rod_length_m: pick!(lift_rod_length_m),
+            lift_arm_angle_lowered_deg: pick!(lift_arm_angle_lowered_deg),
+            lift_arm_angle_raised_deg: pick!(lift_arm_angle_raised_deg),
+            lower_hitch_span_m: pick!(lower_hitch_span_m),
+            lower_link_mass_kg: pick!(lower_link_mass_kg),
+            top_link_mass_kg: pick!(top_link_mass_kg),
+            lift_arm_mass_kg: pick!(lift_arm_mass_kg),
+            lift_rod_mass_kg: pick!(lift_rod_mass_kg),
+            left_pin_fraction: r.left_pin_fraction.unwrap_or(0.5),
+        })
+    }
+}
+
+impl From<HitchConfig> for RawHitch {
+    fn from(h: HitchConfig) -> Self {
+        RawHitch {
+            category: h.category,
+            lower_link_pivot_m: Some(h.lower_link_pivot_m),
+            top_link_pivot_m: Some(h.top_link_pivot_m),
+            lift_arm_pivot_m: Some(h.lift_arm_pivot_m),
+            lower_link_length_m: Some(h.lower_link_length_m),
+            lift_rod_attachment_m: Some(h.lift_rod_attachment_m),
+            top_link_length_m: Some(h.top_link_length_m),
+            lift_arm_length_m: Some(h.lift_arm_length_m),
+            lift_rod_length_m: Some(h.lift_rod_length_m),
+            lift_arm_angle_lowered_deg: Some(h.lift_arm_angle_lowered_deg),
+            lift_arm_angle_raised_deg: Some(h.lift_arm_angle_raised_deg),
+            lower_hitch_span_m: Some(h.lower_hitch_span_m),
+            lower_link_mass_kg: Some(h.lower_link_mass_kg),
+            top_link_mass_kg: Some(h.top_link_mass_kg),
+            lift_arm_mass_kg: Some(h.lift_arm_mass_kg),
+            lift_rod_mass_kg: Some(h.lift_rod_mass_kg),
+            left_pin_fraction: Some(h.left_pin_fraction),
+        }
+    }
+}
+
+/// A gauge (depth) wheel: a unilateral vertical spring at a point of the plough frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaugeWheelConfig {
+    /// Lowest point of the wheel, plough frame [m].
+    pub contact_point_m: Point2,
+    /// Vertical stiffness (tire and soil) [N/m]; pushes up only when below the surface.
+    pub stiffness_n_per_m: f64,
+}
+
+/// The mounted plough.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PloughConfig {
+    /// Mass [kg].
+    pub mass_kg: f64,
+    /// CG in the plough frame (origin lower hitch points) [m].
+    pub cg_m: Point2,
+    /// Top-link pin on the headstock, plough frame [m] (mast height = its distance above the
+    /// lower hitch points: ISO 730 Cat III 685 mm [S]).
+    pub top_link_point_m: Point2,
+    /// Number of mouldboard bodies (1..=MAX_BODIES).
+    pub body_count: usize,
+    /// Body spacing along the frame [m] (informational: `share_tips_m` is what the model uses).
+    pub body_spacing_m: f64,
+    /// Furrow (cutting) width per body w [m].
+    pub furrow_width_m: f64,
+    /// Rake angle alpha [deg].
+    pub rake_angle_deg: f64,
+    /// Surcharge on the failure wedge q [Pa].
+    #[serde(default)]
+    pub surcharge_pa: f64,
+    /// Share of each body's draught taken by landside and heel friction (0..0.9); Godwin et
+    /// al. (2007) measured 15-30 % [S: abstract].
+    #[serde(default)]
+    pub landside_fraction: f64,
+    /// Share tip of each body, front body first, plough frame [m].
+    pub share_tips_m: Vec<Point2>,
+    /// Optional gauge wheel.
+    #[serde(default)]
+    pub gauge_wheel: Option<GaugeWheelConfig>,
+    /// Force model.
+    #[serde(default)]
+    pub model: PloughModel,
+    /// Soil texture for ASABE D497.
+    #[serde(default)]
+    pub soil_texture: SoilTexture,
+}
+
+impl PloughConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_range(
+            &format!("{key}.mass_kg"),
+            self.mass_kg,
+            50.0,
+            10_000.0,
+            "kg",
+        )?;
+        check_point(&format!("{key}.cg_m"), self.cg_m, 8.0)?;
+        check_point(
+            &format!("{key}.top_link_point_m"),
+            self.top_link_point_m,
+            2.0,
+        )?;
+        check_range(
+            &format!("{key}.body_count"),
+            self.body_count as f64,
+            1.0,
+            MAX_BODIES as f64,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.body_spacing_m"),
+            self.body_spacing_m,
+            0.5,
+            2.0,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.furrow_width_m"),
+            self.furrow_width_m,
+            0.2,
+            0.8,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.rake_angle_deg"),
+            self.rake_angle_deg,
+            5.0,
+            60.0,
+            "deg",
+        )?;
+        check_range(
+            &format!("{key}.surcharge_pa"),
+            self.surcharge_pa,
+            0.0,
+            100_000.0,
+            "Pa",
+        )?;
+        check_range(
+            &format!("{key}.landside_fraction"),
+            self.landside_fraction,
+            0.0,
+            0.9,
+            "",
+        )?;
+        if self.share_tips_m.len() != self.body_count {
+            return Err(ConfigError::invalid(
+                format!("{key}.share_tips_m"),
+                format!(
+                    "has {} points but body_count is {}",
+                    self.share_tips_m.len(),
+                    self.body_count
+                ),
+            ));
+        }
+        for (i, p) in self.share_tips_m.iter().enumerate() {
+            check_point(&format!("{key}.share_tips_m[{i}]"), *p, 10.0)?;
+        }
+        if let Some(g) = &self.gauge_wheel {
+            check_point(
+                &format!("{key}.gauge_wheel.contact_point_m"),
+                g.contact_point_m,
+                10.0,
+            )?;
+            check_range(
+                &format!("{key}.gauge_wheel.stiffness_n_per_m"),
+                g.stiffness_n_per_m,
+                1.0e3,
+                1.0e7,
+                "N/m",
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Hitch actuator: position command -> lift-arm motion (see `hitch_actuator`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorConfig {
+    /// Full-stroke lift time [s] ([S] operator manuals: "usually 3 s to raise").
+    pub full_stroke_lift_s: f64,
+    /// Full-stroke lower time [s] ([S] "1 s to lower"; a full drop should take >= 2 s).
+    pub full_stroke_lower_s: f64,
+    /// Deadband on the position error [fraction of stroke] ([T] 1-2 %).
+    pub deadband_fraction: f64,
+    /// First-order lag time constant [s] ([T]).
+    pub lag_time_constant_s: f64,
+}
+
+impl ActuatorConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_range(
+            &format!("{key}.full_stroke_lift_s"),
+            self.full_stroke_lift_s,
+            0.1,
+            60.0,
+            "s",
+        )?;
+        check_range(
+            &format!("{key}.full_stroke_lower_s"),
+            self.full_stroke_lower_s,
+            0.1,
+            60.0,
+            "s",
+        )?;
+        check_range(
+            &format!("{key}.deadband_fraction"),
+            self.deadband_fraction,
+            0.0,
+            0.2,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.lag_time_constant_s"),
+            self.lag_time_constant_s,
+            0.0,
+            5.0,
+            "s",
+        )
+    }
+}
+
+/// Numerical settings of the static solve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverConfig {
+    /// Newton tolerance on every constraint residual [m] (equilibrium rows scaled to metres).
+    pub tolerance_m: f64,
+    /// Newton iterations per solve before giving up.
+    pub max_newton_iterations: u32,
+    /// Plough-force <-> pose fixed-point passes per step before giving up.
+    pub max_coupling_iterations: u32,
+    /// Coupling tolerance on the plough forces, relative to the total weight.
+    pub force_tolerance_rel: f64,
+    /// Whether horizontal forces (plough draught at the share tips, traction at the tire
+    /// contacts) enter the moment balance. The paper assumes they act at one height and add
+    /// no moment (`false`); the default `true` keeps their couple (draught at depth d below
+    /// the traction line: H d), which is the exact planar statics and costs nothing.
+    pub horizontal_forces_in_moment: bool,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        Self {
+            tolerance_m: 1e-10,
+            max_newton_iterations: 30,
+            max_coupling_iterations: 30,
+            force_tolerance_rel: 1e-9,
+            horizontal_forces_in_moment: true,
+        }
+    }
+}
+
+impl SolverConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        check_range(
+            &format!("{key}.tolerance_m"),
+            self.tolerance_m,
+            1e-14,
+            1e-6,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.max_newton_iterations"),
+            f64::from(self.max_newton_iterations),
+            1.0,
+            1000.0,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.max_coupling_iterations"),
+            f64::from(self.max_coupling_iterations),
+            1.0,
+            1000.0,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.force_tolerance_rel"),
+            self.force_tolerance_rel,
+            1e-14,
+            1e-3,
+            "",
+        )
+    }
+}

@@ -1,1 +1,674 @@
-//! TODO
+//! Block 1: the planar multibody system of the paper's Fig. 4 (Langer 2017), in absolute
+//! coordinates after Nikravesh (1988).
+//!
+//! Six bodies, q = [x_i, y_i, phi_i] each (18 coordinates): tractor, lower link, top link,
+//! lift arm, lift rod, plough ([`TRACTOR`] .. [`PLOUGH`]). Left and right links act in
+//! parallel and are lumped into one planar body each. The 18 equations Phi(q) = 0 are
+//!
+//! | rows   | equation                                                              |
+//! |--------|-----------------------------------------------------------------------|
+//! | 0-13   | 7 revolute joints r_i + A_i s_i - r_j - A_j s_j = 0 (2 each)          |
+//! | 14     | driving constraint phi_liftarm - phi_tractor - theta(hitch) = 0       |
+//! | 15     | tractor x prescribed: x_tractor - x = 0                               |
+//! | 16     | whole system sum F_y = 0 (tire normal forces as springs), / W_ref     |
+//! | 17     | whole system sum M = 0 about (x, 0), / (W_ref L_ref)                  |
+//!
+//! Rows 16 and 17 are the paper's two equilibrium equations; they are scaled by the total
+//! weight W_ref and the wheelbase L_ref so that every row reads in metres and one tolerance
+//! fits all. The tire normal force is F_N = k (R - (y_axle - h_surface)) for positive
+//! deflection, zero otherwise (a wheel may lift off). The plough forces H, V per body act at
+//! the share tips and are held fixed during one Newton solve ([`Loads`]); the plant iterates
+//! forces and pose to a fixed point. Whether horizontal forces enter row 17 is
+//! [`SolverConfig::horizontal_forces_in_moment`](crate::config::SolverConfig).
+//!
+//! The Jacobian Phi_q is analytic ([`Multibody::jacobian`]); the reaction forces come from
+//! Lagrange multipliers of the linkage sub-system (bodies 1-5, tractor held): rows 0-14 and
+//! columns 3-17 of Phi_q form a square matrix, and Phi_q^T lambda = g_ext (paper, eq. for
+//! lambda). The draught F_AX is the horizontal force of the lower links on the tractor pivot.
+
+use crate::G_MPS2;
+use crate::config::{MAX_BODIES, PlantConfig};
+use nalgebra::{Const, LU, SMatrix, SVector, Vector2};
+
+/// Body index: tractor.
+pub const TRACTOR: usize = 0;
+/// Body index: lower link (both links lumped).
+pub const LOWER_LINK: usize = 1;
+/// Body index: top link.
+pub const TOP_LINK: usize = 2;
+/// Body index: lift arm (rocker; both lumped).
+pub const LIFT_ARM: usize = 3;
+/// Body index: lift rod (both lumped).
+pub const LIFT_ROD: usize = 4;
+/// Body index: plough.
+pub const PLOUGH: usize = 5;
+
+/// Number of generalized coordinates (6 bodies x 3).
+pub const NQ: usize = 18;
+/// Generalized coordinates q.
+pub type Coords = SVector<f64, NQ>;
+/// Constraint Jacobian Phi_q.
+pub type Jacobian = SMatrix<f64, NQ, NQ>;
+const NJ: usize = 7;
+const NL: usize = 15;
+
+/// Axle index: front.
+pub const FRONT: usize = 0;
+/// Axle index: rear.
+pub const REAR: usize = 1;
+
+/// A revolute joint between point `si` of body `bi` and point `sj` of body `bj`.
+#[derive(Debug, Clone, Copy)]
+struct Joint {
+    bi: usize,
+    si: Vector2<f64>,
+    bj: usize,
+    sj: Vector2<f64>,
+}
+
+/// Why a static solve failed.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    #[error("Newton-Raphson did not converge in {iterations} iterations (residual {residual_m} m)")]
+    NotConverged { iterations: u32, residual_m: f64 },
+    #[error("constraint Jacobian is singular (linkage at a dead point)")]
+    Singular,
+    #[error("the linkage cannot be assembled at lift-arm angle {lift_arm_angle_rad} rad")]
+    NoAssembly { lift_arm_angle_rad: f64 },
+}
+
+/// External inputs held fixed during one solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Loads {
+    /// Prescribed tractor x (rear axle centre) [m].
+    pub x_tractor_m: f64,
+    /// Lift-arm angle relative to the tractor [rad].
+    pub lift_arm_angle_rad: f64,
+    /// Surface height under the front and rear axle [m].
+    pub wheel_surface_m: [f64; 2],
+    /// Surface height under the gauge wheel [m].
+    pub gauge_surface_m: f64,
+    /// Plough draught H per body, positive opposing travel [N].
+    pub plough_h_n: [f64; MAX_BODIES],
+    /// Plough vertical force V per body, positive pulling the body down [N].
+    pub plough_v_n: [f64; MAX_BODIES],
+    /// Forward traction at the front and rear tire contact [N] (moment only).
+    pub traction_n: [f64; 2],
+}
+
+impl Loads {
+    /// No soil forces, flat ground at height 0.
+    pub fn unloaded(x_tractor_m: f64, lift_arm_angle_rad: f64) -> Self {
+        Self {
+            x_tractor_m,
+            lift_arm_angle_rad,
+            wheel_surface_m: [0.0; 2],
+            gauge_surface_m: 0.0,
+            plough_h_n: [0.0; MAX_BODIES],
+            plough_v_n: [0.0; MAX_BODIES],
+            traction_n: [0.0; 2],
+        }
+    }
+}
+
+/// Reaction forces from the Lagrange multipliers (forces the linkage applies to the tractor).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reactions {
+    /// Force of the lower links on the tractor at their pivot [N] (x, y).
+    pub lower_link_on_tractor_n: [f64; 2],
+    /// Force of the top link on the tractor at its pivot [N].
+    pub top_link_on_tractor_n: [f64; 2],
+    /// Force of the lift arms on the tractor at their pivot [N].
+    pub lift_arm_on_tractor_n: [f64; 2],
+    /// Torque the lift hydraulics apply to the lift arms (driving-constraint multiplier) [N m].
+    pub lift_arm_torque_nm: f64,
+}
+
+impl Reactions {
+    /// Draught F_AX: the rearward horizontal pull of the lower links on the tractor [N].
+    pub fn draft_n(&self) -> f64 {
+        -self.lower_link_on_tractor_n[0]
+    }
+}
+
+/// Geometry and masses of the six bodies, precomputed from the configuration.
+#[derive(Debug, Clone)]
+pub struct Multibody {
+    joints: [Joint; NJ],
+    mass_kg: [f64; 6],
+    cg: [Vector2<f64>; 6],
+    axle: [Vector2<f64>; 2],
+    free_radius_m: [f64; 2],
+    stiffness_n_per_m: [f64; 2],
+    tips: [Vector2<f64>; MAX_BODIES],
+    body_count: usize,
+    gauge: Option<(Vector2<f64>, f64)>,
+    horizontal_in_moment: bool,
+    w_ref_n: f64,
+    l_ref_m: f64,
+    // Kept for assembly.
+    lower_pivot: Vector2<f64>,
+    top_pivot: Vector2<f64>,
+    lift_pivot: Vector2<f64>,
+    l_lower: f64,
+    l_att: f64,
+    l_top: f64,
+    l_arm: f64,
+    l_rod: f64,
+    plough_top: Vector2<f64>,
+    lu: Option<LU<f64, Const<NQ>, Const<NQ>>>,
+}
+
+#[inline]
+fn v2(p: [f64; 2]) -> Vector2<f64> {
+    Vector2::new(p[0], p[1])
+}
+
+/// A(phi) s.
+#[inline]
+fn rot(c: f64, s: f64, p: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(c * p.x - s * p.y, s * p.x + c * p.y)
+}
+
+/// dA/dphi s = perp(A s).
+#[inline]
+fn perp(a: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(-a.y, a.x)
+}
+
+/// Intersections of two circles (centre, radius); None when they do not meet.
+fn circle_intersections(
+    c1: Vector2<f64>,
+    r1: f64,
+    c2: Vector2<f64>,
+    r2: f64,
+) -> Option<[Vector2<f64>; 2]> {
+    let d_vec = c2 - c1;
+    let d = d_vec.norm();
+    if d <= 0.0 || d > r1 + r2 || d < (r1 - r2).abs() {
+        return None;
+    }
+    let a = (r1 * r1 - r2 * r2 + d * d) / (2.0 * d);
+    let h = (r1 * r1 - a * a).max(0.0).sqrt();
+    let u = d_vec / d;
+    let p = c1 + u * a;
+    Some([p + perp(&u) * h, p - perp(&u) * h])
+}
+
+impl Multibody {
+    /// Builds the system from a validated configuration.
+    pub fn new(cfg: &PlantConfig) -> Self {
+        let h = &cfg.hitch;
+        let p = &cfg.plough;
+        let t = &cfg.tractor;
+        let zero = Vector2::zeros();
+        let joints = [
+            Joint {
+                bi: TRACTOR,
+                si: v2(h.lower_link_pivot_m),
+                bj: LOWER_LINK,
+                sj: zero,
+            },
+            Joint {
+                bi: TRACTOR,
+                si: v2(h.top_link_pivot_m),
+                bj: TOP_LINK,
+                sj: zero,
+            },
+            Joint {
+                bi: TRACTOR,
+                si: v2(h.lift_arm_pivot_m),
+                bj: LIFT_ARM,
+                sj: zero,
+            },
+            Joint {
+                bi: LIFT_ARM,
+                si: Vector2::new(h.lift_arm_length_m, 0.0),
+                bj: LIFT_ROD,
+                sj: zero,
+            },
+            Joint {
+                bi: LIFT_ROD,
+                si: Vector2::new(h.lift_rod_length_m, 0.0),
+                bj: LOWER_LINK,
+                sj: Vector2::new(h.lift_rod_attachment_m, 0.0),
+            },
+            Joint {
+                bi: LOWER_LINK,
+                si: Vector2::new(h.lower_link_length_m, 0.0),
+                bj: PLOUGH,
+                sj: zero,
+            },
+            Joint {
+                bi: TOP_LINK,
+                si: Vector2::new(h.top_link_length_m, 0.0),
+                bj: PLOUGH,
+                sj: v2(p.top_link_point_m),
+            },
+        ];
+        let mut tips = [Vector2::zeros(); MAX_BODIES];
+        for (dst, src) in tips.iter_mut().zip(&p.share_tips_m) {
+            *dst = v2(*src);
+        }
+        let mass_kg = [
+            t.mass_kg,
+            h.lower_link_mass_kg,
+            h.top_link_mass_kg,
+            h.lift_arm_mass_kg,
+            h.lift_rod_mass_kg,
+            p.mass_kg,
+        ];
+        let cg = [
+            v2(t.cg_m),
+            Vector2::new(h.lower_link_length_m / 2.0, 0.0),
+            Vector2::new(h.top_link_length_m / 2.0, 0.0),
+            Vector2::new(h.lift_arm_length_m / 2.0, 0.0),
+            Vector2::new(h.lift_rod_length_m / 2.0, 0.0),
+            v2(p.cg_m),
+        ];
+        Self {
+            joints,
+            mass_kg,
+            cg,
+            axle: [Vector2::new(t.wheelbase_m, t.front_axle_dy_m), zero],
+            free_radius_m: [t.front_axle.free_radius_m(), t.rear_axle.free_radius_m()],
+            stiffness_n_per_m: [
+                t.front_axle.vertical_stiffness_n_per_m,
+                t.rear_axle.vertical_stiffness_n_per_m,
+            ],
+            tips,
+            body_count: p.body_count.min(MAX_BODIES),
+            gauge: p
+                .gauge_wheel
+                .map(|g| (v2(g.contact_point_m), g.stiffness_n_per_m)),
+            horizontal_in_moment: cfg.solver.horizontal_forces_in_moment,
+            w_ref_n: mass_kg.iter().sum::<f64>() * G_MPS2,
+            l_ref_m: t.wheelbase_m,
+            lower_pivot: v2(h.lower_link_pivot_m),
+            top_pivot: v2(h.top_link_pivot_m),
+            lift_pivot: v2(h.lift_arm_pivot_m),
+            l_lower: h.lower_link_length_m,
+            l_att: h.lift_rod_attachment_m,
+            l_top: h.top_link_length_m,
+            l_arm: h.lift_arm_length_m,
+            l_rod: h.lift_rod_length_m,
+            plough_top: v2(p.top_link_point_m),
+            lu: None,
+        }
+    }
+
+    /// Number of plough bodies.
+    pub fn body_count(&self) -> usize {
+        self.body_count
+    }
+
+    /// Total weight of the six bodies [N].
+    pub fn total_weight_n(&self) -> f64 {
+        self.w_ref_n
+    }
+
+    /// Global position of local point `s` of body `b`.
+    #[inline]
+    pub fn point(q: &Coords, b: usize, s: &Vector2<f64>) -> Vector2<f64> {
+        let (sn, c) = q[3 * b + 2].sin_cos();
+        Vector2::new(q[3 * b], q[3 * b + 1]) + rot(c, sn, s)
+    }
+
+    /// Global position of share tip `i`.
+    pub fn share_tip(&self, q: &Coords, i: usize) -> Vector2<f64> {
+        Self::point(q, PLOUGH, &self.tips[i.min(MAX_BODIES - 1)])
+    }
+
+    /// Global position of axle centre `j` (FRONT, REAR).
+    pub fn axle_centre(&self, q: &Coords, j: usize) -> Vector2<f64> {
+        Self::point(q, TRACTOR, &self.axle[j.min(1)])
+    }
+
+    /// Global position of the gauge wheel's contact point, if fitted.
+    pub fn gauge_point(&self, q: &Coords) -> Option<Vector2<f64>> {
+        self.gauge.map(|(s, _)| Self::point(q, PLOUGH, &s))
+    }
+
+    /// Global position of the lower hitch points (plough frame origin).
+    pub fn lower_hitch_point(q: &Coords) -> Vector2<f64> {
+        Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1])
+    }
+
+    /// Tire deflection under axle `j` [m] (negative: wheel off the ground).
+    pub fn tire_deflection_m(&self, q: &Coords, loads: &Loads, j: usize) -> f64 {
+        let y = self.axle_centre(q, j).y;
+        self.free_radius_m[j] - (y - loads.wheel_surface_m[j])
+    }
+
+    /// Tire normal force under axle `j` [N]: k * deflection, zero when lifted.
+    pub fn tire_force_n(&self, q: &Coords, loads: &Loads, j: usize) -> f64 {
+        self.stiffness_n_per_m[j] * self.tire_deflection_m(q, loads, j).max(0.0)
+    }
+
+    /// Gauge-wheel vertical force [N] (upward, zero when above the surface or not fitted).
+    pub fn gauge_force_n(&self, q: &Coords, loads: &Loads) -> f64 {
+        match (self.gauge, self.gauge_point(q)) {
+            (Some((_, k)), Some(p)) => k * (loads.gauge_surface_m - p.y).max(0.0),
+            _ => 0.0,
+        }
+    }
+
+    /// The constraint vector Phi(q) (module table; rows 16-17 scaled).
+    pub fn residual(&self, q: &Coords, loads: &Loads) -> Coords {
+        let mut phi = Coords::zeros();
+        self.eval(q, loads, &mut phi, None);
+        phi
+    }
+
+    /// The analytic Jacobian Phi_q.
+    pub fn jacobian(&self, q: &Coords, loads: &Loads) -> Jacobian {
+        let mut phi = Coords::zeros();
+        let mut jac = Jacobian::zeros();
+        self.eval(q, loads, &mut phi, Some(&mut jac));
+        jac
+    }
+
+    /// Evaluates Phi(q) and, when asked, Phi_q.
+    fn eval(&self, q: &Coords, loads: &Loads, phi: &mut Coords, mut jac: Option<&mut Jacobian>) {
+        let mut sc = [(0.0, 0.0); 6];
+        for (b, v) in sc.iter_mut().enumerate() {
+            *v = q[3 * b + 2].sin_cos();
+        }
+        let pos = |b: usize| Vector2::new(q[3 * b], q[3 * b + 1]);
+        // Revolute joints.
+        for (k, jt) in self.joints.iter().enumerate() {
+            let ai = rot(sc[jt.bi].1, sc[jt.bi].0, &jt.si);
+            let aj = rot(sc[jt.bj].1, sc[jt.bj].0, &jt.sj);
+            let d = pos(jt.bi) + ai - pos(jt.bj) - aj;
+            phi[2 * k] = d.x;
+            phi[2 * k + 1] = d.y;
+            if let Some(j) = jac.as_deref_mut() {
+                let (r, ci, cj) = (2 * k, 3 * jt.bi, 3 * jt.bj);
+                let bi = perp(&ai);
+                let bj = perp(&aj);
+                j[(r, ci)] = 1.0;
+                j[(r + 1, ci + 1)] = 1.0;
+                j[(r, ci + 2)] = bi.x;
+                j[(r + 1, ci + 2)] = bi.y;
+                j[(r, cj)] = -1.0;
+                j[(r + 1, cj + 1)] = -1.0;
+                j[(r, cj + 2)] = -bj.x;
+                j[(r + 1, cj + 2)] = -bj.y;
+            }
+        }
+        // Driving constraint and prescribed x.
+        phi[14] = q[3 * LIFT_ARM + 2] - q[3 * TRACTOR + 2] - loads.lift_arm_angle_rad;
+        phi[15] = q[3 * TRACTOR] - loads.x_tractor_m;
+        if let Some(j) = jac.as_deref_mut() {
+            j[(14, 3 * LIFT_ARM + 2)] = 1.0;
+            j[(14, 3 * TRACTOR + 2)] = -1.0;
+            j[(15, 3 * TRACTOR)] = 1.0;
+        }
+        // Equilibrium of the whole system: sum F_y and sum M about (x_ref, 0).
+        let x_ref = loads.x_tractor_m;
+        let mut fy = 0.0;
+        let mut m = 0.0;
+        // d(fy)/dq and d(m)/dq, accumulated sparsely.
+        let mut dfy = [0.0; NQ];
+        let mut dm = [0.0; NQ];
+        for b in 0..6 {
+            let w = -self.mass_kg[b] * G_MPS2;
+            let a = rot(sc[b].1, sc[b].0, &self.cg[b]);
+            let px = q[3 * b] + a.x;
+            fy += w;
+            m += (px - x_ref) * w;
+            dm[3 * b] += w;
+            dm[3 * b + 2] += w * perp(&a).x;
+        }
+        let (st, ct) = sc[TRACTOR];
+        for axle in 0..2 {
+            let a = rot(ct, st, &self.axle[axle]);
+            let p = pos(TRACTOR) + a;
+            let defl = self.free_radius_m[axle] - (p.y - loads.wheel_surface_m[axle]);
+            let k = self.stiffness_n_per_m[axle];
+            let f = k * defl.max(0.0);
+            let bp = perp(&a);
+            fy += f;
+            m += (p.x - x_ref) * f;
+            if defl > 0.0 {
+                // df/dy_T = -k, df/dphi_T = -k (B s)_y
+                dfy[1] += -k;
+                dfy[2] += -k * bp.y;
+                dm[1] += (p.x - x_ref) * -k;
+                dm[2] += (p.x - x_ref) * (-k * bp.y);
+            }
+            dm[0] += f;
+            dm[2] += bp.x * f;
+            if self.horizontal_in_moment {
+                // Traction (+x) at the contact (height = surface, fixed): M = -y F_x.
+                m += -loads.wheel_surface_m[axle] * loads.traction_n[axle];
+            }
+        }
+        let (sp, cp) = sc[PLOUGH];
+        let cpl = 3 * PLOUGH;
+        for i in 0..self.body_count {
+            let a = rot(cp, sp, &self.tips[i]);
+            let p = pos(PLOUGH) + a;
+            let bp = perp(&a);
+            let (h, v) = (loads.plough_h_n[i], loads.plough_v_n[i]);
+            // Force (-H, -V) at the tip.
+            fy += -v;
+            m += (p.x - x_ref) * -v;
+            dm[cpl] += -v;
+            dm[cpl + 2] += -v * bp.x;
+            if self.horizontal_in_moment {
+                m += -p.y * -h;
+                dm[cpl + 1] += h;
+                dm[cpl + 2] += h * bp.y;
+            }
+        }
+        if let Some((s, k)) = self.gauge {
+            let a = rot(cp, sp, &s);
+            let p = pos(PLOUGH) + a;
+            let bp = perp(&a);
+            let pen = loads.gauge_surface_m - p.y;
+            let f = k * pen.max(0.0);
+            fy += f;
+            m += (p.x - x_ref) * f;
+            dm[cpl] += f;
+            dm[cpl + 2] += bp.x * f;
+            if pen > 0.0 {
+                dfy[cpl + 1] += -k;
+                dfy[cpl + 2] += -k * bp.y;
+                dm[cpl + 1] += (p.x - x_ref) * -k;
+                dm[cpl + 2] += (p.x - x_ref) * (-k * bp.y);
+            }
+        }
+        let sf = 1.0 / self.w_ref_n;
+        let sm = 1.0 / (self.w_ref_n * self.l_ref_m);
+        phi[16] = fy * sf;
+        phi[17] = m * sm;
+        if let Some(j) = jac {
+            for c in 0..NQ {
+                j[(16, c)] = dfy[c] * sf;
+                j[(17, c)] = dm[c] * sm;
+            }
+        }
+    }
+
+    /// A first guess of q from the geometry: the tractor level at static tire deflection,
+    /// the linkage closed by circle intersections (lower link pointing rearward, plough
+    /// nearest level). Fails if the linkage cannot be closed at this lift-arm angle.
+    pub fn assemble(
+        &self,
+        x_tractor_m: f64,
+        lift_arm_angle_rad: f64,
+    ) -> Result<Coords, SolveError> {
+        let no = SolveError::NoAssembly { lift_arm_angle_rad };
+        let mut q = Coords::zeros();
+        // Tractor: level, rear axle at 97 % of the free radius (a guess; Newton corrects).
+        q[0] = x_tractor_m;
+        q[1] = 0.97 * self.free_radius_m[REAR];
+        q[2] = 0.0;
+        let origin = Vector2::new(q[0], q[1]);
+        let a_pt = origin + self.lower_pivot;
+        let u_pt = origin + self.top_pivot;
+        let r_pt = origin + self.lift_pivot;
+        // Lift arm.
+        let arm_tip =
+            r_pt + Vector2::new(lift_arm_angle_rad.cos(), lift_arm_angle_rad.sin()) * self.l_arm;
+        set_body(&mut q, LIFT_ARM, r_pt, lift_arm_angle_rad);
+        // Lower link attachment: distance l_att from A and l_rod from the arm tip; take the
+        // solution with the more rearward point.
+        let [s1, s2] = circle_intersections(a_pt, self.l_att, arm_tip, self.l_rod).ok_or(no)?;
+        let att = if s1.x < s2.x { s1 } else { s2 };
+        let ll_dir = (att - a_pt) / self.l_att;
+        let ll_ang = ll_dir.y.atan2(ll_dir.x);
+        set_body(&mut q, LOWER_LINK, a_pt, ll_ang);
+        let rod = att - arm_tip;
+        set_body(&mut q, LIFT_ROD, arm_tip, rod.y.atan2(rod.x));
+        let ball = a_pt + ll_dir * self.l_lower;
+        // Plough top pin: distance |s_top| from the ball and l_top from the top-link pivot.
+        let r_top = self.plough_top.norm();
+        let [t1, t2] = circle_intersections(ball, r_top, u_pt, self.l_top).ok_or(no)?;
+        let base = self.plough_top.y.atan2(self.plough_top.x);
+        let ang = |t: Vector2<f64>| {
+            let d = t - ball;
+            wrap(d.y.atan2(d.x) - base)
+        };
+        let (a1, a2) = (ang(t1), ang(t2));
+        let (top, pl_ang) = if a1.abs() < a2.abs() {
+            (t1, a1)
+        } else {
+            (t2, a2)
+        };
+        set_body(&mut q, PLOUGH, ball, pl_ang);
+        let tl = top - u_pt;
+        set_body(&mut q, TOP_LINK, u_pt, tl.y.atan2(tl.x));
+        Ok(q)
+    }
+
+    /// Newton-Raphson on Phi(q) = 0 from the given q (warm start), reusing the previous LU
+    /// factorisation while it still contracts (a chord step), refactoring otherwise.
+    /// Returns the number of iterations; on failure q is left at the last iterate (the caller
+    /// keeps its own copy of the last good state).
+    pub fn solve(
+        &mut self,
+        q: &mut Coords,
+        loads: &Loads,
+        tolerance_m: f64,
+        max_iterations: u32,
+    ) -> Result<u32, SolveError> {
+        let mut phi = self.residual(q, loads);
+        let mut norm = phi.amax();
+        let mut fresh = false;
+        for it in 0..max_iterations {
+            if !norm.is_finite() {
+                break;
+            }
+            if norm < tolerance_m {
+                return Ok(it);
+            }
+            if self.lu.is_none() {
+                self.lu = Some(self.jacobian(q, loads).lu());
+                fresh = true;
+            }
+            let dq = match self.lu.as_ref().and_then(|lu| lu.solve(&phi)) {
+                Some(dq) => dq,
+                None if fresh => return Err(SolveError::Singular),
+                None => {
+                    self.lu = None;
+                    continue;
+                }
+            };
+            let q_new = *q - dq;
+            let phi_new = self.residual(&q_new, loads);
+            let norm_new = phi_new.amax();
+            if !fresh && !(norm_new < 0.25 * norm) {
+                // The old factorisation no longer contracts well: refactor at the current q.
+                self.lu = None;
+                if !(norm_new < norm) {
+                    continue;
+                }
+            }
+            *q = q_new;
+            phi = phi_new;
+            norm = norm_new;
+            if fresh {
+                // Keep the factorisation for the next (chord) steps.
+                fresh = false;
+            }
+        }
+        if norm < tolerance_m {
+            return Ok(max_iterations);
+        }
+        self.lu = None;
+        Err(SolveError::NotConverged {
+            iterations: max_iterations,
+            residual_m: norm,
+        })
+    }
+
+    /// Forgets the stored factorisation (next solve refactors).
+    pub fn reset_factorisation(&mut self) {
+        self.lu = None;
+    }
+
+    /// Generalized external forces on the linkage bodies 1-5 (gravity, plough forces, gauge
+    /// wheel): g_ext with [F_x, F_y, moment about the body origin] per body.
+    fn linkage_external_forces(&self, q: &Coords, loads: &Loads) -> SVector<f64, NL> {
+        let mut g = SVector::<f64, NL>::zeros();
+        let mut add = |b: usize, s: &Vector2<f64>, f: Vector2<f64>| {
+            let (sn, c) = q[3 * b + 2].sin_cos();
+            let a = rot(c, sn, s);
+            let o = 3 * (b - 1);
+            g[o] += f.x;
+            g[o + 1] += f.y;
+            g[o + 2] += a.x * f.y - a.y * f.x;
+        };
+        for b in 1..6 {
+            add(b, &self.cg[b], Vector2::new(0.0, -self.mass_kg[b] * G_MPS2));
+        }
+        for i in 0..self.body_count {
+            add(
+                PLOUGH,
+                &self.tips[i],
+                Vector2::new(-loads.plough_h_n[i], -loads.plough_v_n[i]),
+            );
+        }
+        if let Some((s, _)) = self.gauge {
+            add(PLOUGH, &s, Vector2::new(0.0, self.gauge_force_n(q, loads)));
+        }
+        g
+    }
+
+    /// Reaction forces from the Lagrange multipliers of the linkage sub-system:
+    /// Phi_q^T lambda = g_ext with rows 0-14 and columns 3-17 of Phi_q (tractor held).
+    /// The constraint force on body j of joint k (Phi_k = p_i - p_j) is +lambda_k, on body i
+    /// it is -lambda_k.
+    pub fn reactions(&self, q: &Coords, loads: &Loads) -> Result<Reactions, SolveError> {
+        let jac = self.jacobian(q, loads);
+        let sub: SMatrix<f64, NL, NL> = jac.fixed_view::<NL, NL>(0, 3).into_owned();
+        let g = self.linkage_external_forces(q, loads);
+        let lambda = sub.transpose().lu().solve(&g).ok_or(SolveError::Singular)?;
+        Ok(Reactions {
+            lower_link_on_tractor_n: [-lambda[0], -lambda[1]],
+            top_link_on_tractor_n: [-lambda[2], -lambda[3]],
+            lift_arm_on_tractor_n: [-lambda[4], -lambda[5]],
+            lift_arm_torque_nm: -lambda[14],
+        })
+    }
+}
+
+fn set_body(q: &mut Coords, b: usize, origin: Vector2<f64>, angle_rad: f64) {
+    q[3 * b] = origin.x;
+    q[3 * b + 1] = origin.y;
+    q[3 * b + 2] = angle_rad;
+}
+
+/// Wraps an angle to (-pi, pi].
+fn wrap(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let mut r = a % two_pi;
+    if r > std::f64::consts::PI {
+        r -= two_pi;
+    } else if r <= -std::f64::consts::PI {
+        r += two_pi;
+    }
+    r
+}

@@ -2,8 +2,17 @@
 //!
 //! Universal earthmoving equation (McKyes 1985; Godwin & O'Dogherty) with the speed term, the
 //! failure-plane angle beta chosen by minimising F; ASABE D497 as a selectable alternative.
-//! (Skeleton: signatures fixed for the integrators; bodies filled by the plough work.)
+//! See `shared/reference/plant-model.md` section 2.
+//!
+//! # Implementation note
+//! With x = cot(beta), t = tan(phi) and the identity cot(beta + phi) = (x - t) / (1 + x t), every
+//! N factor is a rational function of x, so the objective F(x) costs no trigonometry. The cold
+//! minimiser ([`mckyes_body_force`]) is a golden-section search on beta over the open interval
+//! where the wedge is statically admissible; the warm one ([`mckyes_body_force_warm`]) runs a
+//! secant iteration on the analytic dF/dx from the guess and falls back to the cold search when
+//! the iteration leaves the interval or does not converge.
 
+use crate::G_MPS2;
 use crate::soil::Soil;
 use serde::{Deserialize, Serialize};
 
@@ -22,21 +31,71 @@ pub enum PloughModel {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SoilTexture {
+    /// Fine-textured (clay) soil, F_1 = 1.0.
     Fine,
+    /// Medium-textured (loam) soil, F_2 = 0.70.
     #[default]
     Medium,
+    /// Coarse-textured (sandy) soil, F_3 = 0.45.
     Coarse,
 }
 
+impl SoilTexture {
+    /// ASABE D497 texture factor F_i for the mouldboard plough (1.0 / 0.70 / 0.45).
+    pub fn factor(self) -> f64 {
+        match self {
+            SoilTexture::Fine => 1.0,
+            SoilTexture::Medium => 0.70,
+            SoilTexture::Coarse => 0.45,
+        }
+    }
+}
+
 /// Geometry of one body as the force model sees it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct BodyGeometry {
     /// Cutting width w [m] (the furrow width).
     pub width_m: f64,
-    /// Rake angle alpha [rad].
+    /// Rake angle alpha [rad]. Used clamped to [1 deg, 89 deg].
     pub rake_angle_rad: f64,
     /// Surcharge q on the failure wedge [Pa].
     pub surcharge_pa: f64,
+    /// Share of the body's total draught taken by landside and heel friction, f in [0, 0.9]
+    /// (dimensionless). The earthmoving equation covers share and mouldboard only; the total
+    /// is H_total = H_wedge / (1 - f). Godwin et al. (2007) measured landside/heel friction at
+    /// 15-30 % of the draught. 0 gives the plain equation.
+    #[serde(default)]
+    pub landside_fraction: f64,
+}
+
+impl BodyGeometry {
+    /// Default mouldboard body: 0.40 m furrow, effective rake angle 40 deg, no surcharge,
+    /// landside/heel friction 20 % of the draught.
+    ///
+    /// - Width 0.40 m: the 5-body plough; furrow widths 33/38/44/50 cm
+    ///   (plant-model.md "Ploughs" [S]).
+    /// - Effective rake 40 deg [T]: a mouldboard body is not a flat blade; its share enters at
+    ///   ~20-30 deg and the mouldboard surface steepens to 60 deg and more where the furrow
+    ///   slice leaves it. One flat wedge standing for the whole surface takes a mean angle
+    ///   between the two; 40 deg (with [`Soil::loam`]) puts the draught at 0.94 x D497 medium
+    ///   at 25 cm, 7 km/h. Configurable.
+    /// - Landside 0.20: the middle of Godwin et al.'s (2007) 15-30 % [S: abstract].
+    pub fn mouldboard_default() -> BodyGeometry {
+        BodyGeometry {
+            width_m: 0.40,
+            rake_angle_rad: 40f64.to_radians(),
+            surcharge_pa: 0.0,
+            landside_fraction: 0.20,
+        }
+    }
+}
+
+impl Default for BodyGeometry {
+    /// [`BodyGeometry::mouldboard_default`].
+    fn default() -> Self {
+        BodyGeometry::mouldboard_default()
+    }
 }
 
 /// Force on one body, in the direction convention of the paper's Fig. 5.
@@ -49,3 +108,338 @@ pub struct BodyForce {
     /// Failure-plane angle beta that minimised F [rad] (0 for D497 or no contact).
     pub failure_angle_rad: f64,
 }
+
+/// The N factors of the universal earthmoving equation at one failure angle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NFactors {
+    /// N_gamma (soil weight).
+    pub n_gamma: f64,
+    /// N_c (cohesion).
+    pub n_c: f64,
+    /// N_ca (adhesion).
+    pub n_ca: f64,
+    /// N_q (surcharge).
+    pub n_q: f64,
+    /// N_a (soil acceleration, the speed term).
+    pub n_a: f64,
+}
+
+/// N factors of McKyes (1985) at failure angle `beta_rad` for rake `alpha_rad`, soil-metal
+/// friction `delta_rad` and internal friction `phi_rad` (plant-model.md section 2):
+/// den = cos(a+d) + sin(a+d) cot(b+p); N_gamma = (cot a + cot b) / (2 den);
+/// N_c = (1 + cot b cot(b+p)) / den; N_ca = (1 - cot a cot(b+p)) / den; N_q = (cot a + cot b) / den;
+/// N_a = (tan b + cot(b+p)) / (den (1 + tan b cot a)).
+pub fn n_factors(alpha_rad: f64, delta_rad: f64, phi_rad: f64, beta_rad: f64) -> NFactors {
+    let ka = 1.0 / alpha_rad.tan();
+    let kb = 1.0 / beta_rad.tan();
+    let kbp = 1.0 / (beta_rad + phi_rad).tan();
+    let den = (alpha_rad + delta_rad).cos() + (alpha_rad + delta_rad).sin() * kbp;
+    let tb = beta_rad.tan();
+    NFactors {
+        n_gamma: (ka + kb) / (2.0 * den),
+        n_c: (1.0 + kb * kbp) / den,
+        n_ca: (1.0 - ka * kbp) / den,
+        n_q: (ka + kb) / den,
+        n_a: (tb + kbp) / (den * (1.0 + tb * ka)),
+    }
+}
+
+/// Per-call constants of F(x), x = cot(beta).
+#[derive(Debug, Clone, Copy)]
+struct Wedge {
+    /// cot(alpha).
+    ka: f64,
+    /// tan(phi).
+    tp: f64,
+    /// cos(alpha + delta), sin(alpha + delta).
+    cad: f64,
+    sad: f64,
+    /// gamma d / 2 + q [Pa] (N_gamma and N_q share cot a + cot b).
+    p: f64,
+    /// c [Pa].
+    c: f64,
+    /// c_a [Pa].
+    ca: f64,
+    /// gamma v^2 / g [Pa].
+    k: f64,
+    /// d w [m^2].
+    dw: f64,
+    /// Admissible x interval (beta in [beta_lo, beta_hi]).
+    x_lo: f64,
+    x_hi: f64,
+    beta_lo: f64,
+    beta_hi: f64,
+}
+
+/// Smallest failure angle searched [rad] (1 deg).
+const BETA_MIN_RAD: f64 = 0.017_453_292_519_943_295;
+/// Margin kept from the upper admissibility limit of beta [rad] (0.5 deg).
+const BETA_MARGIN_RAD: f64 = 0.008_726_646_259_971_648;
+
+impl Wedge {
+    fn new(soil: &Soil, body: &BodyGeometry, depth_m: f64, speed_mps: f64) -> Wedge {
+        let alpha = clamp_finite(body.rake_angle_rad, 1f64.to_radians(), 89f64.to_radians());
+        let phi = clamp_finite(soil.friction_angle_deg, 0.0, 60.0).to_radians();
+        let delta = clamp_finite(soil.soil_metal_friction_deg, 0.0, 60.0).to_radians();
+        let gamma = finite_nonneg(soil.bulk_unit_weight_n_m3);
+        let v = if speed_mps.is_finite() {
+            speed_mps
+        } else {
+            0.0
+        };
+        // den > 0 needs beta + phi < pi - (alpha + delta); tan(beta) in N_a needs beta < pi/2.
+        let beta_hi = (std::f64::consts::FRAC_PI_2.min(std::f64::consts::PI - alpha - delta - phi)
+            - BETA_MARGIN_RAD)
+            .max(BETA_MIN_RAD + BETA_MARGIN_RAD);
+        Wedge {
+            ka: 1.0 / alpha.tan(),
+            tp: phi.tan(),
+            cad: (alpha + delta).cos(),
+            sad: (alpha + delta).sin(),
+            p: 0.5 * gamma * depth_m + finite_nonneg(body.surcharge_pa),
+            c: finite_nonneg(soil.cohesion_pa),
+            ca: finite_nonneg(soil.adhesion_pa),
+            k: gamma * v * v / G_MPS2,
+            dw: depth_m * finite_nonneg(body.width_m),
+            x_lo: 1.0 / beta_hi.tan(),
+            x_hi: 1.0 / BETA_MIN_RAD.tan(),
+            beta_lo: BETA_MIN_RAD,
+            beta_hi,
+        }
+    }
+
+    /// Numerator N(x), denominator D(x) and their derivatives.
+    #[inline]
+    fn parts(&self, x: f64) -> (f64, f64, f64, f64) {
+        let s = 1.0 + x * self.tp;
+        let y = (x - self.tp) / s; // cot(beta + phi)
+        let dy = (1.0 + self.tp * self.tp) / (s * s);
+        let u = x + self.ka;
+        let xy1 = 1.0 + x * y;
+        let dxy1 = y + x * dy;
+        let n = self.p * u + self.c * xy1 + self.ca * (1.0 - self.ka * y) + self.k * xy1 / u;
+        let dn =
+            self.p + self.c * dxy1 - self.ca * self.ka * dy + self.k * (dxy1 * u - xy1) / (u * u);
+        let d = self.cad + self.sad * y;
+        let dd = self.sad * dy;
+        (n, dn, d, dd)
+    }
+
+    /// F(x) [N], the earthmoving force on the wedge.
+    #[inline]
+    fn force(&self, x: f64) -> f64 {
+        let (n, _, d, _) = self.parts(x);
+        self.dw * n / d
+    }
+
+    /// Sign-carrying stationarity function h(x) = N' D - N D' (dF/dx times D^2 / dw).
+    #[inline]
+    fn slope(&self, x: f64) -> f64 {
+        let (n, dn, d, dd) = self.parts(x);
+        dn * d - n * dd
+    }
+
+    /// Golden-section search on beta (robust, ~45 evaluations).
+    fn minimise_cold(&self) -> f64 {
+        const INV_PHI: f64 = 0.618_033_988_749_894_8;
+        let f = |b: f64| self.force(1.0 / b.tan());
+        let (mut a, mut b) = (self.beta_lo, self.beta_hi);
+        let mut c = b - INV_PHI * (b - a);
+        let mut d = a + INV_PHI * (b - a);
+        let (mut fc, mut fd) = (f(c), f(d));
+        while b - a > 1e-9 {
+            if fc < fd {
+                b = d;
+                d = c;
+                fd = fc;
+                c = b - INV_PHI * (b - a);
+                fc = f(c);
+            } else {
+                a = c;
+                c = d;
+                fc = fd;
+                d = a + INV_PHI * (b - a);
+                fd = f(d);
+            }
+        }
+        0.5 * (a + b)
+    }
+
+    /// Secant iteration on h(x) = 0 from x0; None when it leaves the interval or stalls.
+    fn minimise_warm(&self, x0: f64) -> Option<f64> {
+        if !(x0 > self.x_lo && x0 < self.x_hi) {
+            return None;
+        }
+        let mut x_prev = x0;
+        let mut h_prev = self.slope(x_prev);
+        let mut x = x0 * (1.0 + 1e-4) + 1e-6;
+        for _ in 0..12 {
+            let h = self.slope(x);
+            let dh = h - h_prev;
+            if dh == 0.0 || !dh.is_finite() {
+                return if h == 0.0 { Some(x) } else { None };
+            }
+            let step = h * (x - x_prev) / dh;
+            // A minimum needs h rising through zero (dF/dx from - to +).
+            if (x - x_prev) * dh < 0.0 {
+                return None;
+            }
+            x_prev = x;
+            h_prev = h;
+            x -= step;
+            if !(x > self.x_lo && x < self.x_hi) {
+                return None;
+            }
+            if step.abs() <= 1e-10 * (1.0 + x.abs()) {
+                return Some(x);
+            }
+        }
+        None
+    }
+
+    fn body_force(&self, x: f64, beta: f64, body: &BodyGeometry) -> BodyForce {
+        let f = self.force(x).max(0.0);
+        let adhesion_n = self.ca * self.dw;
+        let h_wedge = f * self.sad + adhesion_n * self.ka;
+        let landside = clamp_finite(body.landside_fraction, 0.0, 0.9);
+        let h = h_wedge / (1.0 - landside);
+        let v = f * self.cad - adhesion_n;
+        if h.is_finite() && v.is_finite() {
+            BodyForce {
+                horizontal_n: h.max(0.0),
+                vertical_n: v,
+                failure_angle_rad: beta,
+            }
+        } else {
+            BodyForce::default()
+        }
+    }
+}
+
+fn clamp_finite(v: f64, lo: f64, hi: f64) -> f64 {
+    if v.is_finite() { v.clamp(lo, hi) } else { lo }
+}
+
+fn finite_nonneg(v: f64) -> f64 {
+    if v.is_finite() { v.max(0.0) } else { 0.0 }
+}
+
+/// Force on one mouldboard body from the universal earthmoving equation (McKyes 1985; Godwin &
+/// O'Dogherty; plant-model.md section 2):
+///
+/// F = (gamma d^2 N_gamma + c d N_c + c_a d N_ca + q d N_q + (gamma v^2 / g) d N_a) w,
+/// H = F sin(alpha + delta) + c_a d w cot(alpha) (then divided by 1 - landside fraction),
+/// V = F cos(alpha + delta) - c_a d w,
+///
+/// with beta the failure angle minimising F over the admissible open interval
+/// (1 deg, min(90 deg, 180 deg - alpha - delta - phi) - 0.5 deg), found by a golden-section
+/// search. `depth_m <= 0` (or non-finite) gives zero force. Never NaN: non-finite soil values are
+/// treated as 0, angles are clamped into their valid ranges. `speed_mps` enters squared.
+pub fn mckyes_body_force(
+    soil: &Soil,
+    body: &BodyGeometry,
+    depth_m: f64,
+    speed_mps: f64,
+) -> BodyForce {
+    if !(depth_m > 0.0 && depth_m.is_finite()) {
+        return BodyForce::default();
+    }
+    let w = Wedge::new(soil, body, depth_m, speed_mps);
+    let beta = w.minimise_cold();
+    w.body_force(1.0 / beta.tan(), beta, body)
+}
+
+/// [`mckyes_body_force`] warm-started from a failure-angle guess [rad] (e.g. the previous
+/// step's [`BodyForce::failure_angle_rad`]): a secant iteration on the analytic dF/dbeta, a few
+/// evaluations when the guess is close; falls back to the cold golden-section search when the
+/// guess is outside the admissible interval (0 included) or the iteration does not converge.
+/// Agrees with the cold result to ~1e-9 in beta.
+pub fn mckyes_body_force_warm(
+    soil: &Soil,
+    body: &BodyGeometry,
+    depth_m: f64,
+    speed_mps: f64,
+    beta_guess_rad: f64,
+) -> BodyForce {
+    if !(depth_m > 0.0 && depth_m.is_finite()) {
+        return BodyForce::default();
+    }
+    let w = Wedge::new(soil, body, depth_m, speed_mps);
+    let x0 = 1.0 / beta_guess_rad.tan();
+    match w.minimise_warm(x0) {
+        Some(x) => w.body_force(x, (1.0 / x).atan(), body),
+        None => {
+            let beta = w.minimise_cold();
+            w.body_force(1.0 / beta.tan(), beta, body)
+        }
+    }
+}
+
+/// ASABE D497 draft coefficients for one implement: D = F_i (A + B S + C S^2) W T.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct D497Coefficients {
+    /// A [N / (m cm)].
+    pub a: f64,
+    /// B [N / (m cm km/h)].
+    pub b: f64,
+    /// C [N / (m cm (km/h)^2)].
+    pub c: f64,
+}
+
+impl D497Coefficients {
+    /// Mouldboard plough: A 652, B 0, C 5.1 (ASABE D497, via MathWorks Tractor-Simscape
+    /// `implement.ssc` [S]).
+    pub const MOULDBOARD: D497Coefficients = D497Coefficients {
+        a: 652.0,
+        b: 0.0,
+        c: 5.1,
+    };
+}
+
+impl Default for D497Coefficients {
+    /// [`D497Coefficients::MOULDBOARD`].
+    fn default() -> Self {
+        D497Coefficients::MOULDBOARD
+    }
+}
+
+/// ASABE D497 draft [N] with explicit coefficients: D = F_i (A + B S + C S^2) W T,
+/// S speed [km/h], W width [m], T depth [cm]. Zero for non-positive or non-finite depth/width.
+pub fn asabe_d497_draft_with_n(
+    coefficients: &D497Coefficients,
+    texture: SoilTexture,
+    speed_mps: f64,
+    width_m: f64,
+    depth_m: f64,
+) -> f64 {
+    if !(depth_m > 0.0 && depth_m.is_finite() && width_m > 0.0 && width_m.is_finite()) {
+        return 0.0;
+    }
+    let s_kmh = if speed_mps.is_finite() {
+        speed_mps.abs() * 3.6
+    } else {
+        0.0
+    };
+    let t_cm = depth_m * 100.0;
+    let d = texture.factor()
+        * (coefficients.a + coefficients.b * s_kmh + coefficients.c * s_kmh * s_kmh)
+        * width_m
+        * t_cm;
+    d.max(0.0)
+}
+
+/// ASABE D497 mouldboard-plough draft [N] (A 652, B 0, C 5.1; see
+/// [`asabe_d497_draft_with_n`]). `width_m` is the whole plough's working width.
+pub fn asabe_d497_draft_n(texture: SoilTexture, speed_mps: f64, width_m: f64, depth_m: f64) -> f64 {
+    asabe_d497_draft_with_n(
+        &D497Coefficients::MOULDBOARD,
+        texture,
+        speed_mps,
+        width_m,
+        depth_m,
+    )
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,5 +1,13 @@
-//! Block 4: tire mechanics, Brixius (1987) as in ASABE D497.
-//! (Skeleton: types fixed for the integrators; functions filled by the tire work.)
+//! Block 4: tire mechanics, Brixius (1987) as in ASABE D497 (plant-model.md section 4).
+//!
+//! Bn = (CI b d / W) (1 + 5 delta/h) / (1 + 3 b/d);
+//! GTR = a (1 - e^(-b Bn)) (1 - e^(-c s)) + d; MRR = 1/Bn + d + e s / sqrt(Bn);
+//! NTR = GTR - MRR; TE = (NTR / GTR) (1 - s).
+//!
+//! Slip is inverted on the rising branch only ([`invert_slip`]). For negative slip (a load that
+//! pushes the tractor, the wheel skidding) the curves are extended point-symmetrically about
+//! s = 0: ratio(-s) = 2 ratio(0) - ratio(s). That is a modelling assumption of this crate (Brixius
+//! gives no braking curve); it is continuous with a continuous slope at s = 0 and monotone.
 
 use serde::{Deserialize, Serialize};
 
@@ -8,10 +16,15 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BrixiusConstants {
+    /// Gross traction asymptote factor a (0.88).
     pub a: f64,
+    /// Mobility-number rate b (0.1).
     pub b: f64,
+    /// Slip rate c (7.5).
     pub c: f64,
+    /// Offset d in GTR and MRR (0.04).
     pub d: f64,
+    /// Slip term of MRR e (0.5).
     pub e: f64,
 }
 
@@ -27,3 +40,226 @@ impl Default for BrixiusConstants {
         }
     }
 }
+
+/// Which Brixius ratio a traction demand is expressed in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TractionBasis {
+    /// Net traction ratio NTR = GTR - MRR: the demand excludes the driven wheels' own rolling
+    /// resistance (Brixius' MRR supplies it).
+    #[default]
+    Net,
+    /// Gross traction ratio GTR: the demand already includes the driven wheels' rolling
+    /// resistance.
+    Gross,
+}
+
+/// Result of [`invert_slip`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SlipSolution {
+    /// The slip (dimensionless, on the rising branch; negative when the load pushes).
+    Slip(f64),
+    /// The demand exceeds the curve's peak: the wheels spin (or skid, for a negative demand).
+    /// `peak_slip` / `peak_ratio` is the peak point (negative for the skid side).
+    TractionLimited {
+        /// Slip at the peak of the ratio.
+        peak_slip: f64,
+        /// The peak ratio (largest deliverable demand).
+        peak_ratio: f64,
+    },
+}
+
+/// Brixius mobility number Bn = (CI b d / W) (1 + 5 delta/h) / (1 + 3 b/d) with CI [kPa], b
+/// section width [m], d overall diameter [m], W load [kN] (converted from `load_n` inside),
+/// delta tire deflection [m], h section height [m] (Brixius 1987; ASABE D497).
+///
+/// Limits instead of NaN: `load_n <= 0` gives +inf (an unloaded wheel; the ratios stay finite),
+/// a non-positive or non-finite cone index or geometry gives 0.
+///
+/// Example: 650/65R42 (b 0.65 m, h 0.65 x 0.65 = 0.4225 m, d = 42 in + 2 h = 1.912 m) at
+/// 36.8 kN with deflection 0.2 h = 0.0845 m: Bn = 10/15/30/40/60 at CI 300/450/900/1200/1800 kPa.
+pub fn mobility_number(
+    cone_index_kpa: f64,
+    section_width_m: f64,
+    overall_diameter_m: f64,
+    load_n: f64,
+    deflection_m: f64,
+    section_height_m: f64,
+) -> f64 {
+    let ok = |v: f64| v.is_finite() && v > 0.0;
+    if !(ok(cone_index_kpa)
+        && ok(section_width_m)
+        && ok(overall_diameter_m)
+        && ok(section_height_m))
+    {
+        return 0.0;
+    }
+    let deflection = if deflection_m.is_finite() {
+        deflection_m.max(0.0)
+    } else {
+        0.0
+    };
+    if load_n.is_nan() {
+        return 0.0;
+    }
+    if load_n <= 0.0 {
+        return f64::INFINITY;
+    }
+    let w_kn = load_n / 1000.0;
+    (cone_index_kpa * section_width_m * overall_diameter_m / w_kn)
+        * (1.0 + 5.0 * deflection / section_height_m)
+        / (1.0 + 3.0 * section_width_m / overall_diameter_m)
+}
+
+/// Gross traction ratio GTR = a (1 - e^(-b Bn)) (1 - e^(-c s)) + d for slip s >= 0
+/// (point-symmetric extension for s < 0, see the module docs).
+pub fn gtr(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
+    if slip < 0.0 {
+        return 2.0 * gtr(c, bn, 0.0) - gtr(c, bn, -slip);
+    }
+    c.a * (1.0 - (-c.b * bn).exp()) * (1.0 - (-c.c * slip).exp()) + c.d
+}
+
+/// Motion resistance ratio MRR = 1/Bn + d + e s / sqrt(Bn) (|s| for s < 0).
+pub fn mrr(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
+    1.0 / bn + c.d + c.e * slip.abs() / bn.sqrt()
+}
+
+/// Net traction ratio NTR = GTR - MRR for s >= 0 (point-symmetric extension for s < 0).
+/// NTR(0) = -1/Bn.
+pub fn ntr(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
+    if slip < 0.0 {
+        return 2.0 * ntr(c, bn, 0.0) - ntr(c, bn, -slip);
+    }
+    gtr(c, bn, slip) - mrr(c, bn, slip)
+}
+
+/// The ratio of `basis` at `slip`: [`ntr`] or [`gtr`].
+pub fn traction_ratio(c: &BrixiusConstants, bn: f64, slip: f64, basis: TractionBasis) -> f64 {
+    match basis {
+        TractionBasis::Net => ntr(c, bn, slip),
+        TractionBasis::Gross => gtr(c, bn, slip),
+    }
+}
+
+/// Tractive efficiency TE = (NTR / GTR) (1 - s), 0 where GTR <= 0 or the result is not finite.
+pub fn tractive_efficiency(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
+    let g = gtr(c, bn, slip);
+    let te = ntr(c, bn, slip) / g * (1.0 - slip);
+    if g > 0.0 && te.is_finite() { te } else { 0.0 }
+}
+
+/// Peak of NTR over slip in [0, 1]: (slip, NTR). From dNTR/ds = 0:
+/// s* = ln(a (1 - e^(-b Bn)) c sqrt(Bn) / e) / c, clamped to [0, 1].
+pub fn peak_ntr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
+    let g = c.a * (1.0 - (-c.b * bn).exp());
+    let arg = g * c.c * bn.sqrt() / c.e;
+    let s = if arg.is_nan() {
+        0.0
+    } else if arg > 1.0 {
+        (arg.ln() / c.c).min(1.0)
+    } else {
+        0.0
+    };
+    (s, ntr(c, bn, s))
+}
+
+/// Peak of GTR over slip in [0, 1]: GTR rises monotonically, so (1, GTR(1)).
+pub fn peak_gtr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
+    (1.0, gtr(c, bn, 1.0))
+}
+
+/// Slip at which the `basis` ratio equals `demand`, on the rising branch s in [0, s_peak].
+///
+/// Newton's method started from s0 = -ln(1 - (demand - ratio(0)) / A) / c, A = a(1 - e^(-b Bn)),
+/// the root of the curve without its linear MRR term: that s0 lies left of the root and the curve
+/// is concave, so the iteration rises monotonically to the root (no overshoot past the peak);
+/// typically 2-4 iterations. A demand above the peak ratio is
+/// [`SlipSolution::TractionLimited`] (never clamped, never NaN). A demand below ratio(0) (the
+/// load pushes) gives negative slip from the point-symmetric extension (module docs), and
+/// `TractionLimited` with the negative peak beyond its trough. A non-finite demand, or Bn not
+/// positive / NaN, gives `TractionLimited { peak_slip: 0, peak_ratio: 0 }`.
+pub fn invert_slip(
+    c: &BrixiusConstants,
+    bn: f64,
+    demand: f64,
+    basis: TractionBasis,
+) -> SlipSolution {
+    if !(demand.is_finite() && bn > 0.0) {
+        return SlipSolution::TractionLimited {
+            peak_slip: 0.0,
+            peak_ratio: 0.0,
+        };
+    }
+    let r0 = traction_ratio(c, bn, 0.0, basis);
+    if demand >= r0 {
+        solve_rising(c, bn, demand, basis)
+    } else {
+        match solve_rising(c, bn, 2.0 * r0 - demand, basis) {
+            SlipSolution::Slip(s) => SlipSolution::Slip(-s),
+            SlipSolution::TractionLimited {
+                peak_slip,
+                peak_ratio,
+            } => SlipSolution::TractionLimited {
+                peak_slip: -peak_slip,
+                peak_ratio: 2.0 * r0 - peak_ratio,
+            },
+        }
+    }
+}
+
+/// Newton on the rising branch for demand >= ratio(0).
+fn solve_rising(c: &BrixiusConstants, bn: f64, demand: f64, basis: TractionBasis) -> SlipSolution {
+    let (s_peak, r_peak) = match basis {
+        TractionBasis::Net => peak_ntr(c, bn),
+        TractionBasis::Gross => peak_gtr(c, bn),
+    };
+    if demand > r_peak || r_peak.is_nan() {
+        return SlipSolution::TractionLimited {
+            peak_slip: s_peak,
+            peak_ratio: r_peak,
+        };
+    }
+    let big_a = c.a * (1.0 - (-c.b * bn).exp());
+    let r0 = traction_ratio(c, bn, 0.0, basis);
+    let k = match basis {
+        TractionBasis::Net => c.e / bn.sqrt(),
+        TractionBasis::Gross => 0.0,
+    };
+    let frac = (demand - r0) / big_a;
+    let mut s = if frac < 1.0 {
+        (-(1.0 - frac).ln() / c.c).clamp(0.0, s_peak)
+    } else {
+        s_peak
+    };
+    for _ in 0..30 {
+        let e = (-c.c * s).exp();
+        let f = big_a * (1.0 - e) - k * s + r0 - demand;
+        let df = big_a * c.c * e - k;
+        if df.is_nan() || df <= 0.0 {
+            break;
+        }
+        let step = f / df;
+        s = (s - step).clamp(0.0, s_peak);
+        if step.abs() <= 1e-13 {
+            break;
+        }
+    }
+    SlipSolution::Slip(s)
+}
+
+/// Rolling radius on a hard surface r = 2.5 R SLR / (1.5 R + SLR) with R = d/2 [m]
+/// (ASABE D497 / Brixius). 0 for non-positive or non-finite input.
+pub fn rolling_radius_m(overall_diameter_m: f64, static_loaded_radius_m: f64) -> f64 {
+    let r = 0.5 * overall_diameter_m;
+    let slr = static_loaded_radius_m;
+    let out = 2.5 * r * slr / (1.5 * r + slr);
+    if r > 0.0 && slr > 0.0 && out.is_finite() {
+        out
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,237 @@
+use super::*;
+
+fn check_soil() -> Soil {
+    Soil {
+        bulk_unit_weight_n_m3: 16_000.0,
+        cohesion_pa: 10_000.0,
+        friction_angle_deg: 30.0,
+        soil_metal_friction_deg: 20.0,
+        adhesion_pa: 2_000.0,
+        cone_index_kpa: 1_200.0,
+    }
+}
+
+fn check_body() -> BodyGeometry {
+    BodyGeometry {
+        width_m: 0.40,
+        rake_angle_rad: 20f64.to_radians(),
+        surcharge_pa: 0.0,
+        landside_fraction: 0.0,
+    }
+}
+
+fn within(actual: f64, expected: f64, rel: f64) -> bool {
+    ((actual - expected) / expected).abs() <= rel
+}
+
+/// plant-model.md section 2 check case: beta* ~ 44 deg, N factors, H at 0 and 2 m/s.
+#[test]
+fn mckyes_check_case() {
+    let s = check_soil();
+    let b = check_body();
+    let f0 = mckyes_body_force(&s, &b, 0.25, 0.0);
+    let beta_deg = f0.failure_angle_rad.to_degrees();
+    assert!((beta_deg - 44.0).abs() < 0.88, "beta* {beta_deg}");
+    let n = n_factors(
+        b.rake_angle_rad,
+        20f64.to_radians(),
+        30f64.to_radians(),
+        f0.failure_angle_rad,
+    );
+    for (got, want) in [
+        (n.n_gamma, 1.99),
+        (n.n_c, 1.36),
+        (n.n_ca, 0.22),
+        (n.n_q, 3.98),
+        (n.n_a, 0.36),
+    ] {
+        assert!(within(got, want, 0.02), "N factor {got} vs {want}");
+    }
+    assert!(
+        within(f0.horizontal_n, 1970.0, 0.02),
+        "H(0) {}",
+        f0.horizontal_n
+    );
+    let f2 = mckyes_body_force(&s, &b, 0.25, 2.0);
+    assert!(
+        within(f2.horizontal_n, 2120.0, 0.02),
+        "H(2) {}",
+        f2.horizontal_n
+    );
+}
+
+/// The minimiser's beta really minimises F: F(beta* +- 0.5 deg) >= F(beta*).
+#[test]
+fn failure_angle_is_a_minimum() {
+    let s = Soil::loam();
+    let b = BodyGeometry::mouldboard_default();
+    let w = Wedge::new(&s, &b, 0.25, 2.0);
+    let f = mckyes_body_force(&s, &b, 0.25, 2.0);
+    let fx = |beta: f64| w.force(1.0 / beta.tan());
+    let best = fx(f.failure_angle_rad);
+    for db in [-0.5f64, -0.05, 0.05, 0.5] {
+        assert!(fx(f.failure_angle_rad + db.to_radians()) >= best);
+    }
+}
+
+/// ASABE D497 worked numbers of plant-model.md: 5 x 0.40 m at 25 cm, 6/7/8 km/h.
+#[test]
+fn d497_worked_numbers() {
+    let cases = [
+        (SoilTexture::Fine, [41.8, 45.1, 48.9]),
+        (SoilTexture::Medium, [29.2, 31.6, 34.2]),
+        (SoilTexture::Coarse, [18.8, 20.3, 22.0]),
+    ];
+    for (tex, kn) in cases {
+        for (s_kmh, want) in [6.0, 7.0, 8.0].into_iter().zip(kn) {
+            let d = asabe_d497_draft_n(tex, s_kmh / 3.6, 2.0, 0.25) / 1000.0;
+            assert!(
+                (d - want).abs() < 0.05 + 1e-9,
+                "{tex:?} {s_kmh} km/h: {d} vs {want}"
+            );
+        }
+    }
+}
+
+#[test]
+fn zero_depth_gives_zero_force() {
+    let s = Soil::loam();
+    let b = BodyGeometry::default();
+    for d in [0.0, -0.1, f64::NAN] {
+        assert_eq!(mckyes_body_force(&s, &b, d, 2.0), BodyForce::default());
+        assert_eq!(
+            mckyes_body_force_warm(&s, &b, d, 2.0, 0.7),
+            BodyForce::default()
+        );
+        assert_eq!(asabe_d497_draft_n(SoilTexture::Medium, 2.0, 2.0, d), 0.0);
+    }
+}
+
+/// Draft increases with depth at every speed.
+#[test]
+fn draft_increases_with_depth() {
+    let s = Soil::loam();
+    let b = BodyGeometry::default();
+    for v in [0.0, 1.0, 2.0, 3.0] {
+        let mut last = 0.0;
+        for i in 1..=40 {
+            let h = mckyes_body_force(&s, &b, i as f64 * 0.01, v).horizontal_n;
+            assert!(h > last, "depth {} cm, {v} m/s", i);
+            last = h;
+        }
+    }
+}
+
+/// The speed term is quadratic: with beta held, H(v) = H0 + k v^2, so the second finite
+/// difference in v is constant. With beta re-minimised at each speed, F(v^2) is a minimum of
+/// functions linear in v^2, hence slightly concave in v^2: the second differences may fall a
+/// little with speed (a few %), never rise, and the increments scale as v^2 (ratio 4, not 2).
+#[test]
+fn draft_speed_term_is_quadratic() {
+    let s = Soil::loam();
+    let b = BodyGeometry::default();
+    let h = |v: f64| mckyes_body_force(&s, &b, 0.25, v).horizontal_n;
+    let dv = 0.25;
+    let second: Vec<f64> = (1..12)
+        .map(|i| {
+            let v = i as f64 * dv;
+            (h(v + dv) - 2.0 * h(v) + h(v - dv)) / (dv * dv)
+        })
+        .collect();
+    let mean = second.iter().sum::<f64>() / second.len() as f64;
+    assert!(mean > 0.0);
+    for s2 in &second {
+        assert!(
+            within(*s2, mean, 0.08),
+            "second difference {s2} vs mean {mean}"
+        );
+    }
+    for pair in second.windows(2) {
+        assert!(
+            pair[1] <= pair[0] * (1.0 + 1e-9),
+            "second differences must not rise"
+        );
+    }
+    let ratio = (h(2.0) - h(0.0)) / (h(1.0) - h(0.0));
+    assert!(
+        (ratio - 4.0).abs() < 0.2,
+        "doubling speed: increment ratio {ratio}"
+    );
+    // The first difference at v = 0 vanishes (no linear term): h(dv) - h(0) ~ k dv^2.
+    let k = mean / 2.0;
+    assert!(within(h(dv) - h(0.0), k * dv * dv, 0.08));
+    // D497 is quadratic by construction; check its second difference against 2 C F_i W T.
+    let d = |v: f64| asabe_d497_draft_n(SoilTexture::Medium, v, 2.0, 0.25);
+    let v = 2.0;
+    let s2 = (d(v + dv) - 2.0 * d(v) + d(v - dv)) / (dv * dv);
+    let want = 2.0 * 5.1 * 0.7 * 2.0 * 25.0 * 3.6 * 3.6;
+    assert!(within(s2, want, 1e-9), "{s2} vs {want}");
+}
+
+/// Warm and cold minimisers agree, from good and bad guesses.
+#[test]
+fn warm_and_cold_agree() {
+    let b = BodyGeometry::default();
+    for soil in [Soil::loam(), check_soil()] {
+        for depth in [0.05, 0.15, 0.25, 0.35] {
+            for v in [0.0, 1.5, 3.0] {
+                let cold = mckyes_body_force(&soil, &b, depth, v);
+                for guess in [0.0, 0.2, 0.6, 0.8, 1.2, 1.55, 3.0, f64::NAN] {
+                    let warm = mckyes_body_force_warm(&soil, &b, depth, v, guess);
+                    assert!(within(warm.horizontal_n, cold.horizontal_n, 1e-9));
+                    assert!(
+                        (warm.failure_angle_rad - cold.failure_angle_rad).abs() < 1e-6,
+                        "guess {guess}: {} vs {}",
+                        warm.failure_angle_rad,
+                        cold.failure_angle_rad
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// No NaN anywhere on extreme but admissible input.
+#[test]
+fn never_nan() {
+    let mut b = BodyGeometry::default();
+    for alpha in [0.0, 1.0, 30.0, 60.0, 89.0, 120.0] {
+        b.rake_angle_rad = f64::to_radians(alpha);
+        for phi in [0.0, 20.0, 45.0, 60.0] {
+            for delta in [0.0, 30.0, 45.0] {
+                let s = Soil {
+                    friction_angle_deg: phi,
+                    soil_metal_friction_deg: delta,
+                    ..Soil::loam()
+                };
+                let f = mckyes_body_force(&s, &b, 0.25, 2.0);
+                assert!(f.horizontal_n.is_finite() && f.vertical_n.is_finite());
+                let g = mckyes_body_force_warm(&s, &b, 0.25, 2.0, 0.7);
+                assert!(g.horizontal_n.is_finite() && g.vertical_n.is_finite());
+            }
+        }
+    }
+}
+
+/// Default plough (5 x default body) in [`Soil::loam`]: within +-40 % of D497 medium at
+/// 25 cm / 7 km/h (31.6 kN), and McKyes/D497 within 0.6-1.4 over 15-30 cm and 4-10 km/h.
+#[test]
+fn default_plough_tracks_d497_medium() {
+    let s = Soil::loam();
+    let b = BodyGeometry::mouldboard_default();
+    let plough = |d: f64, v: f64| 5.0 * mckyes_body_force(&s, &b, d, v).horizontal_n;
+    let h = plough(0.25, 7.0 / 3.6);
+    assert!(within(h, 31_600.0, 0.40), "{h} N vs 31.6 kN");
+    let mut lo = f64::INFINITY;
+    let mut hi = 0.0f64;
+    for depth_cm in [15.0, 17.5, 20.0, 22.5, 25.0, 27.5, 30.0] {
+        for s_kmh in [4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0] {
+            let v = s_kmh / 3.6;
+            let r = plough(depth_cm / 100.0, v)
+                / asabe_d497_draft_n(SoilTexture::Medium, v, 5.0 * b.width_m, depth_cm / 100.0);
+            lo = lo.min(r);
+            hi = hi.max(r);
+        }
+    }
+    assert!(lo >= 0.6 && hi <= 1.4, "ratio range {lo:.3}..{hi:.3}");
+}

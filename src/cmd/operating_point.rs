@@ -1,9 +1,177 @@
-//! `hitchbench operating-point` (skeleton; filled by the plant work).
-use anyhow::{Result, bail};
+//! `hitchbench operating-point`: the plant's steady state at one operating point.
+//!
+//! The hitch is held at a mean working depth (`--depth-m`, the hitch position is solved for) or
+//! at a hitch position (`--hitch-position`, fraction 0 lowered .. 1 raised); `--speed-kmh` is
+//! the ground speed, the wheel speed giving it is solved for. Without `--config` the embedded
+//! `bench-configs/default.toml` is used, so the command works from any directory.
+
+use anyhow::{Context, Result, bail};
+use hitchbench_plant::config::PlantConfig;
+use hitchbench_plant::plant::{OperatingHitch, Plant, PlantOutputs};
+use std::path::PathBuf;
+
+/// The default plant configuration, embedded at build time.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../bench-configs/default.toml");
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+#[command(group(clap::ArgGroup::new("hitch").required(true).args(["depth_m", "hitch_position"])))]
+pub struct Args {
+    /// Plant configuration (TOML); default: the embedded bench-configs/default.toml.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Mean working depth of the plough bodies [m]; the hitch position is solved for.
+    #[arg(long, value_name = "D")]
+    pub depth_m: Option<f64>,
+    /// Hitch position [fraction: 0 fully lowered .. 1 fully raised].
+    #[arg(long, value_name = "P")]
+    pub hitch_position: Option<f64>,
+    /// Ground speed [km/h]; the wheel speed giving it is solved for.
+    #[arg(long, value_name = "V")]
+    pub speed_kmh: f64,
+    /// Cone index of the (uniform) field [kPa], replacing the configured soil's.
+    #[arg(long, value_name = "CI")]
+    pub cone_index_kpa: Option<f64>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    bail!("operating-point is not built yet")
+pub fn run(args: Args) -> Result<()> {
+    let config = load_config(args.config.as_ref())?;
+    let hitch = match (args.depth_m, args.hitch_position) {
+        (Some(d), None) => OperatingHitch::MeanDepth(d),
+        (None, Some(p)) => OperatingHitch::Position(p),
+        _ => bail!("give exactly one of --depth-m and --hitch-position"),
+    };
+    if let Some(ci) = args.cone_index_kpa {
+        if !(ci.is_finite() && (50.0..=5000.0).contains(&ci)) {
+            bail!("--cone-index-kpa {ci} is out of range: expected 50 ..= 5000 kPa");
+        }
+    }
+    if !(args.speed_kmh.is_finite() && (0.0..=54.0).contains(&args.speed_kmh)) {
+        bail!(
+            "--speed-kmh {} is out of range: expected 0 ..= 54 km/h",
+            args.speed_kmh
+        );
+    }
+    let out = Plant::operating_point(
+        config.clone(),
+        hitch,
+        args.speed_kmh / 3.6,
+        args.cone_index_kpa,
+    )
+    .context("solving the operating point")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&to_json(&out))?);
+    } else {
+        print!("{}", table(&out));
+    }
+    Ok(())
+}
+
+fn load_config(path: Option<&PathBuf>) -> Result<PlantConfig> {
+    match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading plant config {}", p.display()))?;
+            Ok(PlantConfig::from_toml_str(&text, &p.display().to_string())?)
+        }
+        None => Ok(PlantConfig::from_toml_str(
+            DEFAULT_CONFIG_TOML,
+            "bench-configs/default.toml (embedded)",
+        )?),
+    }
+}
+
+fn driven_mobility(out: &PlantOutputs) -> Vec<f64> {
+    (0..2)
+        .filter(|&j| out.driven_axles[j])
+        .map(|j| out.mobility_numbers[j])
+        .collect()
+}
+
+fn to_json(out: &PlantOutputs) -> serde_json::Value {
+    let axle_names = ["front", "rear"];
+    let driven: Vec<&str> = (0..2)
+        .filter(|&j| out.driven_axles[j])
+        .map(|j| axle_names[j])
+        .collect();
+    serde_json::json!({
+        "draft_n": out.draft_n,
+        "draft_left_n": out.draft_left_n,
+        "draft_right_n": out.draft_right_n,
+        "plough_horizontal_n": out.plough_horizontal_n,
+        "plough_vertical_n": out.plough_vertical_n,
+        "slip": out.slip,
+        "mu_star": out.mu_star,
+        "ground_speed_mps": out.ground_speed_mps,
+        "wheel_speed_mps": out.wheel_speed_mps,
+        "depths_m": out.depths(),
+        "mean_depth_m": out.mean_depth_m,
+        "hitch_position": out.hitch_position_fraction,
+        "axle_loads_n": out.axle_loads_n,
+        "mobility_number": driven_mobility(out),
+        "driven_axles": driven,
+        "tractor_pitch_rad": out.pose.tractor_pitch_rad(),
+        "traction_limited": out.flags.traction_limited,
+        "raised": out.flags.raised,
+    })
+}
+
+fn table(out: &PlantOutputs) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let mut row = |name: &str, value: String| {
+        let _ = writeln!(s, "{name:<28} {value}");
+    };
+    row(
+        "hitch position [%]",
+        format!("{:.2}", out.hitch_position_fraction * 100.0),
+    );
+    let depths: Vec<String> = out.depths().iter().map(|d| format!("{:.3}", d)).collect();
+    row("depths [m]", depths.join(" "));
+    row("mean depth [m]", format!("{:.3}", out.mean_depth_m));
+    row("draft F_AX [kN]", format!("{:.2}", out.draft_n / 1e3));
+    row(
+        "  left / right pin [kN]",
+        format!(
+            "{:.2} / {:.2}",
+            out.draft_left_n / 1e3,
+            out.draft_right_n / 1e3
+        ),
+    );
+    row(
+        "plough sum H [kN]",
+        format!("{:.2}", out.plough_horizontal_n / 1e3),
+    );
+    row(
+        "plough sum V [kN]",
+        format!("{:.2}", out.plough_vertical_n / 1e3),
+    );
+    row(
+        "axle loads front/rear [kN]",
+        format!(
+            "{:.2} / {:.2}",
+            out.axle_loads_n[0] / 1e3,
+            out.axle_loads_n[1] / 1e3
+        ),
+    );
+    let bn: Vec<String> = driven_mobility(out)
+        .iter()
+        .map(|b| format!("{b:.1}"))
+        .collect();
+    row("mobility number (driven)", bn.join(" / "));
+    row("mu*", format!("{:.4}", out.mu_star));
+    row("slip [%]", format!("{:.2}", out.slip * 100.0));
+    row(
+        "wheel speed [km/h]",
+        format!("{:.2}", out.wheel_speed_mps * 3.6),
+    );
+    row(
+        "ground speed [km/h]",
+        format!("{:.2}", out.ground_speed_mps * 3.6),
+    );
+    row("traction limited", out.flags.traction_limited.to_string());
+    row("raised", out.flags.raised.to_string());
+    s
 }

@@ -14,7 +14,8 @@
 //! Sources of the numbers are tagged as in `plant-model.md`: [S] read in a cited source, [D]
 //! derived from [S], [T] textbook knowledge kept configurable.
 
-use crate::plough::{PloughModel, SoilTexture};
+use crate::hitch_actuator::HitchActuatorParams;
+use crate::plough::{BodyGeometry, PloughModel, SoilTexture};
 use crate::soil::Soil;
 use crate::tire::BrixiusConstants;
 use serde::{Deserialize, Serialize};
@@ -86,8 +87,9 @@ pub struct PlantConfig {
     /// Brixius constants for every driven tire.
     #[serde(default)]
     pub traction: BrixiusConstants,
-    /// Hitch actuator (position command -> lift-arm motion).
-    pub actuator: ActuatorConfig,
+    /// Hitch actuator (position command -> hitch position).
+    #[serde(default)]
+    pub actuator: HitchActuatorParams,
     #[serde(default)]
     pub solver: SolverConfig,
 }
@@ -115,7 +117,7 @@ impl PlantConfig {
         check_range("traction.c", t.c, 0.1, 50.0, "")?;
         check_range("traction.d", t.d, 0.0, 0.5, "")?;
         check_range("traction.e", t.e, 0.0, 5.0, "")?;
-        self.actuator.validate("actuator")?;
+        validate_actuator("actuator", &self.actuator)?;
         self.solver.validate("solver")
     }
 
@@ -394,7 +396,7 @@ impl HitchConfig {
             top_link_length_m: 0.60 * k,
             lift_arm_length_m: 0.72 * k,
             lift_rod_length_m: 0.88 * k,
-            lift_arm_angle_lowered_deg: 184.0,
+            lift_arm_angle_lowered_deg: 182.0,
             lift_arm_angle_raised_deg: 156.0,
             lower_hitch_span_m: span_m,
             lower_link_mass_kg: 70.0 * mass_k,
@@ -630,6 +632,16 @@ pub struct PloughConfig {
 }
 
 impl PloughConfig {
+    /// The body geometry the force model needs.
+    pub fn body_geometry(&self) -> BodyGeometry {
+        BodyGeometry {
+            width_m: self.furrow_width_m,
+            rake_angle_rad: self.rake_angle_deg.to_radians(),
+            surcharge_pa: self.surcharge_pa,
+            landside_fraction: self.landside_fraction,
+        }
+    }
+
     fn validate(&self, key: &str) -> Result<(), ConfigError> {
         check_range(
             &format!("{key}.mass_kg"),
@@ -717,51 +729,36 @@ impl PloughConfig {
     }
 }
 
-/// Hitch actuator: position command -> lift-arm motion (see `hitch_actuator`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ActuatorConfig {
-    /// Full-stroke lift time [s] ([S] operator manuals: "usually 3 s to raise").
-    pub full_stroke_lift_s: f64,
-    /// Full-stroke lower time [s] ([S] "1 s to lower"; a full drop should take >= 2 s).
-    pub full_stroke_lower_s: f64,
-    /// Deadband on the position error [fraction of stroke] ([T] 1-2 %).
-    pub deadband_fraction: f64,
-    /// First-order lag time constant [s] ([T]).
-    pub lag_time_constant_s: f64,
-}
-
-impl ActuatorConfig {
-    fn validate(&self, key: &str) -> Result<(), ConfigError> {
-        check_range(
-            &format!("{key}.full_stroke_lift_s"),
-            self.full_stroke_lift_s,
-            0.1,
-            60.0,
-            "s",
-        )?;
-        check_range(
-            &format!("{key}.full_stroke_lower_s"),
-            self.full_stroke_lower_s,
-            0.1,
-            60.0,
-            "s",
-        )?;
-        check_range(
-            &format!("{key}.deadband_fraction"),
-            self.deadband_fraction,
-            0.0,
-            0.2,
-            "",
-        )?;
-        check_range(
-            &format!("{key}.lag_time_constant_s"),
-            self.lag_time_constant_s,
-            0.0,
-            5.0,
-            "s",
-        )
-    }
+/// Range checks for the hitch actuator parameters (the type lives in `hitch_actuator`).
+fn validate_actuator(key: &str, p: &HitchActuatorParams) -> Result<(), ConfigError> {
+    check_range(
+        &format!("{key}.lift_rate_per_s"),
+        p.lift_rate_per_s,
+        0.01,
+        10.0,
+        "1/s (fractions of stroke per second)",
+    )?;
+    check_range(
+        &format!("{key}.lower_rate_per_s"),
+        p.lower_rate_per_s,
+        0.01,
+        10.0,
+        "1/s (fractions of stroke per second)",
+    )?;
+    check_range(
+        &format!("{key}.deadband_fraction"),
+        p.deadband_fraction,
+        0.0,
+        0.2,
+        "",
+    )?;
+    check_range(
+        &format!("{key}.lag_time_constant_s"),
+        p.lag_time_constant_s,
+        0.0,
+        5.0,
+        "s",
+    )
 }
 
 /// Numerical settings of the static solve.

@@ -491,39 +491,45 @@ impl Multibody {
         }
     }
 
-    /// A first guess of q from the geometry: the tractor level at static tire deflection,
-    /// the linkage closed by circle intersections (lower link pointing rearward, plough
-    /// nearest level). Fails if the linkage cannot be closed at this lift-arm angle.
+    /// A first guess of q from the geometry: the tractor level at 97 % of the rear free
+    /// radius, the linkage closed by circle intersections. See [`Multibody::assemble_at`].
     pub fn assemble(
         &self,
         x_tractor_m: f64,
         lift_arm_angle_rad: f64,
     ) -> Result<Coords, SolveError> {
+        self.assemble_at(
+            [x_tractor_m, 0.97 * self.free_radius_m[REAR], 0.0],
+            lift_arm_angle_rad,
+        )
+    }
+
+    /// The linkage closed exactly for a given tractor pose [x, y, phi] and lift-arm angle, by
+    /// circle intersections in the tractor frame: the lift-rod joint on the lower link is the
+    /// more rearward intersection, the plough takes the pitch nearest level. Used as the
+    /// starting point of Newton when the hitch moved far from the previous solution (so
+    /// Newton stays on the physical assembly branch). Fails if the linkage cannot close.
+    pub fn assemble_at(
+        &self,
+        tractor_pose: [f64; 3],
+        lift_arm_angle_rad: f64,
+    ) -> Result<Coords, SolveError> {
         let no = SolveError::NoAssembly { lift_arm_angle_rad };
         let mut q = Coords::zeros();
-        // Tractor: level, rear axle at 97 % of the free radius (a guess; Newton corrects).
-        q[0] = x_tractor_m;
-        q[1] = 0.97 * self.free_radius_m[REAR];
-        q[2] = 0.0;
-        let origin = Vector2::new(q[0], q[1]);
-        let a_pt = origin + self.lower_pivot;
-        let u_pt = origin + self.top_pivot;
-        let r_pt = origin + self.lift_pivot;
-        // Lift arm.
+        // Build in the tractor frame (tractor at the origin, level).
+        let a_pt = self.lower_pivot;
+        let u_pt = self.top_pivot;
+        let r_pt = self.lift_pivot;
         let arm_tip =
             r_pt + Vector2::new(lift_arm_angle_rad.cos(), lift_arm_angle_rad.sin()) * self.l_arm;
         set_body(&mut q, LIFT_ARM, r_pt, lift_arm_angle_rad);
-        // Lower link attachment: distance l_att from A and l_rod from the arm tip; take the
-        // solution with the more rearward point.
         let [s1, s2] = circle_intersections(a_pt, self.l_att, arm_tip, self.l_rod).ok_or(no)?;
         let att = if s1.x < s2.x { s1 } else { s2 };
         let ll_dir = (att - a_pt) / self.l_att;
-        let ll_ang = ll_dir.y.atan2(ll_dir.x);
-        set_body(&mut q, LOWER_LINK, a_pt, ll_ang);
+        set_body(&mut q, LOWER_LINK, a_pt, ll_dir.y.atan2(ll_dir.x));
         let rod = att - arm_tip;
         set_body(&mut q, LIFT_ROD, arm_tip, rod.y.atan2(rod.x));
         let ball = a_pt + ll_dir * self.l_lower;
-        // Plough top pin: distance |s_top| from the ball and l_top from the top-link pivot.
         let r_top = self.plough_top.norm();
         let [t1, t2] = circle_intersections(ball, r_top, u_pt, self.l_top).ok_or(no)?;
         let base = self.plough_top.y.atan2(self.plough_top.x);
@@ -540,6 +546,16 @@ impl Multibody {
         set_body(&mut q, PLOUGH, ball, pl_ang);
         let tl = top - u_pt;
         set_body(&mut q, TOP_LINK, u_pt, tl.y.atan2(tl.x));
+        // To the global frame.
+        let [tx, ty, tphi] = tractor_pose;
+        let (sn, c) = tphi.sin_cos();
+        let origin = Vector2::new(tx, ty);
+        for b in 1..6 {
+            let p = origin + rot(c, sn, &Vector2::new(q[3 * b], q[3 * b + 1]));
+            let phi_b = q[3 * b + 2] + tphi;
+            set_body(&mut q, b, p, phi_b);
+        }
+        set_body(&mut q, TRACTOR, origin, tphi);
         Ok(q)
     }
 

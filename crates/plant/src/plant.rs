@@ -1,1 +1,850 @@
-//! TODO
+//! The integrated plant: the six blocks of Langer (2017), Fig. 3, one steady state per step.
+//!
+//! Per [`Plant::step`]:
+//! 1. hitch position: through the [`HitchActuator`] (`HitchInput::Command`) or taken as
+//!    measured (`HitchInput::Measured`), mapped to the lift-arm angle;
+//! 2. the tractor advances by the previous ground speed times dt (distance integrated with
+//!    ground speed); the field is sampled under each axle and each share tip;
+//! 3. the coupled static problem is solved to a fixed point: multibody pose (block 1, Newton
+//!    warm-started from the previous step) <-> plough forces from the working depths (block 2)
+//!    <-> mu* from the force equilibrium (block 3) <-> slip from Brixius (block 4) <-> ground
+//!    speed (block 5), with the soil of the field (block 6);
+//! 4. draught from the Lagrange multipliers, flags, outputs.
+//!
+//! A step never fails: a solve that does not converge keeps the last good state and sets
+//! `solver_not_converged`; outputs are never NaN. Same inputs give bit-identical outputs
+//! (no clocks, no randomness, no hashing, a fixed order of operations).
+
+use crate::G_MPS2;
+use crate::config::{ConfigError, MAX_BODIES, PlantConfig};
+use crate::equilibrium::{PullDemand, TractionDemand, traction_demand};
+use crate::field::{FieldProfile, FieldSample};
+use crate::hitch_actuator::HitchActuator;
+use crate::multibody::{Coords, FRONT, LIFT_ARM, Loads, Multibody, NQ, REAR, SolveError};
+
+/// Lift-arm move [rad] beyond which a solve restarts from an exact assembly (0.5 deg).
+const REASSEMBLE_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+use crate::plough::{
+    BodyForce, BodyGeometry, PloughModel, asabe_d497_draft_n, mckyes_body_force_warm,
+};
+use crate::soil::Soil;
+use crate::tire::{BrixiusConstants, mobility_number, mrr, rolling_radius_m};
+use thiserror::Error;
+
+/// Errors building a plant or solving an operating point.
+#[derive(Debug, Error)]
+pub enum PlantError {
+    #[error("invalid plant configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error(
+        "hitch geometry: the linkage does not close at hitch position {position_fraction} \
+         (check hitch.lift_arm_angle_lowered_deg / lift_arm_angle_raised_deg and the link lengths): {source}"
+    )]
+    Assembly {
+        position_fraction: f64,
+        source: SolveError,
+    },
+    #[error("static solve failed: {0}")]
+    Solve(#[from] SolveError),
+    #[error(
+        "requested mean depth {requested_m} m is out of reach: the hitch gives {min_m} .. {max_m} m"
+    )]
+    DepthOutOfReach {
+        requested_m: f64,
+        min_m: f64,
+        max_m: f64,
+    },
+    #[error("{what} = {value} is out of range: expected {expected}")]
+    BadInput {
+        what: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+}
+
+/// How the hitch position reaches the plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HitchInput {
+    /// Position command [fraction, 0 lowered .. 1 raised] through the hitch actuator.
+    Command(f64),
+    /// Measured position [fraction] reported by the ECU: the actuator is bypassed.
+    Measured(f64),
+}
+
+/// Inputs of one plant step (the paper's hitch.position and wheel.speed).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantInputs {
+    pub hitch: HitchInput,
+    /// Driven-wheel angular speed omega [rad/s] (rear wheels).
+    pub wheel_angular_speed_rad_s: f64,
+}
+
+/// Status flags of a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PlantFlags {
+    /// No share tip in the soil (a normal state: headland, transport).
+    pub raised: bool,
+    /// The pull demand exceeds the traction curve's peak: wheel spin (slip 1, ground speed 0).
+    pub traction_limited: bool,
+    /// The static solve did not converge: the outputs are the last good state.
+    pub solver_not_converged: bool,
+    /// The tractor has passed the end of the field profile (the last sample is held).
+    pub end_of_field: bool,
+}
+
+/// Body poses for recording: the 18 absolute coordinates [x, y, phi] per body (tractor, lower
+/// link, top link, lift arm, lift rod, plough) [m, m, rad].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub coordinates: [f64; NQ],
+}
+
+impl Pose {
+    /// Tractor pitch [rad] (positive nose up).
+    pub fn tractor_pitch_rad(&self) -> f64 {
+        self.coordinates[2]
+    }
+    /// Plough pitch [rad] (positive front up).
+    pub fn plough_pitch_rad(&self) -> f64 {
+        self.coordinates[17]
+    }
+}
+
+/// Outputs of one plant step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantOutputs {
+    /// Draught F_AX: rearward horizontal force of the lower links on the tractor, both pins [N].
+    pub draft_n: f64,
+    /// Left lower-link pin share of `draft_n` [N].
+    pub draft_left_n: f64,
+    /// Right lower-link pin share of `draft_n` [N].
+    pub draft_right_n: f64,
+    /// Vertical force of the lower links on the tractor pivots, positive downward [N].
+    pub lower_link_vertical_n: f64,
+    /// Horizontal force of the top link on the tractor, positive pushing forward (compression) [N].
+    pub top_link_horizontal_n: f64,
+    /// Torque of the lift hydraulics on the lift arms [N m].
+    pub lift_arm_torque_nm: f64,
+    /// Sum of the plough bodies' horizontal forces H [N].
+    pub plough_horizontal_n: f64,
+    /// Sum of the plough bodies' vertical forces V (positive down) [N].
+    pub plough_vertical_n: f64,
+    /// Wheel circumferential speed omega r [m/s].
+    pub wheel_speed_mps: f64,
+    /// Ground speed (1 - slip) omega r [m/s].
+    pub ground_speed_mps: f64,
+    /// Wheel slip (dimensionless; 1 when traction limited).
+    pub slip: f64,
+    /// mu*: pull demand over the driven axles' normal load.
+    pub mu_star: f64,
+    /// Number of valid entries in `depths_m`.
+    pub body_count: usize,
+    /// Working depth per body, front first [m] (<= 0: out of the soil).
+    pub depths_m: [f64; MAX_BODIES],
+    /// Mean working depth over the bodies (negative values count as 0) [m].
+    pub mean_depth_m: f64,
+    /// Tire normal force per axle, front and rear [N].
+    pub axle_loads_n: [f64; 2],
+    /// Which axles are driven, front and rear.
+    pub driven_axles: [bool; 2],
+    /// Brixius mobility number per axle, front and rear (0 for an undriven axle).
+    pub mobility_numbers: [f64; 2],
+    /// Distance travelled by the rear axle [m].
+    pub distance_m: f64,
+    /// Hitch position [fraction, 0 lowered .. 1 raised].
+    pub hitch_position_fraction: f64,
+    /// Lift-arm angle relative to the tractor [rad].
+    pub lift_arm_angle_rad: f64,
+    pub pose: Pose,
+    /// Field sample under the rear axle.
+    pub field: FieldSample,
+    pub flags: PlantFlags,
+}
+
+impl PlantOutputs {
+    /// The valid part of `depths_m`.
+    pub fn depths(&self) -> &[f64] {
+        &self.depths_m[..self.body_count.min(MAX_BODIES)]
+    }
+}
+
+/// What holds the hitch in a steady-state operating point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OperatingHitch {
+    /// The hitch position giving this mean working depth [m].
+    MeanDepth(f64),
+    /// A fixed hitch position [fraction].
+    Position(f64),
+}
+
+/// Which speed is prescribed in a steady-state solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SpeedSpec {
+    /// Wheel angular speed given [rad/s]; ground speed follows from slip.
+    Wheel(f64),
+    /// Ground speed given [m/s]; the wheel speed giving it is solved for.
+    Ground(f64),
+}
+
+/// The converged state carried from step to step.
+#[derive(Debug, Clone, Copy)]
+struct State {
+    q: Coords,
+    forces: [BodyForce; MAX_BODIES],
+    outputs: PlantOutputs,
+}
+
+/// Precomputed per-axle tire data.
+#[derive(Debug, Clone, Copy)]
+struct AxleTire {
+    tire_count: f64,
+    width_m: f64,
+    diameter_m: f64,
+    section_height_m: f64,
+    driven: bool,
+}
+
+/// The tractor-plough-soil plant.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    config: PlantConfig,
+    field: FieldProfile,
+    mb: Multibody,
+    actuator: HitchActuator,
+    body: BodyGeometry,
+    traction: BrixiusConstants,
+    tires: [AxleTire; 2],
+    rolling_radius_m: f64,
+    field_length_m: f64,
+    state: State,
+}
+
+/// Sum of a driven tire set's Brixius curves at a common slip (see [`combined_slip`]).
+#[derive(Debug, Clone, Copy)]
+struct CurveSum {
+    /// Load-weighted a (1 - e^(-b Bn)).
+    big_a: f64,
+    /// Load-weighted NTR(0) = -1/Bn.
+    r0: f64,
+    /// Load-weighted e / sqrt(Bn).
+    k: f64,
+    c: f64,
+}
+
+/// Common slip of all driven axles for the demand mu* (net traction basis).
+///
+/// With one slip s on every driven axle (front-wheel assist, lead ratio neglected) the pull is
+/// sum_j W_j NTR_j(s); dividing by sum_j W_j, mu* = A (1 - e^(-c s)) + r0 - k s with the
+/// load-weighted means A = <a (1 - e^(-b Bn_j))>, r0 = <-1/Bn_j>, k = <e / sqrt(Bn_j)>
+/// (Brixius 1987 NTR = GTR - MRR, summed; d cancels). That curve is concave with its peak at
+/// s* = ln(A c / k) / c; a demand above the peak is traction limited (`None`). For one axle this
+/// is exactly `tire::invert_slip` on NTR. Newton from the left of the root, as there.
+fn combined_slip(sum: &CurveSum, mu_star: f64) -> Option<(f64, f64)> {
+    let CurveSum { big_a, r0, k, c } = *sum;
+    let ratio = |s: f64| big_a * (1.0 - (-c * s).exp()) + r0 - k * s;
+    let arg = big_a * c / k;
+    let s_peak = if arg > 1.0 {
+        (arg.ln() / c).min(1.0)
+    } else {
+        0.0
+    };
+    let peak = ratio(s_peak);
+    if !(mu_star <= peak) {
+        return None;
+    }
+    if mu_star <= r0 {
+        return Some((0.0, s_peak));
+    }
+    let frac = (mu_star - r0) / big_a;
+    let mut s = if frac < 1.0 {
+        (-(1.0 - frac).ln() / c).clamp(0.0, s_peak)
+    } else {
+        s_peak
+    };
+    for _ in 0..40 {
+        let e = (-c * s).exp();
+        let f = ratio(s) - mu_star;
+        let df = big_a * c * e - k;
+        if !(df > 0.0) {
+            break;
+        }
+        let step = f / df;
+        s = (s - step).clamp(0.0, s_peak);
+        if step.abs() <= 1e-14 {
+            break;
+        }
+    }
+    Some((s, s_peak))
+}
+
+/// Result of one coupled solve (before it is accepted as the new state).
+struct Solved {
+    q: Coords,
+    forces: [BodyForce; MAX_BODIES],
+    outputs: PlantOutputs,
+}
+
+impl Plant {
+    /// Builds the plant, checks that the linkage closes over the whole hitch range and solves
+    /// the initial steady state (hitch raised, standstill, rear axle at distance 0).
+    pub fn new(config: PlantConfig, field: FieldProfile) -> Result<Plant, PlantError> {
+        config.validate()?;
+        let mb = Multibody::new(&config);
+        for k in 0..=10 {
+            let f = f64::from(k) / 10.0;
+            let theta = config.hitch.lift_arm_angle_rad(f);
+            mb.assemble(0.0, theta)
+                .map_err(|source| PlantError::Assembly {
+                    position_fraction: f,
+                    source,
+                })?;
+        }
+        let initial_position = 1.0;
+        let theta = config.hitch.lift_arm_angle_rad(initial_position);
+        let q = mb
+            .assemble(0.0, theta)
+            .map_err(|source| PlantError::Assembly {
+                position_fraction: initial_position,
+                source,
+            })?;
+        let axle = |a: &crate::config::AxleConfig| AxleTire {
+            tire_count: f64::from(a.tire_count),
+            width_m: a.section_width_m,
+            diameter_m: a.overall_diameter_m,
+            section_height_m: a.section_height_m,
+            driven: a.driven,
+        };
+        let rear = &config.tractor.rear_axle;
+        let rolling = rear.rolling_radius_m.unwrap_or_else(|| {
+            rolling_radius_m(rear.overall_diameter_m, rear.static_loaded_radius_m)
+        });
+        let tires = [axle(&config.tractor.front_axle), axle(rear)];
+        let field_length_m = field.length_m();
+        let mut plant = Plant {
+            actuator: HitchActuator::new(config.actuator, initial_position),
+            body: config.plough.body_geometry(),
+            traction: config.traction,
+            tires,
+            rolling_radius_m: rolling,
+            field_length_m,
+            state: State {
+                q,
+                forces: [BodyForce::default(); MAX_BODIES],
+                outputs: empty_outputs(),
+            },
+            mb,
+            field,
+            config,
+        };
+        let solved = plant.solve_steady(
+            0.0,
+            initial_position,
+            SpeedSpec::Wheel(0.0),
+            q,
+            plant.state.forces,
+        )?;
+        plant.accept(solved);
+        Ok(plant)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PlantConfig {
+        &self.config
+    }
+
+    /// Rolling radius of the driven rear wheels used by the slip formulation [m].
+    pub fn rolling_radius_m(&self) -> f64 {
+        self.rolling_radius_m
+    }
+
+    /// The outputs of the last good state.
+    pub fn last_outputs(&self) -> &PlantOutputs {
+        &self.state.outputs
+    }
+
+    /// One steady-state step of length `dt_s` (module docs). Never fails; see the flags.
+    pub fn step(&mut self, inputs: &PlantInputs, dt_s: f64) -> PlantOutputs {
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
+        } else {
+            0.0
+        };
+        let position = match inputs.hitch {
+            HitchInput::Command(c) => self.actuator.step(c, dt),
+            HitchInput::Measured(m) => self.actuator.set_measured(m),
+        };
+        let omega = if inputs.wheel_angular_speed_rad_s.is_finite() {
+            inputs.wheel_angular_speed_rad_s
+        } else {
+            0.0
+        };
+        let prev = self.state.outputs;
+        let distance = prev.distance_m + prev.ground_speed_mps * dt;
+        let mut q0 = self.state.q;
+        let dx = distance - q0[0];
+        for b in 0..6 {
+            q0[3 * b] += dx;
+        }
+        match self.solve_steady(
+            distance,
+            position,
+            SpeedSpec::Wheel(omega),
+            q0,
+            self.state.forces,
+        ) {
+            Ok(solved) => {
+                self.accept(solved);
+                self.state.outputs
+            }
+            Err(_) => {
+                let mut out = self.state.outputs;
+                out.flags.solver_not_converged = true;
+                self.mb.reset_factorisation();
+                out
+            }
+        }
+    }
+
+    /// Steady state at one operating point: hitch at a mean depth or position, the given
+    /// ground speed and optionally a different cone index (uniform field from
+    /// `config.soil`). Solves for the wheel speed that gives the ground speed.
+    pub fn operating_point(
+        config: PlantConfig,
+        hitch: OperatingHitch,
+        ground_speed_mps: f64,
+        cone_index_kpa: Option<f64>,
+    ) -> Result<PlantOutputs, PlantError> {
+        if !(ground_speed_mps.is_finite() && (0.0..=15.0).contains(&ground_speed_mps)) {
+            return Err(PlantError::BadInput {
+                what: "ground speed [m/s]",
+                value: ground_speed_mps,
+                expected: "0 ..= 15 m/s",
+            });
+        }
+        let mut config = config;
+        if let Some(ci) = cone_index_kpa {
+            config.soil.cone_index_kpa = ci;
+        }
+        let field = FieldProfile::uniform(config.soil, 0.0, 1.0e6);
+        let mut plant = Plant::new(config, field)?;
+        plant.steady_state(hitch, ground_speed_mps)
+    }
+
+    /// Steady state of this plant at its current distance for a hitch spec and ground speed.
+    /// Does not change the step state.
+    pub fn steady_state(
+        &mut self,
+        hitch: OperatingHitch,
+        ground_speed_mps: f64,
+    ) -> Result<PlantOutputs, PlantError> {
+        let x = self.state.outputs.distance_m;
+        let speed = SpeedSpec::Ground(ground_speed_mps);
+        let position = match hitch {
+            OperatingHitch::Position(p) => {
+                if !(p.is_finite() && (0.0..=1.0).contains(&p)) {
+                    return Err(PlantError::BadInput {
+                        what: "hitch position [fraction]",
+                        value: p,
+                        expected: "0 ..= 1",
+                    });
+                }
+                p
+            }
+            OperatingHitch::MeanDepth(d) => self.position_for_depth(x, d, speed)?,
+        };
+        let s = self.solve_steady(x, position, speed, self.state.q, self.state.forces)?;
+        Ok(s.outputs)
+    }
+
+    /// Bisection on the hitch position for a mean depth (depth falls as the hitch rises).
+    fn position_for_depth(
+        &mut self,
+        x: f64,
+        depth_m: f64,
+        speed: SpeedSpec,
+    ) -> Result<f64, PlantError> {
+        // Every evaluation starts from the same state, so the result does not depend on the
+        // order of the bisection (no hysteresis between branches).
+        let (q, forces) = (self.state.q, self.state.forces);
+        let depth_at = |plant: &mut Plant, p: f64| -> Result<f64, PlantError> {
+            Ok(plant
+                .solve_steady(x, p, speed, q, forces)?
+                .outputs
+                .mean_depth_m)
+        };
+        let d_low = depth_at(self, 1.0)?;
+        let d_high = depth_at(self, 0.0)?;
+        if !(depth_m.is_finite() && depth_m > d_low && depth_m <= d_high) {
+            return Err(PlantError::DepthOutOfReach {
+                requested_m: depth_m,
+                min_m: d_low,
+                max_m: d_high,
+            });
+        }
+        let (mut lo, mut hi) = (0.0_f64, 1.0_f64); // depth(lo) >= depth_m > depth(hi)
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if depth_at(self, mid)? >= depth_m {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+            if hi - lo < 1e-12 {
+                break;
+            }
+        }
+        Ok(0.5 * (lo + hi))
+    }
+
+    fn accept(&mut self, s: Solved) {
+        self.state = State {
+            q: s.q,
+            forces: s.forces,
+            outputs: s.outputs,
+        };
+    }
+
+    fn sample(&self, x_m: f64) -> FieldSample {
+        let len = self.field_length_m;
+        let x = if len.is_finite() {
+            x_m.clamp(0.0, len.max(0.0))
+        } else {
+            x_m.max(0.0)
+        };
+        self.field.sample(x)
+    }
+
+    /// Plough force on one body at a depth, soil and speed, warm-started from `prev`.
+    fn body_force(&self, soil: &Soil, depth_m: f64, speed_mps: f64, prev: &BodyForce) -> BodyForce {
+        if !(depth_m > 0.0) {
+            return BodyForce::default();
+        }
+        match self.config.plough.model {
+            PloughModel::McKyes => {
+                mckyes_body_force_warm(soil, &self.body, depth_m, speed_mps, prev.failure_angle_rad)
+            }
+            PloughModel::AsabeD497 => BodyForce {
+                horizontal_n: asabe_d497_draft_n(
+                    self.config.plough.soil_texture,
+                    speed_mps,
+                    self.body.width_m,
+                    depth_m,
+                ),
+                vertical_n: 0.0,
+                failure_angle_rad: 0.0,
+            },
+        }
+    }
+
+    /// The coupled steady state (module docs, step 3). `q` and `forces` warm-start it.
+    fn solve_steady(
+        &mut self,
+        x_m: f64,
+        position_fraction: f64,
+        speed: SpeedSpec,
+        mut q: Coords,
+        mut forces: [BodyForce; MAX_BODIES],
+    ) -> Result<Solved, SolveError> {
+        let n = self.mb.body_count();
+        let theta = self.config.hitch.lift_arm_angle_rad(position_fraction);
+        let solver = self.config.solver;
+        let w_total = self.mb.total_weight_n();
+        let force_tol = solver.force_tolerance_rel * w_total;
+        let r = self.rolling_radius_m;
+        // Speed used by the plough's speed term: ground speed.
+        let mut v = match speed {
+            SpeedSpec::Ground(v) => v,
+            SpeedSpec::Wheel(_) => self.state.outputs.ground_speed_mps,
+        };
+        // A far move of the hitch: restart the linkage from an exact assembly at the current
+        // tractor pose, so Newton stays on the physical branch.
+        let arm_now = q[3 * LIFT_ARM + 2] - q[2];
+        if (arm_now - theta).abs() > REASSEMBLE_RAD {
+            q = self.mb.assemble_at([q[0], q[1], q[2]], theta)?;
+            self.mb.reset_factorisation();
+        }
+        let mut traction = [0.0; 2];
+        let mut loads = Loads::unloaded(x_m, theta);
+        let mut converged = false;
+        let mut result = None;
+        for _ in 0..solver.max_coupling_iterations {
+            // Field under the wheels, tips and gauge wheel at the current pose.
+            for j in [FRONT, REAR] {
+                loads.wheel_surface_m[j] =
+                    self.sample(self.mb.axle_centre(&q, j).x).surface_height_m;
+            }
+            if let Some(g) = self.mb.gauge_point(&q) {
+                loads.gauge_surface_m = self.sample(g.x).surface_height_m;
+            }
+            for i in 0..n {
+                loads.plough_h_n[i] = forces[i].horizontal_n;
+                loads.plough_v_n[i] = forces[i].vertical_n;
+            }
+            loads.traction_n = traction;
+            self.mb.solve(
+                &mut q,
+                &loads,
+                solver.tolerance_m,
+                solver.max_newton_iterations,
+            )?;
+            // Depths and plough forces at the new pose.
+            let mut depths = [0.0; MAX_BODIES];
+            let mut new_forces = [BodyForce::default(); MAX_BODIES];
+            let mut h_sum = 0.0;
+            let mut v_sum = 0.0;
+            for i in 0..n {
+                let tip = self.mb.share_tip(&q, i);
+                let fs = self.sample(tip.x);
+                depths[i] = fs.surface_height_m - tip.y;
+                new_forces[i] = self.body_force(&fs.soil, depths[i], v, &forces[i]);
+                h_sum += new_forces[i].horizontal_n;
+                v_sum += new_forces[i].vertical_n;
+            }
+            // Axle loads, mobility numbers, mu*, slip.
+            let mut axle_loads = [0.0; 2];
+            let mut bn = [0.0; 2];
+            let mut sum = CurveSum {
+                big_a: 0.0,
+                r0: 0.0,
+                k: 0.0,
+                c: self.traction.c,
+            };
+            let mut driven_loads = [0.0; 2];
+            let mut non_driven_rr = 0.0;
+            let rear_sample = self.sample(self.mb.axle_centre(&q, REAR).x);
+            for j in [FRONT, REAR] {
+                let t = &self.tires[j];
+                let f_n = self.mb.tire_force_n(&q, &loads, j);
+                axle_loads[j] = f_n;
+                let ci = self
+                    .sample(self.mb.axle_centre(&q, j).x)
+                    .soil
+                    .cone_index_kpa;
+                let b = mobility_number(
+                    ci,
+                    t.width_m,
+                    t.diameter_m,
+                    f_n / t.tire_count,
+                    self.mb.tire_deflection_m(&q, &loads, j),
+                    t.section_height_m,
+                );
+                if t.driven {
+                    bn[j] = b;
+                    driven_loads[j] = f_n;
+                    if f_n > 0.0 && b.is_finite() && b > 0.0 {
+                        let c = &self.traction;
+                        sum.big_a += f_n * c.a * (1.0 - (-c.b * b).exp());
+                        sum.r0 += f_n * (-1.0 / b);
+                        sum.k += f_n * c.e / b.sqrt();
+                    }
+                } else if self.config.tractor.rolling_resistance && b.is_finite() && b > 0.0 {
+                    non_driven_rr += mrr(&self.traction, b, 0.0) * f_n;
+                }
+            }
+            let demand = PullDemand {
+                plough_horizontal_n: h_sum,
+                non_driven_rolling_resistance_n: non_driven_rr,
+                ..PullDemand::default()
+            };
+            let (mu_star, pull, driven_sum) = match traction_demand(&demand, &driven_loads) {
+                TractionDemand::Ratio {
+                    mu_star,
+                    pull_n,
+                    driven_normal_n,
+                    ..
+                } => (mu_star, pull_n, driven_normal_n),
+                TractionDemand::NoDrivenLoad { pull_n, .. } => (f64::INFINITY, pull_n, 0.0),
+            };
+            let slip_sol = if sum.big_a > 0.0 && driven_sum > 0.0 {
+                let s = CurveSum {
+                    big_a: sum.big_a / driven_sum,
+                    r0: sum.r0 / driven_sum,
+                    k: sum.k / driven_sum,
+                    c: sum.c,
+                };
+                combined_slip(&s, mu_star)
+            } else {
+                None
+            };
+            let traction_limited = slip_sol.is_none();
+            let slip = slip_sol.map_or(1.0, |(s, _)| s);
+            let (omega, ground, v_force) = match speed {
+                SpeedSpec::Wheel(w) => {
+                    let g = crate::slip::ground_speed_mps(slip, w, r);
+                    // When limited, hold the plough speed term (no steady motion exists).
+                    (w, g, if traction_limited { v } else { g })
+                }
+                SpeedSpec::Ground(g) => {
+                    if traction_limited {
+                        (g / r, 0.0, g)
+                    } else {
+                        (g / ((1.0 - slip) * r), g, g)
+                    }
+                }
+            };
+            let mut new_traction = [0.0; 2];
+            if solver.horizontal_forces_in_moment && driven_sum > 0.0 {
+                for j in [FRONT, REAR] {
+                    new_traction[j] = pull * driven_loads[j] / driven_sum;
+                }
+            }
+            let mut change: f64 = (v_force - v).abs() * w_total;
+            for i in 0..n {
+                change = change
+                    .max((new_forces[i].horizontal_n - forces[i].horizontal_n).abs())
+                    .max((new_forces[i].vertical_n - forces[i].vertical_n).abs());
+            }
+            for j in [FRONT, REAR] {
+                change = change.max((new_traction[j] - traction[j]).abs());
+            }
+            forces = new_forces;
+            traction = new_traction;
+            v = v_force;
+            if change <= force_tol {
+                converged = true;
+                let mean_depth = depths[..n].iter().map(|d| d.max(0.0)).sum::<f64>() / n as f64;
+                result = Some(Outputs {
+                    depths,
+                    mean_depth,
+                    axle_loads,
+                    bn,
+                    mu_star: if mu_star.is_finite() { mu_star } else { 0.0 },
+                    slip,
+                    omega,
+                    ground,
+                    traction_limited,
+                    h_sum,
+                    v_sum,
+                    rear_sample,
+                });
+                break;
+            }
+        }
+        let o = match (converged, result) {
+            (true, Some(o)) => o,
+            _ => {
+                return Err(SolveError::NotConverged {
+                    iterations: solver.max_coupling_iterations,
+                    residual_m: f64::NAN,
+                });
+            }
+        };
+        // Loads consistent with the final pose for the multipliers.
+        let reac = self.mb.reactions(&q, &loads)?;
+        let draft = reac.draft_n();
+        let left = self.config.hitch.left_pin_fraction;
+        let mut coordinates = [0.0; NQ];
+        coordinates.copy_from_slice(q.as_slice());
+        let outputs = PlantOutputs {
+            draft_n: draft,
+            draft_left_n: draft * left,
+            draft_right_n: draft * (1.0 - left),
+            lower_link_vertical_n: -reac.lower_link_on_tractor_n[1],
+            top_link_horizontal_n: reac.top_link_on_tractor_n[0],
+            lift_arm_torque_nm: reac.lift_arm_torque_nm,
+            plough_horizontal_n: o.h_sum,
+            plough_vertical_n: o.v_sum,
+            wheel_speed_mps: crate::slip::wheel_speed_mps(o.omega, r),
+            ground_speed_mps: o.ground,
+            slip: o.slip,
+            mu_star: o.mu_star,
+            body_count: n,
+            depths_m: o.depths,
+            mean_depth_m: o.mean_depth,
+            axle_loads_n: o.axle_loads,
+            driven_axles: [self.tires[FRONT].driven, self.tires[REAR].driven],
+            mobility_numbers: o.bn.map(|b| if b.is_finite() { b } else { 0.0 }),
+            distance_m: x_m,
+            hitch_position_fraction: position_fraction,
+            lift_arm_angle_rad: theta,
+            pose: Pose { coordinates },
+            field: o.rear_sample,
+            flags: PlantFlags {
+                raised: o.depths[..n].iter().all(|d| *d <= 0.0),
+                traction_limited: o.traction_limited,
+                solver_not_converged: false,
+                end_of_field: x_m >= self.field_length_m,
+            },
+        };
+        if !all_finite(&outputs) {
+            return Err(SolveError::NotConverged {
+                iterations: solver.max_coupling_iterations,
+                residual_m: f64::NAN,
+            });
+        }
+        let _ = G_MPS2;
+        Ok(Solved { q, forces, outputs })
+    }
+}
+
+/// Intermediate results of the converged coupling pass.
+struct Outputs {
+    depths: [f64; MAX_BODIES],
+    mean_depth: f64,
+    axle_loads: [f64; 2],
+    bn: [f64; 2],
+    mu_star: f64,
+    slip: f64,
+    omega: f64,
+    ground: f64,
+    traction_limited: bool,
+    h_sum: f64,
+    v_sum: f64,
+    rear_sample: FieldSample,
+}
+
+fn all_finite(o: &PlantOutputs) -> bool {
+    let scalars = [
+        o.draft_n,
+        o.lower_link_vertical_n,
+        o.top_link_horizontal_n,
+        o.lift_arm_torque_nm,
+        o.plough_horizontal_n,
+        o.plough_vertical_n,
+        o.wheel_speed_mps,
+        o.ground_speed_mps,
+        o.slip,
+        o.mu_star,
+        o.mean_depth_m,
+        o.distance_m,
+        o.hitch_position_fraction,
+    ];
+    scalars.iter().all(|v| v.is_finite())
+        && o.depths_m.iter().all(|v| v.is_finite())
+        && o.axle_loads_n.iter().all(|v| v.is_finite())
+        && o.pose.coordinates.iter().all(|v| v.is_finite())
+}
+
+fn empty_outputs() -> PlantOutputs {
+    PlantOutputs {
+        draft_n: 0.0,
+        draft_left_n: 0.0,
+        draft_right_n: 0.0,
+        lower_link_vertical_n: 0.0,
+        top_link_horizontal_n: 0.0,
+        lift_arm_torque_nm: 0.0,
+        plough_horizontal_n: 0.0,
+        plough_vertical_n: 0.0,
+        wheel_speed_mps: 0.0,
+        ground_speed_mps: 0.0,
+        slip: 0.0,
+        mu_star: 0.0,
+        body_count: 0,
+        depths_m: [0.0; MAX_BODIES],
+        mean_depth_m: 0.0,
+        axle_loads_n: [0.0; 2],
+        driven_axles: [false; 2],
+        mobility_numbers: [0.0; 2],
+        distance_m: 0.0,
+        hitch_position_fraction: 1.0,
+        lift_arm_angle_rad: 0.0,
+        pose: Pose {
+            coordinates: [0.0; NQ],
+        },
+        field: FieldSample {
+            soil: Soil::loam(),
+            surface_height_m: 0.0,
+        },
+        flags: PlantFlags::default(),
+    }
+}

@@ -205,6 +205,16 @@ impl SignalDef {
         }
     }
 
+    /// The bits the signal occupies, as a mask over the 8 data bytes read little-endian
+    /// (`u64::from_le_bytes(data) & footprint`).
+    pub fn footprint(&self) -> u64 {
+        let m = self.mask << self.shift;
+        match self.byte_order {
+            ByteOrder::Intel => m,
+            ByteOrder::Motorola => m.swap_bytes(),
+        }
+    }
+
     /// Smallest frame length (bytes) that carries the whole signal.
     pub fn min_len(&self) -> usize {
         self.min_len as usize
@@ -285,6 +295,8 @@ impl MessageDef {
     fn raw_for(&self, s: &SignalDef, v: Option<f64>) -> Result<u64, EncodeError> {
         match v {
             Some(v) => s.value_to_raw(v).map_err(|kind| self.err(s, Some(v), kind)),
+            // J1939PG messages send a missing value as all ones (the n/a pattern, or the fill).
+            None if self.j1939 => Ok(s.mask),
             None => s.not_available_raw().ok_or_else(|| self.err(s, None, EncodeErrorKind::Missing)),
         }
     }
@@ -516,6 +528,12 @@ impl Database {
                 })?;
                 signals.push(sig);
             }
+            check_overlaps(&signals).map_err(|(a, b)| DbcLoadError::Signal {
+                path: label.to_string(),
+                message: m.name.clone(),
+                signal: a,
+                what: format!("overlaps signal {b}"),
+            })?;
             let has_motorola = signals.iter().any(|s| s.byte_order == ByteOrder::Motorola);
             messages.push(MessageDef {
                 name: m.name.clone(),
@@ -591,6 +609,21 @@ impl Database {
     pub fn message_for(&self, frame: &Frame) -> Option<&MessageDef> {
         self.lookup(frame).and_then(|i| self.messages.get(i))
     }
+}
+
+fn footprint(s: &SignalDef) -> u64 {
+    s.footprint()
+}
+
+fn check_overlaps(signals: &[SignalDef]) -> Result<(), (String, String)> {
+    for (i, a) in signals.iter().enumerate() {
+        for b in signals.iter().skip(i + 1) {
+            if footprint(a) & footprint(b) != 0 {
+                return Err((b.name.clone(), a.name.clone()));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn key(id: u32, extended: bool) -> u32 {

@@ -1,7 +1,9 @@
-//! vcan tests: run through a real Linux CAN stack (natively where the kernel has CAN, else in a
-//! throw-away QEMU micro-VM). Skeleton: the harness is filled by the vcan-harness work.
+//! vcan tests: run through a real Linux CAN stack, natively where the kernel has CAN, else each
+//! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
+
+mod harness;
+mod smoke;
 
 fn main() {
-    let args = libtest_mimic::Arguments::from_args();
-    libtest_mimic::run(&args, Vec::new()).exit();
+    harness::main(&[smoke::cases()]);
 }

@@ -1,0 +1,389 @@
+//! The sans-IO hitch controller: `step(inputs, dt) -> outputs`.
+//!
+//! One step, in order:
+//! 1. **Inputs.** Each signal is *usable* when its frame is at most
+//!    `stale_after_periods * input_period_s` old and its value valid; the first usable hitch
+//!    position initialises the command (bumpless start).
+//! 2. **Filters.** Draft: first-order low-pass at `draft_filter_cutoff_hz`, exact
+//!    discretisation. Slip `s = (v_wheel - v_ground) / v_wheel` (Langer 2017, slip
+//!    formulation; plant-model.md section 5), computed only above `slip_min_wheel_speed_mps`
+//!    of wheel speed and low-pass filtered at `slip_filter_cutoff_hz`. (The threshold is on
+//!    wheel speed, not ground speed: a spinning tractor has a ground speed near zero and is
+//!    exactly the case slip control is for.)
+//! 3. **Phase.** `Transport` on the transport request; `Float` in float mode; otherwise work:
+//!    `Lowering` when coming from transport/float/start-up, `InWork` once the command reached
+//!    its target.
+//! 4. **Required inputs.** Work needs the hitch position; draft if the draft share is > 0;
+//!    wheel and ground speed if slip control is on. Transport and float need none. If one is
+//!    stale or not available the command is held (state `HoldStale`, exit code 5 or 40) and
+//!    integrators and learning freeze; everything resumes when the inputs return.
+//! 5. **Slip control** (in work): engages when the filtered slip exceeds the limit, releases
+//!    below `limit - slip_hysteresis`; while engaged it lifts
+//!    `min(slip_gain_per_slip * (s - (limit - hysteresis)), slip_lift_max)`, i.e. in proportion
+//!    to the excess over the release threshold, so the lift fades to zero exactly where slip
+//!    control releases (no step on release; no chatter while slip moves inside the band).
+//! 6. **Learned reference** (in work, slip control not engaged): during the first
+//!    `draft_reference_warmup_s` of work it follows the filtered draft; then an exponential
+//!    moving average with time constant `draft_reference_time_constant_s`,
+//!    `r += (1 - exp(-dt/T)) (F_f - r)`. Frozen outside work.
+//! 7. **Draft target.** `e = (F_f - r) / max(r, draft_reference_floor_n)`;
+//!    `p_draft = clamp(p_sp + K_p e + I, p_sp, 1)`, `dI/dt = K_i e`, `I` kept in
+//!    `0 ..= 1 - p_sp`. Above the reference the hitch raises; the position set-point `p_sp` caps
+//!    the depth (the target never goes below it).
+//! 8. **Mix.** Work target `(1 - m) p_sp + m p_draft + slip lift`, `m` = 0 (position), 1
+//!    (draft) or the operator's mix; transport `transport_position`; float 0.
+//! 9. **Deadband.** The held target moves to the new target only when they differ by more than
+//!    `position_deadband`.
+//! 10. **Rate limits.** The command slews to the held target at most `lift_rate_per_s` up and
+//!     `lower_rate_per_s` down; while lowering into work or into float the smaller of that and
+//!     `lowering_into_work_rate_per_s`.
+
+use crate::filter::LowPass;
+use crate::io::{
+    ControlMode, ControllerInputs, ControllerOutputs, ControllerState, Diagnostics, DraftSetpoint,
+    ExitReason, HitchRequest, InputSet, Measurement, OperatorSettings,
+};
+use crate::params::EcuParams;
+
+/// What the controller is doing, before the stale-input override.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Transport,
+    Lowering,
+    InWork,
+    Float,
+}
+
+/// Usability of one input this step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Usable {
+    Ok(f64),
+    Stale,
+    NotAvailable,
+}
+
+impl Usable {
+    fn of(m: Measurement, timeout_s: f64) -> Self {
+        // A NaN age counts as stale too.
+        if m.age_s.is_nan() || m.age_s > timeout_s {
+            return Self::Stale;
+        }
+        match m.value {
+            Some(v) if v.is_finite() => Self::Ok(v),
+            _ => Self::NotAvailable,
+        }
+    }
+
+    fn value(self) -> Option<f64> {
+        match self {
+            Self::Ok(v) => Some(v),
+            _ => None,
+        }
+    }
+}
+
+/// The emulated hitch controller. See the module documentation for the control law.
+#[derive(Debug, Clone)]
+pub struct HitchController {
+    params: EcuParams,
+    phase: Option<Phase>,
+    command: Option<f64>,
+    held_target: f64,
+    draft_filter: LowPass,
+    slip_filter: LowPass,
+    learned_reference_n: Option<f64>,
+    learned_time_s: f64,
+    draft_integral: f64,
+    slip_engaged: bool,
+}
+
+impl HitchController {
+    /// A controller with these parameters, before any input (no command yet).
+    pub fn new(params: EcuParams) -> Self {
+        Self {
+            params,
+            phase: None,
+            command: None,
+            held_target: 0.0,
+            draft_filter: LowPass::default(),
+            slip_filter: LowPass::default(),
+            learned_reference_n: None,
+            learned_time_s: 0.0,
+            draft_integral: 0.0,
+            slip_engaged: false,
+        }
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &EcuParams {
+        &self.params
+    }
+
+    /// The learned draft reference [N], if one has been learned.
+    pub fn learned_reference_n(&self) -> Option<f64> {
+        self.learned_reference_n
+    }
+
+    /// Forget the learned reference; it is learned again (with warm-up) in work.
+    pub fn reset_learned_reference(&mut self) {
+        self.learned_reference_n = None;
+        self.learned_time_s = 0.0;
+    }
+
+    /// Advance the controller by `dt_s` seconds with these inputs. A non-finite or negative
+    /// `dt_s` counts as 0 (outputs recomputed, no time passes).
+    pub fn step(&mut self, inputs: &ControllerInputs, dt_s: f64) -> ControllerOutputs {
+        let p = self.params;
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
+        } else {
+            0.0
+        };
+        let op = sanitize(&inputs.operator);
+        let timeout_s = p.stale_after_periods * p.input_period_s;
+        let position = Usable::of(inputs.hitch_position, timeout_s);
+        let draft = Usable::of(inputs.draft_n, timeout_s);
+        let wheel = Usable::of(inputs.wheel_speed_mps, timeout_s);
+        let ground = Usable::of(inputs.ground_speed_mps, timeout_s);
+
+        // 1. Bumpless start from the first usable position.
+        if self.command.is_none()
+            && let Some(pos) = position.value()
+        {
+            let pos = pos.clamp(0.0, 1.0);
+            self.command = Some(pos);
+            self.held_target = pos;
+        }
+
+        // 2. Filters run on whatever is usable, also while holding.
+        let draft_f = draft.value().map(|f| {
+            self.draft_filter
+                .update(f, dt, LowPass::tau_of_cutoff_s(p.draft_filter_cutoff_hz))
+        });
+        let slip = match (wheel.value(), ground.value()) {
+            (Some(vw), Some(vg)) if vw >= p.slip_min_wheel_speed_mps && vw > 0.0 => {
+                Some((vw - vg) / vw)
+            }
+            _ => None,
+        };
+        let slip_f = match slip {
+            Some(s) => Some(self.slip_filter.update(
+                s,
+                dt,
+                LowPass::tau_of_cutoff_s(p.slip_filter_cutoff_hz),
+            )),
+            None => {
+                self.slip_filter.reset();
+                None
+            }
+        };
+
+        // 3. Phase.
+        let phase = match (op.request, op.mode) {
+            (HitchRequest::Transport, _) => Phase::Transport,
+            (HitchRequest::Work, ControlMode::Float) => Phase::Float,
+            (HitchRequest::Work, _) => match self.phase {
+                Some(Phase::InWork) => Phase::InWork,
+                _ => Phase::Lowering,
+            },
+        };
+        if matches!(phase, Phase::Transport | Phase::Float) {
+            self.draft_integral = 0.0;
+            self.slip_engaged = false;
+        }
+
+        // 4. Required inputs.
+        let mix = match op.mode {
+            ControlMode::Position | ControlMode::Float => 0.0,
+            ControlMode::Draft => 1.0,
+            ControlMode::Mixed => op.mix,
+        };
+        let working = matches!(phase, Phase::Lowering | Phase::InWork);
+        let needed = InputSet {
+            hitch_position: working || self.command.is_none(),
+            draft: working && mix > 0.0,
+            wheel_speed: working && op.slip_limit.is_some(),
+            ground_speed: working && op.slip_limit.is_some(),
+        };
+        let bad = |need: bool, u: Usable| need && !matches!(u, Usable::Ok(_));
+        let missing = InputSet {
+            hitch_position: bad(needed.hitch_position, position),
+            draft: bad(needed.draft, draft),
+            wheel_speed: bad(needed.wheel_speed, wheel),
+            ground_speed: bad(needed.ground_speed, ground),
+        };
+        let mut diagnostics = Diagnostics {
+            target_position: self.command.map(|_| self.held_target),
+            draft_filtered_n: draft_f.or(self.draft_filter.value()),
+            draft_reference_n: None,
+            learned_reference_n: self.learned_reference_n,
+            draft_error_rel: None,
+            draft_integral: self.draft_integral,
+            slip,
+            slip_filtered: slip_f,
+            slip_lift: 0.0,
+            slip_engaged: self.slip_engaged,
+        };
+        let Some(mut command) = self.command else {
+            return self.hold(missing, position, draft, wheel, ground, diagnostics);
+        };
+        if !missing.is_empty() {
+            return self.hold(missing, position, draft, wheel, ground, diagnostics);
+        }
+
+        // 5. Slip control.
+        let in_work = phase == Phase::InWork;
+        let mut slip_lift = 0.0;
+        match (in_work, op.slip_limit, slip_f) {
+            (true, Some(limit), Some(s)) => {
+                let release = (limit - p.slip_hysteresis).max(0.0);
+                if s > limit {
+                    self.slip_engaged = true;
+                } else if s < release {
+                    self.slip_engaged = false;
+                }
+                if self.slip_engaged {
+                    slip_lift = (p.slip_gain_per_slip * (s - release)).clamp(0.0, p.slip_lift_max);
+                }
+            }
+            _ => self.slip_engaged = false,
+        }
+
+        // 6. Learned reference.
+        if in_work
+            && !self.slip_engaged
+            && let Some(f) = draft_f
+        {
+            let r = match self.learned_reference_n {
+                Some(r) if self.learned_time_s >= p.draft_reference_warmup_s => {
+                    r + (1.0 - (-dt / p.draft_reference_time_constant_s).exp()) * (f - r)
+                }
+                _ => f,
+            };
+            self.learned_reference_n = Some(r);
+            self.learned_time_s += dt;
+        }
+
+        // 7. Draft target.
+        let sp = op.position_setpoint;
+        let reference = match op.draft_setpoint {
+            DraftSetpoint::Fixed { draft_n } => Some(draft_n),
+            DraftSetpoint::Learned => self.learned_reference_n,
+        };
+        let mut p_draft = sp;
+        if mix > 0.0
+            && let (Some(f), Some(r)) = (draft_f, reference)
+        {
+            let e = (f - r) / r.max(p.draft_reference_floor_n);
+            if in_work {
+                self.draft_integral = (self.draft_integral
+                    + p.draft_integral_gain_per_ref_s * e * dt)
+                    .clamp(0.0, 1.0 - sp);
+            }
+            p_draft = (sp + p.draft_gain_per_ref * e + self.draft_integral).clamp(sp, 1.0);
+            diagnostics.draft_error_rel = Some(e);
+        }
+        diagnostics.draft_reference_n = reference;
+
+        // 8. Mix.
+        let target = match phase {
+            Phase::Transport => p.transport_position,
+            Phase::Float => 0.0,
+            Phase::Lowering | Phase::InWork => {
+                ((1.0 - mix) * sp + mix * p_draft + slip_lift).clamp(0.0, 1.0)
+            }
+        };
+
+        // 9. Deadband.
+        if (target - self.held_target).abs() > p.position_deadband {
+            self.held_target = target;
+        }
+
+        // 10. Rate limits.
+        let lower_rate = match phase {
+            Phase::Lowering | Phase::Float => p.lower_rate_per_s.min(p.lowering_into_work_rate_per_s),
+            Phase::Transport | Phase::InWork => p.lower_rate_per_s,
+        };
+        command += (self.held_target - command).clamp(-lower_rate * dt, p.lift_rate_per_s * dt);
+        if (self.held_target - command).abs() <= 1e-12 {
+            command = self.held_target;
+        }
+        let phase = if phase == Phase::Lowering && command <= self.held_target {
+            Phase::InWork
+        } else {
+            phase
+        };
+        self.command = Some(command);
+        self.phase = Some(phase);
+
+        diagnostics.target_position = Some(self.held_target);
+        diagnostics.learned_reference_n = self.learned_reference_n;
+        diagnostics.draft_integral = self.draft_integral;
+        diagnostics.slip_lift = slip_lift;
+        diagnostics.slip_engaged = self.slip_engaged;
+        let state = match phase {
+            Phase::Transport => ControllerState::Transport,
+            Phase::Lowering => ControllerState::Lowering,
+            Phase::InWork if self.slip_engaged => ControllerState::SlipLift,
+            Phase::InWork => ControllerState::InWork,
+            Phase::Float => ControllerState::Float,
+        };
+        ControllerOutputs {
+            hitch_position_command: Some(command),
+            state,
+            exit_reason: ExitReason::Clear,
+            missing_inputs: InputSet::NONE,
+            diagnostics,
+        }
+    }
+
+    /// Hold the command (possibly none yet) and report why.
+    fn hold(
+        &self,
+        missing: InputSet,
+        position: Usable,
+        draft: Usable,
+        wheel: Usable,
+        ground: Usable,
+        diagnostics: Diagnostics,
+    ) -> ControllerOutputs {
+        let timed_out = [
+            (missing.hitch_position, position),
+            (missing.draft, draft),
+            (missing.wheel_speed, wheel),
+            (missing.ground_speed, ground),
+        ]
+        .iter()
+        .any(|&(m, u)| m && u == Usable::Stale);
+        let exit_reason = if timed_out {
+            ExitReason::InputTimeout
+        } else {
+            ExitReason::InputNotAvailable
+        };
+        ControllerOutputs {
+            hitch_position_command: self.command,
+            state: ControllerState::HoldStale,
+            exit_reason,
+            missing_inputs: missing,
+            diagnostics,
+        }
+    }
+}
+
+/// Operator settings clamped into range; NaN falls back to the safe side.
+fn sanitize(op: &OperatorSettings) -> OperatorSettings {
+    let clamp01 = |x: f64, nan: f64| if x.is_nan() { nan } else { x.clamp(0.0, 1.0) };
+    OperatorSettings {
+        mode: op.mode,
+        position_setpoint: clamp01(op.position_setpoint, 1.0),
+        draft_setpoint: match op.draft_setpoint {
+            DraftSetpoint::Fixed { draft_n } if draft_n.is_finite() && draft_n > 0.0 => {
+                DraftSetpoint::Fixed { draft_n }
+            }
+            _ => DraftSetpoint::Learned,
+        },
+        mix: clamp01(op.mix, 0.0),
+        slip_limit: op.slip_limit.filter(|s| s.is_finite() && *s > 0.0),
+        request: op.request,
+    }
+}

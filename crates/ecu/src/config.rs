@@ -232,9 +232,7 @@ impl EcuConfig {
             DraftSetpoint::Fixed { draft_n } => fmt_f64(draft_n),
             DraftSetpoint::Learned => "\"learned\"".to_owned(),
         };
-        let slip = op
-            .slip_limit
-            .map_or_else(|| "\"off\"".to_owned(), fmt_f64);
+        let slip = op.slip_limit.map_or_else(|| "\"off\"".to_owned(), fmt_f64);
         format!(
             "{}\n[operator]\nmode = \"{mode}\"\nposition_setpoint = {}\ndraft_setpoint = {draft}\n\
              mix = {}\nslip_limit = {slip}\nrequest = \"{request}\"\n",

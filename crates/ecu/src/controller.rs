@@ -301,7 +301,9 @@ impl HitchController {
 
         // 10. Rate limits.
         let lower_rate = match phase {
-            Phase::Lowering | Phase::Float => p.lower_rate_per_s.min(p.lowering_into_work_rate_per_s),
+            Phase::Lowering | Phase::Float => {
+                p.lower_rate_per_s.min(p.lowering_into_work_rate_per_s)
+            }
             Phase::Transport | Phase::InWork => p.lower_rate_per_s,
         };
         command += (self.held_target - command).clamp(-lower_rate * dt, p.lift_rate_per_s * dt);

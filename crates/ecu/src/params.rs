@@ -307,7 +307,13 @@ mod tests {
             p.set_by_name(s.name, v).unwrap();
             assert_eq!(p.get_by_name(s.name).unwrap(), v);
             for other in EcuParams::tunable().iter().filter(|o| o.name != s.name) {
-                assert_eq!(other.get(&p), other.default, "{} changed {}", s.name, other.name);
+                assert_eq!(
+                    other.get(&p),
+                    other.default,
+                    "{} changed {}",
+                    s.name,
+                    other.name
+                );
             }
         }
     }

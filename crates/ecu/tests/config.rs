@@ -1,0 +1,194 @@
+//! ECU config files: the shipped default, and refusal of bad files with the promised message.
+
+use std::path::PathBuf;
+
+use hitchbench_ecu::{
+    ConfigError, ControlMode, DraftSetpoint, EcuConfig, EcuParams, HitchRequest, OperatorSettings,
+};
+
+fn default_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/ecu/default.toml")
+}
+
+fn err(text: &str) -> String {
+    EcuConfig::from_toml_str(text, "my.toml")
+        .expect_err("must be refused")
+        .to_string()
+}
+
+#[test]
+fn shipped_default_file_matches_the_code_defaults() {
+    let from_file = EcuConfig::from_file(&default_path()).unwrap();
+    assert_eq!(from_file.params, EcuParams::default());
+    assert_eq!(
+        from_file.operator,
+        OperatorSettings {
+            mode: ControlMode::Draft,
+            position_setpoint: 0.3,
+            draft_setpoint: DraftSetpoint::Learned,
+            mix: 0.5,
+            slip_limit: Some(0.15),
+            request: HitchRequest::Work,
+        }
+    );
+    assert_eq!(EcuConfig::embedded_default().unwrap(), from_file);
+}
+
+#[test]
+fn every_key_of_the_default_file_documents_its_unit_and_the_enforced_range() {
+    let text = std::fs::read_to_string(default_path()).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    for spec in EcuParams::tunable() {
+        let i = lines
+            .iter()
+            .position(|l| l.starts_with(&format!("{} = ", spec.name)))
+            .unwrap_or_else(|| panic!("{} missing from default.toml", spec.name));
+        let expected = format!("# [{}] range {:?} ..= {:?}", spec.unit, spec.min, spec.max);
+        assert_eq!(lines[i - 1], expected, "comment above {}", spec.name);
+    }
+}
+
+#[test]
+fn out_of_range_value_names_file_line_column_key_and_range() {
+    let text = "# tuned preset\ninput_period_s = 0.1\nlift_rate_per_s = 7.0\n";
+    assert_eq!(
+        err(text),
+        "my.toml:3:19: `lift_rate_per_s` = 7 is out of range: expected 0.01 ..= 5 fraction of stroke/s"
+    );
+    // Both ends of every range are enforced, the ends themselves accepted.
+    for spec in EcuParams::tunable() {
+        for ok in [spec.min, spec.max] {
+            // Slip control off: slip_hysteresis at its maximum would exceed the default limit.
+            let t = format!(
+                "{} = {:?}\n[operator]\nslip_limit = \"off\"\n",
+                spec.name, ok
+            );
+            EcuConfig::from_toml_str(&t, "my.toml").unwrap_or_else(|e| panic!("{t}: {e}"));
+        }
+        let below = spec.min - 0.001 * (spec.max - spec.min);
+        let msg = err(&format!("{} = {:?}\n", spec.name, below));
+        assert!(
+            msg.starts_with("my.toml:1:")
+                && msg.contains(&format!("`{}`", spec.name))
+                && msg.contains(&format!(
+                    "expected {} ..= {} {}",
+                    spec.min, spec.max, spec.unit
+                )),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn operator_values_out_of_range_are_refused() {
+    let msg = err("[operator]\nmode = \"mixed\"\nmix = 1.5\n");
+    assert_eq!(
+        msg,
+        "my.toml:3:7: `operator.mix` = 1.5 is out of range: expected 0 ..= 1 fraction (0 position .. 1 draft)"
+    );
+    let msg = err("[operator]\ndraft_setpoint = 500\n");
+    assert!(
+        msg.starts_with("my.toml:2:18: `operator.draft_setpoint` = 500 is out of range: expected 1000 ..= 300000 N"),
+        "{msg}"
+    );
+    let msg = err("[operator]\nposition_setpoint = -0.1\n");
+    assert!(msg.contains("`operator.position_setpoint` = -0.1"), "{msg}");
+}
+
+#[test]
+fn unknown_keys_are_refused_with_their_position() {
+    let msg = err("input_period_s = 0.1\nlift_rate = 0.5\n");
+    assert!(msg.starts_with("my.toml:2:1: "), "{msg}");
+    assert!(msg.contains("unknown field `lift_rate`"), "{msg}");
+    assert!(
+        msg.contains("lift_rate_per_s"),
+        "lists the valid keys: {msg}"
+    );
+    let msg = err("[operator]\nmode = \"draft\"\nslip = 0.1\n");
+    assert!(
+        msg.starts_with("my.toml:3:1: ") && msg.contains("unknown field `slip`"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn wrong_types_and_unknown_words_are_refused() {
+    let msg = err("lift_rate_per_s = \"fast\"\n");
+    assert!(msg.starts_with("my.toml:1:19: "), "{msg}");
+    assert!(msg.contains("invalid type"), "{msg}");
+    let msg = err("[operator]\nmode = \"automatic\"\n");
+    assert!(msg.starts_with("my.toml:2:8: "), "{msg}");
+    assert!(
+        msg.contains("automatic") && msg.contains("position") && msg.contains("float"),
+        "{msg}"
+    );
+    let msg = err("[operator]\ndraft_setpoint = \"learnt\"\n");
+    assert!(
+        msg.starts_with("my.toml:2:18: ") && msg.contains("a draft set-point in N or \"learned\""),
+        "{msg}"
+    );
+    let msg = err("[operator]\nslip_limit = \"none\"\n");
+    assert!(msg.contains("\"off\""), "{msg}");
+    let msg = err("lift_rate_per_s = = 1\n");
+    assert!(msg.starts_with("my.toml:1:"), "{msg}");
+}
+
+#[test]
+fn slip_limit_must_exceed_the_hysteresis() {
+    let msg = err("slip_hysteresis = 0.05\n[operator]\nslip_limit = 0.04\n");
+    assert!(
+        msg.starts_with("my.toml:3:14: `operator.slip_limit`: operator.slip_limit (0.04) must exceed slip_hysteresis (0.05)"),
+        "{msg}"
+    );
+    // With slip control off the hysteresis is irrelevant.
+    EcuConfig::from_toml_str(
+        "slip_hysteresis = 0.05\n[operator]\nslip_limit = \"off\"\n",
+        "my.toml",
+    )
+    .unwrap();
+}
+
+#[test]
+fn missing_keys_take_defaults_and_partial_presets_override() {
+    let c = EcuConfig::from_toml_str(
+        "draft_gain_per_ref = 1.25\n[operator]\ndraft_setpoint = 30000\nslip_limit = \"off\"\n",
+        "my.toml",
+    )
+    .unwrap();
+    let mut expected = EcuParams::default();
+    expected.draft_gain_per_ref = 1.25;
+    assert_eq!(c.params, expected);
+    assert_eq!(
+        c.operator.draft_setpoint,
+        DraftSetpoint::Fixed { draft_n: 30000.0 }
+    );
+    assert_eq!(c.operator.slip_limit, None);
+    assert_eq!(c.operator.mode, ControlMode::Draft);
+}
+
+#[test]
+fn written_preset_reads_back_identically() {
+    let mut c = EcuConfig::default();
+    c.params.set_by_name("slip_gain_per_slip", 3.7).unwrap();
+    c.params
+        .set_by_name("draft_reference_floor_n", 1234.5)
+        .unwrap();
+    c.params.set_by_name("position_deadband", 0.0).unwrap();
+    c.operator.mode = ControlMode::Mixed;
+    c.operator.mix = 0.35;
+    c.operator.draft_setpoint = DraftSetpoint::Fixed { draft_n: 28000.0 };
+    c.operator.slip_limit = None;
+    c.operator.request = HitchRequest::Transport;
+    let text = c.to_toml_string();
+    assert_eq!(EcuConfig::from_toml_str(&text, "preset.toml").unwrap(), c);
+}
+
+#[test]
+fn missing_file_names_the_path() {
+    let e = EcuConfig::from_file(std::path::Path::new("/nonexistent/ecu.toml")).unwrap_err();
+    assert!(matches!(e, ConfigError::Io { .. }));
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/ecu.toml: cannot read ECU config")
+    );
+}

@@ -155,8 +155,10 @@ fn missing_keys_take_defaults_and_partial_presets_override() {
         "my.toml",
     )
     .unwrap();
-    let mut expected = EcuParams::default();
-    expected.draft_gain_per_ref = 1.25;
+    let expected = EcuParams {
+        draft_gain_per_ref: 1.25,
+        ..EcuParams::default()
+    };
     assert_eq!(c.params, expected);
     assert_eq!(
         c.operator.draft_setpoint,

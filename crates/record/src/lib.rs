@@ -1,1 +1,40 @@
-//! hitchbench-record: see ARCHITECTURE.md.
+//! hitchbench-record: records a bench run to MCAP and reads recordings back.
+//!
+//! - [`RecordingWriter`]: the synchronous encoder. It turns typed records and already-serialised
+//!   JSON payloads into a zstd-chunked MCAP on any `Write + Seek` (a file, or a `Cursor` in tests).
+//! - [`Recorder`]: a [`RecordingWriter`] on its own thread behind a bounded queue. `try_record_*`
+//!   never blocks the caller: when the queue is full the record is dropped and counted; drops are
+//!   reported in `/run/events`, the final metadata and the returned [`RecordingStats`]. The writer
+//!   ends the current chunk at least every [`RecorderOptions::flush_interval`] of wall time and on
+//!   [`Recorder::flush`], so a killed process loses at most the last interval.
+//! - [`RecordingReader`]: strict or tolerant reading (channels, counts, duration, metadata,
+//!   attachments, messages in log-time order, CAN frames), with damage reports that name the file,
+//!   the byte offset and what was expected.
+//! - [`recover()`]: rebuilds a valid, finalised MCAP from a killed or damaged one.
+//! - [`default_recording_path`]: `recordings/<config>-<UTC time>.mcap`.
+//!
+//! The crate knows nothing about the plant, the ECU or the CAN stack: the service maps its data
+//! into [`CanFrameRecord`], [`RunEvent`], [`LoopTiming`], decoded signal values, and its own
+//! serde-serialised state on channels it registers with its own JSON schema.
+
+mod error;
+pub mod json;
+mod path;
+mod reader;
+mod recorder;
+pub mod records;
+mod recover;
+mod writer;
+
+pub use error::RecordError;
+pub use path::{default_recording_path, format_utc_compact, sha256_hex};
+pub use reader::{AttachmentInfo, ChannelInfo, Damage, ReadMode, RecordedMessage, RecordingReader};
+pub use recorder::{Record, RecordHandle, Recorder, RecorderOptions};
+pub use records::{
+    CanDirection, CanFrameRecord, EventKind, LoopTiming, RecordedCanFrame, RunEvent, SignalSpec,
+};
+pub use recover::{RecoverStats, recover};
+pub use writer::{
+    CanInterfaceId, ChannelId, DecodedChannel, RecordingStats, RecordingWriter, RunInfo,
+    WriterOptions,
+};

@@ -1,0 +1,149 @@
+//! Deterministic JSON payload writers for the fixed records.
+//!
+//! The CAN frame writer is hand-written because `/can/*` carries the bulk of a recording (the
+//! benchmark target is 10^6 frames/s end to end): it writes the same bytes `serde_json` would for
+//! an object with the fields in schema order (checked by a test against `serde_json`), without
+//! allocating. Everything else goes through `serde_json`, whose output for a given struct is
+//! stable (fields in declaration order).
+
+use base64::Engine as _;
+use base64::engine::general_purpose::STANDARD as BASE64;
+
+use crate::records::{CanFrameRecord, SignalSpec};
+
+/// Appends the JSON object of one CAN frame to `out`.
+///
+/// `interface_json` is the interface name already encoded as a JSON string literal (quotes and
+/// escapes included), computed once when the interface is registered.
+pub fn write_can_frame(out: &mut Vec<u8>, frame: &CanFrameRecord, interface_json: &str) {
+    let mut ibuf = itoa::Buffer::new();
+    out.extend_from_slice(b"{\"id\":");
+    out.extend_from_slice(ibuf.format(frame.id).as_bytes());
+    out.extend_from_slice(if frame.extended {
+        b",\"extended\":true"
+    } else {
+        b",\"extended\":false"
+    });
+    out.extend_from_slice(if frame.rtr {
+        b",\"rtr\":true"
+    } else {
+        b",\"rtr\":false"
+    });
+    out.extend_from_slice(if frame.error {
+        b",\"error\":true"
+    } else {
+        b",\"error\":false"
+    });
+    out.extend_from_slice(b",\"dlc\":");
+    out.extend_from_slice(ibuf.format(frame.dlc()).as_bytes());
+    out.extend_from_slice(b",\"data\":\"");
+    // 64 bytes of data encode to 88 base64 characters.
+    let mut b64 = [0u8; 88];
+    let n = BASE64
+        .encode_slice(frame.data(), &mut b64)
+        .unwrap_or_default();
+    out.extend_from_slice(b64.get(..n).unwrap_or_default());
+    out.extend_from_slice(b"\",\"interface\":");
+    out.extend_from_slice(interface_json.as_bytes());
+    out.extend_from_slice(b",\"kernel_timestamp_ns\":");
+    match frame.kernel_timestamp_ns {
+        Some(t) => out.extend_from_slice(ibuf.format(t).as_bytes()),
+        None => out.extend_from_slice(b"null"),
+    }
+    out.push(b'}');
+}
+
+/// Appends the JSON object of one decoded message to `out`: `{"<signal>": value, ...}` in the
+/// order of `keys_json` (the signal names pre-encoded as JSON string literals). Non-finite values
+/// become `null`; missing values (fewer values than signals) too.
+pub fn write_decoded(out: &mut Vec<u8>, keys_json: &[String], values: &[f64]) {
+    out.push(b'{');
+    for (i, key) in keys_json.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.extend_from_slice(key.as_bytes());
+        out.push(b':');
+        match values.get(i) {
+            Some(v) if v.is_finite() => {
+                // serde_json's float formatting (shortest round-trip); cannot fail on a Vec.
+                if serde_json::to_writer(&mut *out, v).is_err() {
+                    out.extend_from_slice(b"null");
+                }
+            }
+            _ => out.extend_from_slice(b"null"),
+        }
+    }
+    out.push(b'}');
+}
+
+/// Pre-encodes signal names as JSON string literals.
+pub fn signal_keys_json(signals: &[SignalSpec]) -> Vec<String> {
+    signals.iter().map(|s| json_string(&s.name)).collect()
+}
+
+/// `s` as a JSON string literal (with quotes).
+pub fn json_string(s: &str) -> String {
+    serde_json::to_string(s).unwrap_or_else(|_| "\"\"".to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn can_frame_json_equals_serde_json_of_the_same_object() {
+        let f = CanFrameRecord::new(0x0CFE_48F0, true, &[0xC4, 0x09, 0x40, 0xE2, 0x01, 0x00])
+            .unwrap()
+            .with_kernel_timestamp_ns(1_765_553_400_123_456_789);
+        let mut out = Vec::new();
+        write_can_frame(&mut out, &f, &json_string("vcan0"));
+        // base64 of C4 09 40 E2 01 00 is "xAlA4gEA" (RFC 4648 alphabet, no padding needed).
+        let expected = json!({
+            "id": 0x0CFE_48F0u32, "extended": true, "rtr": false, "error": false, "dlc": 6,
+            "data": "xAlA4gEA", "interface": "vcan0",
+            "kernel_timestamp_ns": 1_765_553_400_123_456_789u64
+        });
+        let parsed: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(parsed, expected);
+        // Field order is the schema order.
+        let text = String::from_utf8(out).unwrap();
+        assert!(text.starts_with("{\"id\":217991408,\"extended\":true,\"rtr\":false"));
+        assert!(
+            text.ends_with("\"interface\":\"vcan0\",\"kernel_timestamp_ns\":1765553400123456789}")
+        );
+    }
+
+    #[test]
+    fn can_frame_json_escapes_interface_and_handles_empty_and_fd() {
+        let f = CanFrameRecord::new(0x7FF, false, &[]).unwrap();
+        let mut out = Vec::new();
+        write_can_frame(&mut out, &f, &json_string("we\"ird"));
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(v["interface"], "we\"ird");
+        assert_eq!(v["data"], "");
+        assert_eq!(v["kernel_timestamp_ns"], serde_json::Value::Null);
+        let fd = CanFrameRecord::new(1, true, &[0xFF; 64]).unwrap();
+        out.clear();
+        write_can_frame(&mut out, &fd, &json_string("can0"));
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(v["dlc"], 15);
+        assert_eq!(v["data"].as_str().unwrap().len(), 88);
+    }
+
+    #[test]
+    fn decoded_json_keeps_signal_order_and_nulls_non_finite() {
+        let keys = signal_keys_json(&[
+            SignalSpec::new("position_m", "m"),
+            SignalSpec::new("draft_n", "N"),
+            SignalSpec::new("speed_mps", "m/s"),
+        ]);
+        let mut out = Vec::new();
+        write_decoded(&mut out, &keys, &[0.25, f64::NAN, 1.5]);
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "{\"position_m\":0.25,\"draft_n\":null,\"speed_mps\":1.5}"
+        );
+    }
+}

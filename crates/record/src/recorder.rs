@@ -1,0 +1,624 @@
+//! [`Recorder`]: a [`RecordingWriter`] on its own thread behind a bounded queue.
+//!
+//! The caller's side never blocks in `try_record*`: a full queue drops the record and counts it.
+//! The writer thread ends the current chunk at least every `flush_interval` of wall time (and on
+//! [`RecordHandle::flush`]), writing a `records_dropped` event whenever the drop count grew.
+
+use std::collections::BTreeSet;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use crate::RecordError;
+use crate::records::{
+    CanDirection, CanFrameRecord, LoopTiming, RunEvent, SignalSpec, TOPIC_CAN_RX, TOPIC_CAN_TX,
+    TOPIC_DECODED_PREFIX, TOPIC_RUN_EVENTS, TOPIC_RUN_TIMING,
+};
+use crate::writer::{
+    CanInterfaceId, ChannelId, DecodedChannel, FIRST_USER_CHANNEL, RecordingStats, RecordingWriter,
+    RunInfo, WriterOptions,
+};
+
+/// Recorder tuning.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecorderOptions {
+    /// Records the queue holds before `try_record*` starts dropping.
+    pub queue_capacity: usize,
+    /// Longest wall time between chunk ends (what a kill can lose at most).
+    pub flush_interval: Duration,
+    /// MCAP writer tuning.
+    pub writer: WriterOptions,
+}
+
+impl Default for RecorderOptions {
+    fn default() -> Self {
+        RecorderOptions {
+            queue_capacity: 65_536,
+            flush_interval: Duration::from_secs(1),
+            writer: WriterOptions::default(),
+        }
+    }
+}
+
+/// One record for the queue.
+#[derive(Debug, Clone)]
+pub enum Record {
+    /// A raw frame for `/can/rx` or `/can/tx`.
+    Can {
+        /// Rx or Tx.
+        direction: CanDirection,
+        /// A registered interface.
+        interface: CanInterfaceId,
+        /// Log time, ns.
+        log_time_ns: u64,
+        /// The frame.
+        frame: CanFrameRecord,
+    },
+    /// An already-serialised JSON payload for a registered channel.
+    Json {
+        /// The channel.
+        channel: ChannelId,
+        /// Log time, ns.
+        log_time_ns: u64,
+        /// UTF-8 JSON matching the channel's schema.
+        payload: Vec<u8>,
+    },
+    /// Decoded signal values (SI units) in registration order.
+    Decoded {
+        /// The channel.
+        channel: DecodedChannel,
+        /// Log time, ns.
+        log_time_ns: u64,
+        /// One value per registered signal.
+        values: Vec<f64>,
+    },
+    /// A `/run/events` record.
+    Event {
+        /// Log time, ns.
+        log_time_ns: u64,
+        /// The event.
+        event: RunEvent,
+    },
+    /// A `/run/timing` record.
+    Timing {
+        /// Log time, ns.
+        log_time_ns: u64,
+        /// The statistics.
+        timing: LoopTiming,
+    },
+}
+
+enum Command {
+    Record(Record),
+    AddJson {
+        id: ChannelId,
+        topic: String,
+        schema_name: String,
+        schema: serde_json::Value,
+    },
+    AddDecoded {
+        id: DecodedChannel,
+        message_name: String,
+        signals: Vec<SignalSpec>,
+    },
+    AddInterface {
+        id: CanInterfaceId,
+        name: String,
+    },
+    Metadata {
+        name: String,
+        metadata: std::collections::BTreeMap<String, String>,
+    },
+    Attach {
+        name: String,
+        media_type: String,
+        data: Vec<u8>,
+        log_time_ns: u64,
+    },
+    Flush,
+    Finish,
+}
+
+struct Shared {
+    path: PathBuf,
+    dropped: AtomicU64,
+    next_channel: AtomicU32,
+    next_interface: AtomicU32,
+    topics: Mutex<BTreeSet<String>>,
+}
+
+/// A cloneable, `Send` handle to a running [`Recorder`]; every thread that records holds one.
+#[derive(Clone)]
+pub struct RecordHandle {
+    tx: SyncSender<Command>,
+    shared: Arc<Shared>,
+}
+
+impl std::fmt::Debug for RecordHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RecordHandle")
+            .field("path", &self.shared.path)
+            .field("dropped", &self.dropped())
+            .finish_non_exhaustive()
+    }
+}
+
+impl RecordHandle {
+    fn stopped(&self) -> RecordError {
+        RecordError::WriterStopped {
+            path: self.shared.path.clone(),
+            detail: "the recording was finished or its writer failed (see the log)".into(),
+        }
+    }
+
+    fn send_blocking(&self, cmd: Command) -> Result<(), RecordError> {
+        self.tx.send(cmd).map_err(|_| self.stopped())
+    }
+
+    fn reserve_topic(&self, topic: &str) -> Result<(), RecordError> {
+        let mut topics = self
+            .shared
+            .topics
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        if !topics.insert(topic.to_string()) {
+            return Err(RecordError::Channel {
+                topic: topic.to_string(),
+                detail: "topic registered twice".into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn alloc_channel(&self, topic: &str) -> Result<u16, RecordError> {
+        let id = self.shared.next_channel.fetch_add(1, Ordering::Relaxed);
+        u16::try_from(id)
+            .ok()
+            .filter(|id| *id < u16::MAX)
+            .ok_or_else(|| RecordError::Channel {
+                topic: topic.to_string(),
+                detail: "too many channels".into(),
+            })
+    }
+
+    /// Registers a channel for caller-serialised JSON with the caller's JSON schema (e.g.
+    /// `/plant/state`). Waits for queue space (registration is not on the hot path).
+    pub fn add_json_channel(
+        &self,
+        topic: &str,
+        schema_name: &str,
+        schema: serde_json::Value,
+    ) -> Result<ChannelId, RecordError> {
+        if !topic.starts_with('/') || !schema.is_object() {
+            return Err(RecordError::Channel {
+                topic: topic.to_string(),
+                detail: "topic must start with '/' and the schema must be a JSON object".into(),
+            });
+        }
+        self.reserve_topic(topic)?;
+        let id = ChannelId(self.alloc_channel(topic)?);
+        self.send_blocking(Command::AddJson {
+            id,
+            topic: topic.to_string(),
+            schema_name: schema_name.to_string(),
+            schema,
+        })?;
+        Ok(id)
+    }
+
+    /// Registers `/can/decoded/<message_name>` with one number per signal (SI units).
+    pub fn add_decoded_channel(
+        &self,
+        message_name: &str,
+        signals: &[SignalSpec],
+    ) -> Result<DecodedChannel, RecordError> {
+        let topic = format!("{TOPIC_DECODED_PREFIX}{message_name}");
+        let mut seen = BTreeSet::new();
+        if message_name.is_empty()
+            || signals
+                .iter()
+                .any(|s| s.name.is_empty() || !seen.insert(s.name.as_str()))
+        {
+            return Err(RecordError::Channel {
+                topic,
+                detail: "empty message name, or a signal name empty or duplicated".into(),
+            });
+        }
+        self.reserve_topic(&topic)?;
+        let id = DecodedChannel(self.alloc_channel(&topic)?);
+        self.send_blocking(Command::AddDecoded {
+            id,
+            message_name: message_name.to_string(),
+            signals: signals.to_vec(),
+        })?;
+        Ok(id)
+    }
+
+    /// Registers a CAN interface name for the frames' `interface` field.
+    pub fn add_can_interface(&self, name: &str) -> Result<CanInterfaceId, RecordError> {
+        let id = self.shared.next_interface.fetch_add(1, Ordering::Relaxed);
+        let id = CanInterfaceId(u16::try_from(id).map_err(|_| RecordError::Channel {
+            topic: name.to_string(),
+            detail: "too many CAN interfaces".into(),
+        })?);
+        self.send_blocking(Command::AddInterface {
+            id,
+            name: name.to_string(),
+        })?;
+        Ok(id)
+    }
+
+    /// Adds a metadata record (waits for queue space).
+    pub fn write_metadata(
+        &self,
+        name: &str,
+        metadata: std::collections::BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        self.send_blocking(Command::Metadata {
+            name: name.to_string(),
+            metadata,
+        })
+    }
+
+    /// Adds an attachment (waits for queue space).
+    pub fn attach(
+        &self,
+        name: &str,
+        media_type: &str,
+        data: Vec<u8>,
+        log_time_ns: u64,
+    ) -> Result<(), RecordError> {
+        self.send_blocking(Command::Attach {
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            data,
+            log_time_ns,
+        })
+    }
+
+    /// Queues `record` without blocking. Returns false (and counts a drop) if the queue is
+    /// full or the writer has stopped.
+    pub fn try_record(&self, record: Record) -> bool {
+        match self.tx.try_send(Command::Record(record)) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Queues `record`, waiting for space: for virtual-time (lockstep) runs, where waiting
+    /// costs no real-time deadline and every record must be kept. Returns false (and counts a
+    /// drop) only if the writer has stopped.
+    pub fn record_blocking(&self, record: Record) -> bool {
+        match self.tx.send(Command::Record(record)) {
+            Ok(()) => true,
+            Err(_) => {
+                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// [`Self::try_record`] of a CAN frame.
+    pub fn try_record_can(
+        &self,
+        direction: CanDirection,
+        interface: CanInterfaceId,
+        log_time_ns: u64,
+        frame: CanFrameRecord,
+    ) -> bool {
+        self.try_record(Record::Can {
+            direction,
+            interface,
+            log_time_ns,
+            frame,
+        })
+    }
+
+    /// [`Self::try_record`] of an event.
+    pub fn try_record_event(&self, log_time_ns: u64, event: RunEvent) -> bool {
+        self.try_record(Record::Event { log_time_ns, event })
+    }
+
+    /// [`Self::try_record`] of loop timing statistics.
+    pub fn try_record_timing(&self, log_time_ns: u64, timing: LoopTiming) -> bool {
+        self.try_record(Record::Timing {
+            log_time_ns,
+            timing,
+        })
+    }
+
+    /// [`Self::try_record`] of decoded signal values.
+    pub fn try_record_decoded(
+        &self,
+        channel: DecodedChannel,
+        log_time_ns: u64,
+        values: &[f64],
+    ) -> bool {
+        self.try_record(Record::Decoded {
+            channel,
+            log_time_ns,
+            values: values.to_vec(),
+        })
+    }
+
+    /// Serialises `value` with serde_json on the caller's thread (so the bytes are fixed at
+    /// the call) and queues it without blocking. Err only if `value` cannot be serialised.
+    pub fn try_record_serialize<T: Serialize + ?Sized>(
+        &self,
+        channel: ChannelId,
+        log_time_ns: u64,
+        value: &T,
+    ) -> Result<bool, RecordError> {
+        let payload = serde_json::to_vec(value).map_err(|e| RecordError::Channel {
+            topic: format!("#{}", channel.0),
+            detail: format!("payload does not serialise to JSON: {e}"),
+        })?;
+        Ok(self.try_record(Record::Json {
+            channel,
+            log_time_ns,
+            payload,
+        }))
+    }
+
+    /// Asks the writer to end the current chunk now (phase boundaries). Waits for queue space,
+    /// not for the flush itself.
+    pub fn flush(&self) -> Result<(), RecordError> {
+        self.send_blocking(Command::Flush)
+    }
+
+    /// Records dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The recording's path.
+    pub fn path(&self) -> &Path {
+        &self.shared.path
+    }
+}
+
+/// The run recorder: owns the writer thread. Dereferences to a [`RecordHandle`]; clone
+/// [`Recorder::handle`] for other threads. Dropping it without [`Recorder::finish`] still
+/// finalises the file (best effort, errors logged).
+pub struct Recorder {
+    handle: RecordHandle,
+    thread: Option<JoinHandle<Result<RecordingStats, RecordError>>>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder")
+            .field("handle", &self.handle)
+            .finish_non_exhaustive()
+    }
+}
+
+impl std::ops::Deref for Recorder {
+    type Target = RecordHandle;
+    fn deref(&self) -> &RecordHandle {
+        &self.handle
+    }
+}
+
+impl Recorder {
+    /// Creates `path` (and its parent folders), writes the header, metadata, configuration
+    /// attachment and built-in channels, and starts the writer thread.
+    pub fn create(
+        path: &Path,
+        options: &RecorderOptions,
+        info: &RunInfo,
+    ) -> Result<Recorder, RecordError> {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|source| RecordError::Io {
+                path: parent.to_path_buf(),
+                action: "creating the recordings folder",
+                source,
+            })?;
+        }
+        let file = File::create(path).map_err(|source| RecordError::Io {
+            path: path.to_path_buf(),
+            action: "creating the recording",
+            source,
+        })?;
+        let writer = RecordingWriter::new(
+            BufWriter::with_capacity(1 << 20, file),
+            path,
+            &options.writer,
+            info,
+        )?;
+        let (tx, rx) = sync_channel(options.queue_capacity.max(1));
+        let shared = Arc::new(Shared {
+            path: path.to_path_buf(),
+            dropped: AtomicU64::new(0),
+            next_channel: AtomicU32::new(u32::from(FIRST_USER_CHANNEL)),
+            next_interface: AtomicU32::new(0),
+            topics: Mutex::new(
+                [
+                    TOPIC_CAN_RX,
+                    TOPIC_CAN_TX,
+                    TOPIC_RUN_EVENTS,
+                    TOPIC_RUN_TIMING,
+                ]
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            ),
+        });
+        let thread_shared = Arc::clone(&shared);
+        let interval = options.flush_interval.max(Duration::from_millis(1));
+        let thread = std::thread::Builder::new()
+            .name("hitchbench-recorder".into())
+            .spawn(move || writer_thread(rx, writer, &thread_shared, interval))
+            .map_err(|source| RecordError::Io {
+                path: path.to_path_buf(),
+                action: "starting the recorder thread",
+                source,
+            })?;
+        Ok(Recorder {
+            handle: RecordHandle { tx, shared },
+            thread: Some(thread),
+        })
+    }
+
+    /// A handle for another thread.
+    pub fn handle(&self) -> RecordHandle {
+        self.handle.clone()
+    }
+
+    /// Writes what is queued, finalises the file (summary, statistics, footer) and returns
+    /// what it holds. Records sent through handles after this are counted as dropped.
+    pub fn finish(mut self) -> Result<RecordingStats, RecordError> {
+        self.finish_inner()
+    }
+
+    fn finish_inner(&mut self) -> Result<RecordingStats, RecordError> {
+        let Some(thread) = self.thread.take() else {
+            return Err(self.handle.stopped());
+        };
+        // If the thread already ended (after an error) the send fails; join tells why.
+        let _ = self.handle.tx.send(Command::Finish);
+        match thread.join() {
+            Ok(res) => res,
+            Err(_) => Err(RecordError::WriterStopped {
+                path: self.handle.shared.path.clone(),
+                detail: "the writer thread panicked".into(),
+            }),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            match self.finish_inner() {
+                Ok(stats) => tracing::debug!(
+                    path = %self.handle.shared.path.display(),
+                    messages = stats.messages_total,
+                    "recorder dropped without finish(); recording finalised"
+                ),
+                Err(e) => tracing::error!("recorder dropped without finish(): {e}"),
+            }
+        }
+    }
+}
+
+/// Commands handled between two clock reads.
+const BATCH: usize = 1024;
+
+fn writer_thread(
+    rx: Receiver<Command>,
+    mut writer: RecordingWriter<BufWriter<File>>,
+    shared: &Shared,
+    interval: Duration,
+) -> Result<RecordingStats, RecordError> {
+    let mut failed: Option<RecordError> = None;
+    let mut next_flush = Instant::now() + interval;
+    'outer: loop {
+        let now = Instant::now();
+        if now >= next_flush {
+            if failed.is_none() {
+                let dropped = shared.dropped.load(Ordering::Relaxed);
+                if let Err(e) = writer.note_dropped(dropped).and_then(|()| writer.flush()) {
+                    tracing::error!("{e}");
+                    failed = Some(e);
+                }
+            }
+            next_flush = now + interval;
+        }
+        let first = match rx.recv_timeout(next_flush.saturating_duration_since(now)) {
+            Ok(cmd) => cmd,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let mut cmd = Some(first);
+        let mut handled = 0;
+        while let Some(c) = cmd.take() {
+            if matches!(c, Command::Finish) {
+                break 'outer;
+            }
+            if failed.is_some() {
+                if matches!(c, Command::Record(_)) {
+                    shared.dropped.fetch_add(1, Ordering::Relaxed);
+                }
+            } else if let Err(e) = apply(&mut writer, c) {
+                match e {
+                    // A bad registration or record is the caller's error: log it, keep going.
+                    RecordError::Channel { .. } => tracing::error!("recorder: {e}"),
+                    _ => {
+                        tracing::error!("{e}");
+                        failed = Some(e);
+                    }
+                }
+            }
+            handled += 1;
+            if handled < BATCH {
+                cmd = rx.try_recv().ok();
+            }
+        }
+    }
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    let (_, stats) = writer.finish(shared.dropped.load(Ordering::Relaxed))?;
+    Ok(stats)
+}
+
+fn apply(w: &mut RecordingWriter<BufWriter<File>>, cmd: Command) -> Result<(), RecordError> {
+    match cmd {
+        Command::Record(Record::Can {
+            direction,
+            interface,
+            log_time_ns,
+            frame,
+        }) => w.write_can(direction, interface, log_time_ns, &frame),
+        Command::Record(Record::Json {
+            channel,
+            log_time_ns,
+            payload,
+        }) => w.write_json(channel, log_time_ns, &payload),
+        Command::Record(Record::Decoded {
+            channel,
+            log_time_ns,
+            values,
+        }) => w.write_decoded(channel, log_time_ns, &values),
+        Command::Record(Record::Event { log_time_ns, event }) => w.write_event(log_time_ns, &event),
+        Command::Record(Record::Timing {
+            log_time_ns,
+            timing,
+        }) => w.write_timing(log_time_ns, &timing),
+        Command::AddJson {
+            id,
+            topic,
+            schema_name,
+            schema,
+        } => w.add_json_channel_with_id(id, &topic, &schema_name, &schema),
+        Command::AddDecoded {
+            id,
+            message_name,
+            signals,
+        } => w.add_decoded_channel_with_id(id, &message_name, &signals),
+        Command::AddInterface { id, name } => {
+            w.add_can_interface_with_id(id, &name);
+            Ok(())
+        }
+        Command::Metadata { name, metadata } => w.write_metadata(&name, metadata),
+        Command::Attach {
+            name,
+            media_type,
+            data,
+            log_time_ns,
+        } => w.attach(&name, &media_type, &data, log_time_ns),
+        Command::Flush => w.flush(),
+        Command::Finish => Ok(()),
+    }
+}

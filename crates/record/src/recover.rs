@@ -1,0 +1,137 @@
+//! [`recover()`]: a valid, finalised MCAP rebuilt from a killed or damaged one.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Attachment, WriteOptions};
+
+use crate::RecordError;
+use crate::reader::{Damage, RecordingReader};
+
+/// What [`recover()`] kept.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecoverStats {
+    /// Messages copied.
+    pub messages: u64,
+    /// Messages copied per topic.
+    pub messages_per_topic: BTreeMap<String, u64>,
+    /// Schemas copied.
+    pub schemas: usize,
+    /// Channels copied.
+    pub channels: usize,
+    /// Attachments copied.
+    pub attachments: usize,
+    /// Metadata records copied.
+    pub metadata: usize,
+    /// Where the input was damaged (None: it was complete; it is rewritten anyway).
+    pub damage: Option<Damage>,
+    /// Size of the input.
+    pub bytes_in: u64,
+    /// Size of the output.
+    pub bytes_out: u64,
+    /// Log-time range of the messages kept, ns.
+    pub time_range_ns: Option<(u64, u64)>,
+}
+
+/// Reads `in_path` tolerantly and writes everything readable (schemas, channels, messages with
+/// their ids, sequences and times, attachments, metadata) to `out_path` as a finalised,
+/// zstd-chunked MCAP with summary and statistics.
+pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordError> {
+    let input = RecordingReader::open_tolerant(in_path)?;
+    let out_err = |source: mcap::McapError| RecordError::Write {
+        path: out_path.to_path_buf(),
+        source,
+    };
+    let file = File::create(out_path).map_err(|source| RecordError::Io {
+        path: out_path.to_path_buf(),
+        action: "creating the recovered file",
+        source,
+    })?;
+    let mut w = WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .library(format!(
+            "hitchbench-record {} (recover)",
+            env!("CARGO_PKG_VERSION")
+        ))
+        .create(BufWriter::with_capacity(1 << 20, file))
+        .map_err(out_err)?;
+    for (name, metadata) in input.metadata() {
+        w.write_metadata(&Metadata {
+            name: name.clone(),
+            metadata: metadata.clone(),
+        })
+        .map_err(out_err)?;
+    }
+    for a in input.attachments() {
+        w.attach(&Attachment {
+            log_time: a.log_time_ns,
+            create_time: a.create_time_ns,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+            data: std::borrow::Cow::Borrowed(&a.data),
+        })
+        .map_err(out_err)?;
+    }
+    let mut schemas = 0;
+    for (id, s) in &input.schemas {
+        if *id != 0 {
+            w.add_schema_with_id(*id, &s.name, &s.encoding, &s.data)
+                .map_err(out_err)?;
+            schemas += 1;
+        }
+    }
+    let mut channels = 0;
+    for c in input.channels() {
+        let schema_id = if input.schemas.contains_key(&c.schema_id) {
+            c.schema_id
+        } else {
+            0
+        };
+        w.add_channel_with_id(c.id, schema_id, &c.topic, &c.message_encoding, &c.metadata)
+            .map_err(out_err)?;
+        channels += 1;
+    }
+    let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
+    for m in input.messages_in_file_order() {
+        w.write_to_known_channel(
+            &MessageHeader {
+                channel_id: m.channel_id,
+                sequence: m.sequence,
+                log_time: m.log_time_ns,
+                publish_time: m.publish_time_ns,
+            },
+            &m.data,
+        )
+        .map_err(out_err)?;
+        *per_topic.entry(m.topic.to_string()).or_default() += 1;
+    }
+    w.finish().map_err(out_err)?;
+    w.into_inner().into_inner().map_err(|e| RecordError::Io {
+        path: out_path.to_path_buf(),
+        action: "writing the recovered file",
+        source: e.into_error(),
+    })?;
+    let bytes_out = std::fs::metadata(out_path)
+        .map_err(|source| RecordError::Io {
+            path: out_path.to_path_buf(),
+            action: "reading the size of the recovered file",
+            source,
+        })?
+        .len();
+    Ok(RecoverStats {
+        messages: input.total_messages(),
+        messages_per_topic: per_topic,
+        schemas,
+        channels,
+        attachments: input.attachments().len(),
+        metadata: input.metadata().len(),
+        damage: input.damage().cloned(),
+        bytes_in: input.file_len(),
+        bytes_out,
+        time_range_ns: input.time_range_ns(),
+    })
+}

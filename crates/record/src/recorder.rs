@@ -31,7 +31,8 @@ use crate::writer::{
 pub struct RecorderOptions {
     /// Records the queue holds before `try_record*` starts dropping.
     pub queue_capacity: usize,
-    /// Longest wall time between chunk ends (what a kill can lose at most).
+    /// Longest wall time between chunk ends (what a kill can lose at most). The default, 0.5 s,
+    /// keeps the "at most 1 s lost" with margin for a busy machine.
     pub flush_interval: Duration,
     /// MCAP writer tuning.
     pub writer: WriterOptions,
@@ -41,7 +42,7 @@ impl Default for RecorderOptions {
     fn default() -> Self {
         RecorderOptions {
             queue_capacity: 65_536,
-            flush_interval: Duration::from_secs(1),
+            flush_interval: Duration::from_millis(500),
             writer: WriterOptions::default(),
         }
     }

@@ -180,17 +180,19 @@ impl RecordingReader {
                 },
             }));
         }
-        let outcome = me.linear_pass(bytes, mode);
-        match (mode, outcome) {
-            (_, Ok(PassEnd { saw_footer: true })) => {}
-            (ReadMode::Strict, Ok(PassEnd { saw_footer: false })) => {
-                return Err(damaged(missing_footer(bytes)));
+        // The linear pass reads the contents; the top-level walk finds structural damage the
+        // pass may step over (an unknown opcode is skipped by MCAP readers, by design).
+        let damage = match me.linear_pass(bytes, mode) {
+            Ok(end) => scan_top_level(bytes)
+                .1
+                .or_else(|| (!end.saw_footer).then(|| missing_footer(bytes))),
+            Err(d) => Some(d),
+        };
+        if let Some(d) = damage {
+            if mode == ReadMode::Strict {
+                return Err(damaged(d));
             }
-            (ReadMode::Tolerant, Ok(PassEnd { saw_footer: false })) => {
-                me.damage = Some(missing_footer(bytes));
-            }
-            (ReadMode::Strict, Err(d)) => return Err(damaged(d)),
-            (ReadMode::Tolerant, Err(d)) => me.damage = Some(d),
+            me.damage = Some(d);
         }
         if mode == ReadMode::Strict {
             me.check_statistics(bytes).map_err(damaged)?;
@@ -201,7 +203,10 @@ impl RecordingReader {
     fn linear_pass(&mut self, bytes: &[u8], mode: ReadMode) -> Result<PassEnd, Damage> {
         let options = LinearReaderOptions::default()
             .with_skip_end_magic(mode == ReadMode::Tolerant)
-            .with_validate_chunk_crcs(true)
+            // Check a chunk's CRC before yielding any of its records, so a corrupt chunk gives
+            // nothing rather than garbage; bound what one record may make us buffer.
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LENGTH_LIMIT)
             .with_validate_data_section_crc(true)
             .with_validate_summary_section_crc(true);
         let mut reader = LinearReader::new_with_options(options);
@@ -522,6 +527,10 @@ impl RecordingReader {
         })
     }
 }
+
+/// Largest record (or decompressed chunk) the reader accepts: far above the recorder's 1 MiB
+/// chunks, far below what a corrupt length field could make it allocate.
+const RECORD_LENGTH_LIMIT: usize = 1 << 30;
 
 struct PassEnd {
     saw_footer: bool,

@@ -28,6 +28,8 @@ enum Command {
     Can(cmd::can::CanCommand),
     /// The emulated hitch ECU as its own process on a CAN interface.
     Ecu(cmd::ecu::Args),
+    /// Rebuild a valid, finalised MCAP recording from a killed or damaged one.
+    Recover(cmd::recover::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -52,5 +54,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::OperatingPoint(args) => cmd::operating_point::run(args),
         Command::Can(c) => cmd::can::run(c),
         Command::Ecu(args) => cmd::ecu::run(args),
+        Command::Recover(args) => cmd::recover::run(args),
     }
 }

@@ -2,3 +2,4 @@
 pub mod can;
 pub mod ecu;
 pub mod operating_point;
+pub mod recover;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// Opening, reading or writing a file failed.
-    #[error("{path}: {action}: {source}")]
+    #[error("{path}: {action}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -17,7 +17,7 @@ pub enum RecordError {
         source: std::io::Error,
     },
     /// The MCAP library refused a write.
-    #[error("{path}: writing MCAP: {source}")]
+    #[error("{path}: writing MCAP")]
     Write {
         /// The file.
         path: PathBuf,

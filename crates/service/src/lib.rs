@@ -1,1 +1,4 @@
-//! hitchbench-service: see ARCHITECTURE.md.
+//! hitchbench-service: configuration, the run loop and its clocks, orchestration of plant, bus,
+//! emulated ECU and recorder. See ARCHITECTURE.md.
+
+pub mod clock;

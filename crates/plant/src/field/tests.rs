@@ -1,0 +1,344 @@
+use super::*;
+
+/// Asserts the error is `Invalid` at file:line:column, that its message says so, and that the
+/// message contains `rule_text`.
+fn assert_err(
+    err: FieldError,
+    file: &str,
+    line: usize,
+    column: usize,
+    rule_text: &str,
+) -> FieldRule {
+    let msg = err.to_string();
+    assert!(
+        msg.starts_with(&format!("{file}:{line}:{column}: ")),
+        "message `{msg}` should start with {file}:{line}:{column}"
+    );
+    assert!(
+        msg.contains(rule_text),
+        "message `{msg}` should contain `{rule_text}`"
+    );
+    match err {
+        FieldError::Invalid {
+            file: f,
+            line: l,
+            column: c,
+            rule,
+        } => {
+            assert_eq!((f.as_str(), l, c), (file, line, column));
+            rule
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+fn csv_err(text: &str) -> FieldError {
+    FieldProfile::from_csv_str(text, "t.csv").unwrap_err()
+}
+
+fn toml_err(text: &str) -> FieldError {
+    FieldProfile::from_toml_str(text, "t.toml", Path::new(".")).unwrap_err()
+}
+
+// ---- sampling ---------------------------------------------------------------------------
+
+#[test]
+fn csv_interpolates_linearly_and_clamps() {
+    let text = "# test table\ndistance_m,cone_index_kpa,surface_height_m\n0,1200,0\n10,400,0.5\n30,800,-0.5\n";
+    let f = FieldProfile::from_csv_str(text, "t.csv").unwrap();
+    assert_eq!(f.length_m(), 30.0);
+    let s = f.sample(2.5);
+    assert_eq!(s.soil.cone_index_kpa, 1000.0);
+    assert_eq!(s.surface_height_m, 0.125);
+    // Missing columns take the loam base.
+    assert_eq!(s.soil.cohesion_pa, Soil::loam().cohesion_pa);
+    assert_eq!(f.sample(20.0).soil.cone_index_kpa, 600.0);
+    assert_eq!(f.sample(-5.0).soil.cone_index_kpa, 1200.0);
+    assert_eq!(f.sample(1e9).soil.cone_index_kpa, 800.0);
+    assert!(f.is_past_end(30.0) && !f.is_past_end(29.9));
+    // Sequential and random access give the same (deterministic) values.
+    let seq: Vec<f64> = (0..3000)
+        .map(|i| f.sample(i as f64 * 0.01).soil.cone_index_kpa)
+        .collect();
+    for i in (0..3000).rev().step_by(7) {
+        assert_eq!(f.sample(i as f64 * 0.01).soil.cone_index_kpa, seq[i]);
+    }
+}
+
+#[test]
+fn toml_variations() {
+    let text = r#"
+length_m = 100
+[base]
+cohesion_pa = 10000
+[[variation]]
+parameter = "cone_index_kpa"
+kind = "ramp"
+from_m = 20
+to_m = 60
+to_value = 400
+[[variation]]
+parameter = "surface_height_m"
+kind = "sine"
+wavelength_m = 10
+amplitude = 0.1
+phase_deg = 90
+[[variation]]
+parameter = "cohesion_pa"
+kind = "patches"
+patches = [[10, 20, 40000], [50, 60, 30000]]
+edge_m = 2
+[[variation]]
+parameter = "adhesion_pa"
+kind = "step"
+at_m = 50
+value = 5000
+[[variation]]
+parameter = "friction_angle_deg"
+kind = "constant"
+value = 25
+"#;
+    let f = FieldProfile::from_toml_str(text, "t.toml", Path::new(".")).unwrap();
+    let ci = |d| f.sample(d).soil.cone_index_kpa;
+    assert_eq!(ci(10.0), 1200.0);
+    assert_eq!(ci(40.0), 800.0);
+    assert_eq!(ci(80.0), 400.0);
+    // sin(2 pi d / 10 + 90 deg) = cos(2 pi d / 10).
+    assert!((f.sample(0.0).surface_height_m - 0.1).abs() < 1e-12);
+    assert!((f.sample(5.0).surface_height_m + 0.1).abs() < 1e-12);
+    assert!((f.sample(2.5).surface_height_m).abs() < 1e-12);
+    let c = |d| f.sample(d).soil.cohesion_pa;
+    assert_eq!(c(5.0), 10_000.0);
+    assert_eq!(c(15.0), 40_000.0);
+    assert_eq!(c(10.0), 25_000.0); // smoothstep midpoint at the edge
+    assert_eq!(c(55.0), 30_000.0);
+    assert_eq!(c(35.0), 10_000.0);
+    assert_eq!(f.sample(49.9).soil.adhesion_pa, Soil::loam().adhesion_pa);
+    assert_eq!(f.sample(50.0).soil.adhesion_pa, 5000.0);
+    assert_eq!(f.sample(3.0).soil.friction_angle_deg, 25.0);
+}
+
+#[test]
+fn uniform_profile() {
+    let f = FieldProfile::uniform(Soil::loam(), 0.0, 100.0);
+    assert_eq!(f.sample(50.0).soil, Soil::loam());
+    assert_eq!(f.length_m(), 100.0);
+}
+
+// ---- one test per error rule --------------------------------------------------------------
+
+#[test]
+fn err_empty_file() {
+    assert_err(csv_err(""), "t.csv", 1, 1, "empty file");
+    assert_err(csv_err("# only a comment\n"), "t.csv", 1, 1, "empty file");
+    assert_err(
+        csv_err("# c\ndistance_m,cohesion_pa\n"),
+        "t.csv",
+        2,
+        1,
+        "empty file",
+    );
+}
+
+#[test]
+fn err_missing_distance_column() {
+    assert_err(
+        csv_err("# c\ncohesion_pa\n10000\n"),
+        "t.csv",
+        2,
+        1,
+        "missing the `distance_m` column",
+    );
+}
+
+#[test]
+fn err_unknown_column() {
+    let r = assert_err(
+        csv_err("distance_m, cohesion_pa, moisture\n0,1,2\n"),
+        "t.csv",
+        1,
+        26,
+        "unknown column `moisture`",
+    );
+    assert_eq!(r, FieldRule::UnknownColumn("moisture".into()));
+}
+
+#[test]
+fn err_duplicate_column() {
+    assert_err(
+        csv_err("distance_m,cohesion_pa,cohesion_pa\n0,1,2\n"),
+        "t.csv",
+        1,
+        24,
+        "duplicate column",
+    );
+}
+
+#[test]
+fn err_distance_not_increasing() {
+    let text = "distance_m,cone_index_kpa\n0,1200\n10,1100\n10,1000\n";
+    assert_err(
+        csv_err(text),
+        "t.csv",
+        4,
+        1,
+        "distance not strictly increasing: 10 m after 10 m",
+    );
+}
+
+#[test]
+fn err_non_finite_value() {
+    let text = "distance_m,cone_index_kpa\n0,1200\n# comment\n10, NaN\n";
+    assert_err(csv_err(text), "t.csv", 4, 5, "non-finite value `NaN`");
+    assert_err(
+        csv_err("distance_m,cohesion_pa\n0,inf\n"),
+        "t.csv",
+        2,
+        3,
+        "non-finite",
+    );
+    assert_err(
+        toml_err("length_m = 10\n[base]\ncohesion_pa = nan\n"),
+        "t.toml",
+        3,
+        15,
+        "non-finite value",
+    );
+}
+
+#[test]
+fn err_out_of_range_value() {
+    let text = "distance_m,friction_angle_deg\n0,30\n5,75\n";
+    let r = assert_err(
+        csv_err(text),
+        "t.csv",
+        3,
+        3,
+        "friction_angle_deg = 75 is out of range: expected 0 to 50 deg",
+    );
+    assert!(matches!(r, FieldRule::OutOfRange { .. }));
+    assert_err(
+        toml_err("length_m = 10\n[base]\ncone_index_kpa = 20\n"),
+        "t.toml",
+        3,
+        18,
+        "cone_index_kpa = 20 is out of range",
+    );
+    // A sine pushing the composed profile below the range is caught at the variation.
+    let t = "length_m = 20\n[base]\ncohesion_pa = 1000\n[[variation]]\nparameter = \"cohesion_pa\"\nkind = \"sine\"\nwavelength_m = 10\namplitude = 5000\n";
+    assert_err(toml_err(t), "t.toml", 6, 8, "cohesion_pa at");
+}
+
+#[test]
+fn err_unparseable_number() {
+    let text = "distance_m,cone_index_kpa\n0,12o0\n";
+    assert_err(
+        csv_err(text),
+        "t.csv",
+        2,
+        3,
+        "cannot parse `12o0` as a number (column `cone_index_kpa`)",
+    );
+    assert_err(
+        csv_err("distance_m,cone_index_kpa\n0,\n"),
+        "t.csv",
+        2,
+        3,
+        "cannot parse ``",
+    );
+}
+
+#[test]
+fn err_field_count() {
+    assert_err(
+        csv_err("distance_m,cone_index_kpa\n0,1200,7\n"),
+        "t.csv",
+        2,
+        8,
+        "row has 3 fields but the header has 2",
+    );
+}
+
+#[test]
+fn err_unknown_toml_key() {
+    let t = "length_m = 10\n[[variation]]\nparameter = \"cohesion_pa\"\nkind = \"constant\"\nvalue = 1\nslope = 2\n";
+    assert_err(toml_err(t), "t.toml", 6, 1, "unknown field `slope`");
+    assert_err(
+        toml_err("lenght_m = 10\n"),
+        "t.toml",
+        1,
+        1,
+        "unknown field `lenght_m`",
+    );
+}
+
+#[test]
+fn err_toml_syntax_and_missing_length() {
+    assert_err(toml_err("length_m = = 3\n"), "t.toml", 1, 12, "TOML");
+    assert_err(toml_err("# nothing\n"), "t.toml", 1, 1, "needs `length_m`");
+}
+
+#[test]
+fn err_bad_variation() {
+    let ramp = "length_m = 100\n[[variation]]\nparameter = \"cone_index_kpa\"\nkind = \"ramp\"\nfrom_m = 50\nto_m = 40\nto_value = 400\n";
+    assert_err(
+        toml_err(ramp),
+        "t.toml",
+        6,
+        8,
+        "bad variation: ramp ends (to_m = 40) before it starts (from_m = 50)",
+    );
+    let kind = "length_m = 100\n[[variation]]\nparameter = \"cone_index_kpa\"\nkind = \"zigzag\"\n";
+    assert_err(toml_err(kind), "t.toml", 4, 8, "unknown kind `zigzag`");
+    let param =
+        "length_m = 100\n[[variation]]\nparameter = \"moisture\"\nkind = \"constant\"\nvalue = 1\n";
+    assert_err(
+        toml_err(param),
+        "t.toml",
+        3,
+        13,
+        "unknown parameter `moisture`",
+    );
+    let missing =
+        "length_m = 100\n[[variation]]\nparameter = \"cohesion_pa\"\nkind = \"step\"\nvalue = 1\n";
+    assert_err(
+        toml_err(missing),
+        "t.toml",
+        4,
+        8,
+        "kind `step` needs `at_m`",
+    );
+    let extra = "length_m = 100\n[[variation]]\nparameter = \"cohesion_pa\"\nkind = \"step\"\nat_m = 3\nvalue = 1\nwavelength_m = 4\n";
+    assert_err(
+        toml_err(extra),
+        "t.toml",
+        7,
+        16,
+        "key `wavelength_m` does not apply to kind `step`",
+    );
+    let overlap = "length_m = 100\n[[variation]]\nparameter = \"cohesion_pa\"\nkind = \"patches\"\npatches = [[10, 20, 3000], [15, 30, 4000]]\n";
+    assert_err(toml_err(overlap), "t.toml", 5, 28, "overlaps");
+    let wave = "length_m = 100\n[[variation]]\nparameter = \"surface_height_m\"\nkind = \"sine\"\nwavelength_m = 0\namplitude = 0.1\n";
+    assert_err(
+        toml_err(wave),
+        "t.toml",
+        5,
+        16,
+        "wavelength_m = 0 must be > 0",
+    );
+}
+
+#[test]
+fn err_io_names_file() {
+    let e = FieldProfile::from_csv_path(Path::new("/nonexistent/x.csv")).unwrap_err();
+    assert!(e.to_string().starts_with("/nonexistent/x.csv: cannot read"));
+}
+
+#[test]
+fn csv_column_helper() {
+    assert_eq!(csv_field_column("a,b,c", 0), 1);
+    assert_eq!(csv_field_column("a, b,c", 1), 4);
+    assert_eq!(csv_field_column("\"x,y\",b", 1), 7);
+    assert_eq!(csv_field_column("a,b", 5), 4);
+    assert_eq!(csv_field_column("é,b", 1), 3);
+}

@@ -164,17 +164,16 @@ struct Wedge {
     k: f64,
     /// d w [m^2].
     dw: f64,
-    /// Admissible x interval (beta in [beta_lo, beta_hi]).
-    x_lo: f64,
-    x_hi: f64,
-    beta_lo: f64,
-    beta_hi: f64,
+    /// alpha + delta + phi [rad].
+    alpha_delta_phi: f64,
 }
 
 /// Smallest failure angle searched [rad] (1 deg).
 const BETA_MIN_RAD: f64 = 0.017_453_292_519_943_295;
 /// Margin kept from the upper admissibility limit of beta [rad] (0.5 deg).
 const BETA_MARGIN_RAD: f64 = 0.008_726_646_259_971_648;
+/// cot(1 deg): the largest x = cot(beta) searched.
+const X_MAX: f64 = 57.289_961_630_759_42;
 
 impl Wedge {
     fn new(soil: &Soil, body: &BodyGeometry, depth_m: f64, speed_mps: f64) -> Wedge {
@@ -187,25 +186,37 @@ impl Wedge {
         } else {
             0.0
         };
-        // den > 0 needs beta + phi < pi - (alpha + delta); tan(beta) in N_a needs beta < pi/2.
-        let beta_hi = (std::f64::consts::FRAC_PI_2.min(std::f64::consts::PI - alpha - delta - phi)
-            - BETA_MARGIN_RAD)
-            .max(BETA_MIN_RAD + BETA_MARGIN_RAD);
+        let (sad, cad) = (alpha + delta).sin_cos();
         Wedge {
+            alpha_delta_phi: alpha + delta + phi,
             ka: 1.0 / alpha.tan(),
             tp: phi.tan(),
-            cad: (alpha + delta).cos(),
-            sad: (alpha + delta).sin(),
+            cad,
+            sad,
             p: 0.5 * gamma * depth_m + finite_nonneg(body.surcharge_pa),
             c: finite_nonneg(soil.cohesion_pa),
             ca: finite_nonneg(soil.adhesion_pa),
             k: gamma * v * v / G_MPS2,
             dw: depth_m * finite_nonneg(body.width_m),
-            x_lo: 1.0 / beta_hi.tan(),
-            x_hi: 1.0 / BETA_MIN_RAD.tan(),
-            beta_lo: BETA_MIN_RAD,
-            beta_hi,
         }
+    }
+
+    /// Admissible beta interval [beta_lo, beta_hi]: den > 0 needs beta + phi < pi - (alpha +
+    /// delta); tan(beta) in N_a needs beta < pi/2; a margin of 0.5 deg is kept.
+    fn beta_interval(&self) -> (f64, f64) {
+        let beta_hi = (std::f64::consts::FRAC_PI_2
+            .min(std::f64::consts::PI - self.alpha_delta_phi)
+            - BETA_MARGIN_RAD)
+            .max(BETA_MIN_RAD + BETA_MARGIN_RAD);
+        (BETA_MIN_RAD, beta_hi)
+    }
+
+    /// Whether x = cot(beta) lies in the admissible region, checked without trigonometry:
+    /// beta in (1 deg, 90 deg) and den = (cos(a+d) (1 + x t) + sin(a+d) (x - t)) / (1 + x t) > 0.
+    #[inline]
+    fn admissible(&self, x: f64) -> bool {
+        let s = 1.0 + x * self.tp;
+        x > 0.0 && x < X_MAX && s > 0.0 && self.cad * s + self.sad * (x - self.tp) > 1e-9 * s
     }
 
     /// Numerator N(x), denominator D(x) and their derivatives.
@@ -243,7 +254,7 @@ impl Wedge {
     fn minimise_cold(&self) -> f64 {
         const INV_PHI: f64 = 0.618_033_988_749_894_8;
         let f = |b: f64| self.force(1.0 / b.tan());
-        let (mut a, mut b) = (self.beta_lo, self.beta_hi);
+        let (mut a, mut b) = self.beta_interval();
         let mut c = b - INV_PHI * (b - a);
         let mut d = a + INV_PHI * (b - a);
         let (mut fc, mut fd) = (f(c), f(d));
@@ -267,7 +278,7 @@ impl Wedge {
 
     /// Secant iteration on h(x) = 0 from x0; None when it leaves the interval or stalls.
     fn minimise_warm(&self, x0: f64) -> Option<f64> {
-        if !(x0 > self.x_lo && x0 < self.x_hi) {
+        if !self.admissible(x0) {
             return None;
         }
         let mut x_prev = x0;
@@ -287,10 +298,12 @@ impl Wedge {
             x_prev = x;
             h_prev = h;
             x -= step;
-            if !(x > self.x_lo && x < self.x_hi) {
+            if !self.admissible(x) {
                 return None;
             }
-            if step.abs() <= 1e-10 * (1.0 + x.abs()) {
+            // F is flat at its minimum (error ~ F'' dx^2): a step below 1e-8 leaves F exact to
+            // ~1e-15 relative, and the secant's next error is far smaller still.
+            if step.abs() <= 1e-8 * (1.0 + x.abs()) {
                 return Some(x);
             }
         }

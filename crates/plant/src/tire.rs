@@ -152,21 +152,44 @@ pub fn tractive_efficiency(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
 /// Peak of NTR over slip in [0, 1]: (slip, NTR). From dNTR/ds = 0:
 /// s* = ln(a (1 - e^(-b Bn)) c sqrt(Bn) / e) / c, clamped to [0, 1].
 pub fn peak_ntr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
-    let g = c.a * (1.0 - (-c.b * bn).exp());
-    let arg = g * c.c * bn.sqrt() / c.e;
-    let s = if arg.is_nan() {
-        0.0
-    } else if arg > 1.0 {
-        (arg.ln() / c.c).min(1.0)
-    } else {
-        0.0
-    };
-    (s, ntr(c, bn, s))
+    rising_peak(c, bn, TractionBasis::Net)
 }
 
 /// Peak of GTR over slip in [0, 1]: GTR rises monotonically, so (1, GTR(1)).
 pub fn peak_gtr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
-    (1.0, gtr(c, bn, 1.0))
+    rising_peak(c, bn, TractionBasis::Gross)
+}
+
+/// A = a (1 - e^(-b Bn)), k = e / sqrt(Bn) (0 for GTR) and r0 = ratio(0): the rising branch
+/// is r(s) = r0 + A (1 - e^(-c s)) - k s.
+#[inline]
+fn branch(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> (f64, f64, f64) {
+    let big_a = c.a * (1.0 - (-c.b * bn).exp());
+    match basis {
+        TractionBasis::Net => (big_a, c.e / bn.sqrt(), -1.0 / bn),
+        TractionBasis::Gross => (big_a, 0.0, c.d),
+    }
+}
+
+/// Peak (slip, ratio) of the rising branch: e^(-c s*) = k / (A c), so
+/// r(s*) = r0 + A - k/c - k s* (no exp needed); s* clamped to [0, 1].
+#[inline]
+fn peak_of(c: &BrixiusConstants, (big_a, k, r0): (f64, f64, f64)) -> (f64, f64) {
+    let arg = big_a * c.c / k; // = A c sqrt(Bn) / e for NTR; +inf for GTR
+    if arg > 1.0 {
+        let s_star = arg.ln() / c.c;
+        if s_star < 1.0 {
+            (s_star, r0 + big_a - k / c.c - k * s_star)
+        } else {
+            (1.0, r0 + big_a * (1.0 - (-c.c).exp()) - k)
+        }
+    } else {
+        (0.0, r0)
+    }
+}
+
+fn rising_peak(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> (f64, f64) {
+    peak_of(c, branch(c, bn, basis))
 }
 
 /// Slip at which the `basis` ratio equals `demand`, on the rising branch s in [0, s_peak].
@@ -191,7 +214,10 @@ pub fn invert_slip(
             peak_ratio: 0.0,
         };
     }
-    let r0 = traction_ratio(c, bn, 0.0, basis);
+    let r0 = match basis {
+        TractionBasis::Net => -1.0 / bn,
+        TractionBasis::Gross => c.d,
+    };
     if demand >= r0 {
         solve_rising(c, bn, demand, basis)
     } else {
@@ -208,24 +234,16 @@ pub fn invert_slip(
     }
 }
 
-/// Newton on the rising branch for demand >= ratio(0).
+/// Newton on the rising branch ([`branch`]) for demand >= ratio(0).
 fn solve_rising(c: &BrixiusConstants, bn: f64, demand: f64, basis: TractionBasis) -> SlipSolution {
-    let (s_peak, r_peak) = match basis {
-        TractionBasis::Net => peak_ntr(c, bn),
-        TractionBasis::Gross => peak_gtr(c, bn),
-    };
+    let (big_a, k, r0) = branch(c, bn, basis);
+    let (s_peak, r_peak) = peak_of(c, (big_a, k, r0));
     if demand > r_peak || r_peak.is_nan() {
         return SlipSolution::TractionLimited {
             peak_slip: s_peak,
             peak_ratio: r_peak,
         };
     }
-    let big_a = c.a * (1.0 - (-c.b * bn).exp());
-    let r0 = traction_ratio(c, bn, 0.0, basis);
-    let k = match basis {
-        TractionBasis::Net => c.e / bn.sqrt(),
-        TractionBasis::Gross => 0.0,
-    };
     let frac = (demand - r0) / big_a;
     let mut s = if frac < 1.0 {
         (-(1.0 - frac).ln() / c.c).clamp(0.0, s_peak)
@@ -241,7 +259,8 @@ fn solve_rising(c: &BrixiusConstants, bn: f64, demand: f64, basis: TractionBasis
         }
         let step = f / df;
         s = (s - step).clamp(0.0, s_peak);
-        if step.abs() <= 1e-13 {
+        // Newton converges quadratically: once the step is below 1e-9 the error is ~1e-18.
+        if step.abs() <= 1e-9 {
             break;
         }
     }

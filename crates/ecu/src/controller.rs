@@ -45,6 +45,9 @@ use crate::io::{
 };
 use crate::params::EcuParams;
 
+/// Rounding allowance when comparing an input's age with its timeout [s].
+const STALE_TOLERANCE_S: f64 = 1e-9;
+
 /// What the controller is doing, before the stale-input override.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
@@ -64,8 +67,9 @@ enum Usable {
 
 impl Usable {
     fn of(m: Measurement, timeout_s: f64) -> Self {
-        // A NaN age counts as stale too.
-        if m.age_s.is_nan() || m.age_s > timeout_s {
+        // A NaN age counts as stale too. An age equal to the timeout (up to rounding of the
+        // times it was computed from) is still within it.
+        if m.age_s.is_nan() || m.age_s > timeout_s + STALE_TOLERANCE_S {
             return Self::Stale;
         }
         match m.value {

@@ -13,15 +13,21 @@
 //! range in [`EcuParams::tunable`] and settable by name for tuning; [`EcuConfig`] reads and
 //! validates `bench-configs/ecu/*.toml`.
 //!
-//! Architecture invariant: nothing here knows about sockets, clocks or threads; time enters
-//! only as the `dt_s` of [`HitchController::step`].
+//! [`adapter`] puts the controller on a bus of `hitchbench-can`: the sans-IO [`EcuNode`]
+//! (frames and times in, frames out) and the thin async driver [`adapter::run`].
+//!
+//! Architecture invariant: the controller knows nothing about CAN, sockets, clocks or threads;
+//! time enters only as the `dt_s` of [`HitchController::step`]. Only [`adapter::run`] touches a
+//! bus or a clock.
 
+pub mod adapter;
 pub mod config;
 pub mod controller;
 pub mod filter;
 pub mod io;
 pub mod params;
 
+pub use adapter::{AdapterError, ClockMode, EcuNode, NodeStats, RunSummary};
 pub use config::{ConfigError, EcuConfig};
 pub use controller::HitchController;
 pub use io::{

@@ -1,0 +1,554 @@
+//! The bus adapter: runs a [`HitchController`] on any [`Bus`] through the signal map.
+//!
+//! Two layers, quinn-proto style:
+//! * [`EcuNode`], sans-IO: fed with "frame received at t", "timer at t" and (inside the frame
+//!   stream) lockstep ticks; returns the frame to send, if any. It decodes the plant's frames
+//!   through [`MappedCodec`] into [`ControllerInputs`] with ages, steps the controller and encodes
+//!   the hitch command. Every timing decision lives here, so it is tested without a bus or clock.
+//! * [`run`], the thin async driver: receives from the bus, sleeps until the node's next timer,
+//!   sends what the node returns, stops on the shutdown future.
+//!
+//! Bench signals used (names of the signal map, `bench-configs/can/isobus-map.toml`):
+//! `hitch_position`, `draft_n`, `wheel_speed_mps`, `ground_speed_mps` (plant to ECU; Rear Hitch
+//! Status 65093, WBSD 65096 and GBSD 65097 in the ISOBUS map), `hitch_position_command` (ECU to
+//! plant; PGN 65090) and the lockstep tick `lockstep_tick` / `lockstep_time_s`.
+//!
+//! Clock modes:
+//! * **Real time**: the controller steps every `control_period_s` on the timer; each signal's
+//!   age is the time since its last frame; the command is sent every `command_period_s`.
+//! * **Lockstep** (virtual time): no timers. On each tick frame the node stamps the frames
+//!   received since the previous tick with the tick's simulated time, steps the controller
+//!   once with `dt` = the difference of the ticks' `lockstep_time_s` (or `control_period_s`
+//!   when the tick carries no time), and answers with one hitch command frame: that frame is
+//!   the ECU's acknowledgement of the step, which keeps the exchange bit-reproducible.
+//! * **Auto** (default of `hitchbench ecu`): real time until the first tick arrives, lockstep
+//!   from then on.
+
+use std::future::Future;
+use std::time::Duration;
+
+use hitchbench_can::map::MappedMessage;
+use hitchbench_can::{Bus, BusError, BusEvent, Direction, Frame, IdFilter, MappedCodec};
+
+use crate::config::EcuConfig;
+use crate::controller::HitchController;
+use crate::io::{ControllerInputs, ControllerOutputs, Measurement, OperatorSettings};
+use crate::params::EcuParams;
+
+/// Bench name of the measured hitch position (fraction of stroke).
+pub const SIGNAL_HITCH_POSITION: &str = "hitch_position";
+/// Bench name of the measured draft [N].
+pub const SIGNAL_DRAFT: &str = "draft_n";
+/// Bench name of the wheel-based speed [m/s].
+pub const SIGNAL_WHEEL_SPEED: &str = "wheel_speed_mps";
+/// Bench name of the ground-based speed [m/s].
+pub const SIGNAL_GROUND_SPEED: &str = "ground_speed_mps";
+/// Bench name of the rear hitch position command (fraction of stroke).
+pub const SIGNAL_COMMAND: &str = "hitch_position_command";
+/// Bench name of the lockstep tick sequence number.
+pub const SIGNAL_TICK: &str = "lockstep_tick";
+/// Bench name of the lockstep tick's simulated time [s].
+pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
+
+/// How the node keeps time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClockMode {
+    /// Timer driven (`control_period_s`, `command_period_s`).
+    RealTime,
+    /// One step per lockstep tick frame, no timers.
+    Lockstep,
+    /// Real time until the first tick, lockstep from then on.
+    Auto,
+}
+
+/// Error of the adapter.
+#[derive(Debug, thiserror::Error)]
+pub enum AdapterError {
+    /// The signal map lacks a signal the ECU cannot work without.
+    #[error(
+        "signal map has no `{signal}` signal; the emulated ECU needs it ({why}). Map it in the signal map (see bench-configs/can/isobus-map.toml)"
+    )]
+    MissingSignal {
+        /// Bench signal name.
+        signal: &'static str,
+        /// What it is for.
+        why: &'static str,
+    },
+    /// A signal is mapped in a message of the wrong direction.
+    #[error(
+        "signal map: `{signal}` is carried by message {message}, which is sent {actual:?}; the emulated ECU needs it {needed:?}"
+    )]
+    WrongDirection {
+        /// Bench signal name.
+        signal: &'static str,
+        /// DBC message name.
+        message: String,
+        /// Direction in the map.
+        actual: Direction,
+        /// Direction needed.
+        needed: Direction,
+    },
+    /// The hitch command could not be encoded.
+    #[error("encoding the hitch command: {0}")]
+    Encode(#[from] hitchbench_can::map::MapError),
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The bus does not allow transmission.
+    #[error(
+        "the emulated ECU must transmit its hitch command, but {iface} is listen-only: {reason}"
+    )]
+    ListenOnly {
+        /// Interface.
+        iface: String,
+        /// The policy's reason.
+        reason: String,
+    },
+}
+
+/// Last frame of one input signal.
+#[derive(Debug, Clone, Copy, Default)]
+struct Slot {
+    value: Option<f64>,
+    /// Time of the last frame (real or virtual), `None` = never.
+    stamp_s: Option<f64>,
+    /// Lockstep: received since the last tick, to be stamped with the next tick's time.
+    pending: bool,
+}
+
+impl Slot {
+    fn measurement(&self, now_s: f64) -> Measurement {
+        match self.stamp_s {
+            Some(t) => Measurement {
+                value: self.value,
+                age_s: (now_s - t).max(0.0),
+            },
+            None => Measurement::missing(),
+        }
+    }
+}
+
+const INPUTS: [&str; 4] = [
+    SIGNAL_HITCH_POSITION,
+    SIGNAL_DRAFT,
+    SIGNAL_WHEEL_SPEED,
+    SIGNAL_GROUND_SPEED,
+];
+
+/// Counters of a node, for logs and tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NodeStats {
+    /// Frames of mapped plant-to-ECU messages decoded.
+    pub frames_decoded: u64,
+    /// Frames ignored (unmapped or ECU-to-plant messages).
+    pub frames_ignored: u64,
+    /// Controller steps.
+    pub steps: u64,
+    /// Command frames produced.
+    pub commands_sent: u64,
+    /// Lockstep ticks received.
+    pub ticks: u64,
+    /// Lockstep ticks whose sequence number skipped one or more values.
+    pub ticks_skipped: u64,
+    /// Lockstep ticks whose time went backwards (a new run); stepped with dt = 0.
+    pub ticks_time_reversed: u64,
+}
+
+/// The sans-IO ECU node: controller + signal map + timing. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct EcuNode {
+    codec: MappedCodec,
+    command_message: usize,
+    controller: HitchController,
+    params: EcuParams,
+    operator: OperatorSettings,
+    mode: ClockMode,
+    lockstep: bool,
+    slots: [Slot; 4],
+    last_step_s: Option<f64>,
+    next_step_s: f64,
+    next_send_s: f64,
+    last_tick_seq: Option<f64>,
+    last_tick_time_s: Option<f64>,
+    last_outputs: Option<ControllerOutputs>,
+    stats: NodeStats,
+}
+
+impl EcuNode {
+    /// A node with this configuration and codec. Fails when the map has no
+    /// `hitch_position_command` (ECU to plant) or no `hitch_position` (plant to ECU); the other
+    /// inputs may be unmapped (they then stay missing, and the modes that need them hold).
+    pub fn new(
+        config: EcuConfig,
+        codec: MappedCodec,
+        mode: ClockMode,
+    ) -> Result<Self, AdapterError> {
+        let command_message = find(
+            &codec,
+            SIGNAL_COMMAND,
+            Direction::EcuToPlant,
+            "it is the ECU's output",
+        )?;
+        find(
+            &codec,
+            SIGNAL_HITCH_POSITION,
+            Direction::PlantToEcu,
+            "every control mode needs the measured hitch position",
+        )?;
+        for signal in [SIGNAL_DRAFT, SIGNAL_WHEEL_SPEED, SIGNAL_GROUND_SPEED] {
+            if let Some(m) = codec.message_of_signal(signal)
+                && m.direction != Direction::PlantToEcu
+            {
+                return Err(AdapterError::WrongDirection {
+                    signal,
+                    message: m.name.clone(),
+                    actual: m.direction,
+                    needed: Direction::PlantToEcu,
+                });
+            }
+        }
+        Ok(Self {
+            codec,
+            command_message,
+            controller: HitchController::new(config.params),
+            params: config.params,
+            operator: config.operator,
+            mode,
+            lockstep: mode == ClockMode::Lockstep,
+            slots: [Slot::default(); 4],
+            last_step_s: None,
+            next_step_s: 0.0,
+            next_send_s: 0.0,
+            last_tick_seq: None,
+            last_tick_time_s: None,
+            last_outputs: None,
+            stats: NodeStats::default(),
+        })
+    }
+
+    /// Replace the operator settings (from an HMI or a test).
+    pub fn set_operator(&mut self, operator: OperatorSettings) {
+        self.operator = operator;
+    }
+
+    /// The operator settings in use.
+    pub fn operator(&self) -> &OperatorSettings {
+        &self.operator
+    }
+
+    /// Outputs of the last controller step.
+    pub fn last_outputs(&self) -> Option<&ControllerOutputs> {
+        self.last_outputs.as_ref()
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> NodeStats {
+        self.stats
+    }
+
+    /// Whether the node runs in lockstep now (always in `Lockstep`, after the first tick in
+    /// `Auto`).
+    pub fn is_lockstep(&self) -> bool {
+        self.lockstep
+    }
+
+    /// Receive filters for the plant-to-ECU messages the node decodes (one per message: its
+    /// PGN from any source for J1939 messages, else the exact identifier).
+    pub fn receive_filters(&self) -> Vec<IdFilter> {
+        let db = self.codec.database();
+        self.codec
+            .outgoing(Direction::PlantToEcu)
+            .filter(|m| {
+                m.signals.iter().any(|s| {
+                    INPUTS.contains(&s.name.as_str())
+                        || s.name == SIGNAL_TICK
+                        || s.name == SIGNAL_TICK_TIME
+                })
+            })
+            .filter_map(|m| {
+                let def = db.message(m.message_index)?;
+                Some(match def.pgn() {
+                    Some(pgn) => IdFilter::pgn(pgn),
+                    None => IdFilter::exact(def.id),
+                })
+            })
+            .collect()
+    }
+
+    /// The time at which [`EcuNode::on_timer`] must be called next (`None` in lockstep).
+    pub fn next_timer_s(&self) -> Option<f64> {
+        (!self.lockstep).then(|| self.next_step_s.min(self.next_send_s))
+    }
+
+    /// A frame was received at `t_s` (seconds on the driver's monotonic clock). Returns the
+    /// command frame to send when the frame was a lockstep tick.
+    pub fn on_frame(&mut self, frame: &Frame, t_s: f64) -> Result<Option<Frame>, AdapterError> {
+        let mut values: [Option<Option<f64>>; 4] = [None; 4];
+        let (mut tick_seq, mut tick_time, mut is_tick) = (None, None, false);
+        let Some(mapped) = self.codec.decode_incoming_with(frame, |name, v| {
+            if let Some(i) = INPUTS.iter().position(|n| *n == name)
+                && let Some(slot) = values.get_mut(i)
+            {
+                *slot = Some(v);
+            } else if name == SIGNAL_TICK {
+                is_tick = true;
+                tick_seq = v;
+            } else if name == SIGNAL_TICK_TIME {
+                is_tick = true;
+                tick_time = v;
+            }
+        }) else {
+            self.stats.frames_ignored += 1;
+            return Ok(None);
+        };
+        if mapped.direction != Direction::PlantToEcu {
+            self.stats.frames_ignored += 1;
+            return Ok(None);
+        }
+        self.stats.frames_decoded += 1;
+        for (slot, v) in self.slots.iter_mut().zip(values) {
+            if let Some(v) = v {
+                slot.value = v;
+                if self.lockstep {
+                    slot.pending = true;
+                } else {
+                    slot.stamp_s = Some(t_s);
+                }
+            }
+        }
+        if is_tick && self.mode != ClockMode::RealTime {
+            return self.on_tick(tick_seq, tick_time).map(Some);
+        }
+        Ok(None)
+    }
+
+    /// The timer fired at `t_s`: step the controller and send the command when due. Does
+    /// nothing in lockstep.
+    pub fn on_timer(&mut self, t_s: f64) -> Result<Option<Frame>, AdapterError> {
+        if self.lockstep {
+            return Ok(None);
+        }
+        if t_s >= self.next_step_s {
+            let dt = self.last_step_s.map_or(0.0, |last| t_s - last);
+            self.step(t_s, dt);
+            self.last_step_s = Some(t_s);
+            self.next_step_s = next_deadline(self.next_step_s, self.params.control_period_s, t_s);
+        }
+        if t_s >= self.next_send_s {
+            self.next_send_s = next_deadline(self.next_send_s, self.params.command_period_s, t_s);
+            return self.command_frame().map(Some);
+        }
+        Ok(None)
+    }
+
+    fn on_tick(&mut self, seq: Option<f64>, time_s: Option<f64>) -> Result<Frame, AdapterError> {
+        if !self.lockstep {
+            // Auto: switch to virtual time; what was received so far counts as fresh.
+            self.lockstep = true;
+            for slot in &mut self.slots {
+                slot.pending = slot.stamp_s.is_some();
+            }
+        }
+        self.stats.ticks += 1;
+        if let (Some(prev), Some(seq)) = (self.last_tick_seq, seq)
+            && seq != prev + 1.0
+        {
+            self.stats.ticks_skipped += 1;
+        }
+        self.last_tick_seq = seq.or(self.last_tick_seq.map(|s| s + 1.0));
+        let prev = self.last_tick_time_s;
+        let now = match (time_s, prev) {
+            (Some(t), _) => t,
+            (None, Some(p)) => p + self.params.control_period_s,
+            (None, None) => 0.0,
+        };
+        let dt = match prev {
+            Some(p) if now >= p => now - p,
+            Some(_) => {
+                self.stats.ticks_time_reversed += 1;
+                0.0
+            }
+            None => 0.0,
+        };
+        self.last_tick_time_s = Some(now);
+        for slot in &mut self.slots {
+            if slot.pending {
+                slot.stamp_s = Some(now);
+                slot.pending = false;
+            } else if let Some(t) = slot.stamp_s
+                && t > now
+            {
+                // Time went backwards: keep ages finite and non-negative.
+                slot.stamp_s = Some(now);
+            }
+        }
+        self.step(now, dt);
+        self.command_frame()
+    }
+
+    fn step(&mut self, now_s: f64, dt_s: f64) {
+        let m = |i: usize| {
+            self.slots
+                .get(i)
+                .map_or(Measurement::missing(), |s| s.measurement(now_s))
+        };
+        let inputs = ControllerInputs {
+            hitch_position: m(0),
+            draft_n: m(1),
+            wheel_speed_mps: m(2),
+            ground_speed_mps: m(3),
+            operator: self.operator,
+        };
+        self.last_outputs = Some(self.controller.step(&inputs, dt_s));
+        self.stats.steps += 1;
+    }
+
+    fn command_frame(&mut self) -> Result<Frame, AdapterError> {
+        let command = self.last_outputs.and_then(|o| o.hitch_position_command);
+        let mapped: Option<&MappedMessage> = self.codec.messages().get(self.command_message);
+        let Some(mapped) = mapped else {
+            return Err(AdapterError::MissingSignal {
+                signal: SIGNAL_COMMAND,
+                why: "it is the ECU's output",
+            });
+        };
+        let frame = match command {
+            Some(c) => self.codec.encode_message(mapped, &[(SIGNAL_COMMAND, c)])?,
+            None => self.codec.encode_message(mapped, &[] as &[(&str, f64)])?,
+        };
+        self.stats.commands_sent += 1;
+        Ok(frame)
+    }
+}
+
+/// Next periodic deadline after `t_s`, without bursts after a stall.
+fn next_deadline(previous_s: f64, period_s: f64, t_s: f64) -> f64 {
+    let next = previous_s + period_s;
+    if next <= t_s { t_s + period_s } else { next }
+}
+
+fn find(
+    codec: &MappedCodec,
+    signal: &'static str,
+    needed: Direction,
+    why: &'static str,
+) -> Result<usize, AdapterError> {
+    let index = codec
+        .messages()
+        .iter()
+        .position(|m| m.signals.iter().any(|s| s.name == signal))
+        .ok_or(AdapterError::MissingSignal { signal, why })?;
+    let m = codec
+        .messages()
+        .get(index)
+        .ok_or(AdapterError::MissingSignal { signal, why })?;
+    if m.direction != needed {
+        return Err(AdapterError::WrongDirection {
+            signal,
+            message: m.name.clone(),
+            actual: m.direction,
+            needed,
+        });
+    }
+    Ok(index)
+}
+
+/// What a [`run`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunSummary {
+    /// The node's counters at the end.
+    pub node: NodeStats,
+    /// Error frames seen on the bus.
+    pub bus_errors: u64,
+}
+
+/// Run `node` on `bus` until `shutdown` completes or the bus closes. Sets the bus's receive
+/// filters to the node's messages, refuses a listen-only bus, logs state and exit-code changes
+/// with `tracing`.
+pub async fn run<B: Bus>(
+    bus: &B,
+    node: &mut EcuNode,
+    shutdown: impl Future<Output = ()>,
+) -> Result<RunSummary, AdapterError> {
+    if !bus.tx_policy().is_allowed() {
+        let reason = match bus.tx_policy() {
+            hitchbench_can::TxPolicy::ListenOnly { reason } => reason.clone(),
+            hitchbench_can::TxPolicy::Allowed { reason } => reason.clone(),
+        };
+        return Err(AdapterError::ListenOnly {
+            iface: bus.name().to_owned(),
+            reason,
+        });
+    }
+    bus.set_filters(&node.receive_filters())?;
+    let start = tokio::time::Instant::now();
+    let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
+    let mut summary = RunSummary::default();
+    let mut last_reported = None;
+    tokio::pin!(shutdown);
+    tracing::info!(bus = bus.name(), "emulated hitch ECU running");
+    loop {
+        let timer_s = node.next_timer_s();
+        let deadline = timer_s.map(|t| start + Duration::from_secs_f64(t.max(0.0)));
+        let out = tokio::select! {
+            biased;
+            () = &mut shutdown => break,
+            event = bus.recv() => match event {
+                Ok(BusEvent::Frame { frame, .. }) => {
+                    node.on_frame(&frame, since(tokio::time::Instant::now()))?
+                }
+                Ok(BusEvent::Error(e)) => {
+                    summary.bus_errors += 1;
+                    tracing::warn!(bus = bus.name(), error = %e.description, "CAN error frame");
+                    None
+                }
+                Ok(BusEvent::InterfaceDown { reason }) => {
+                    tracing::warn!(bus = bus.name(), %reason, "interface down; inputs will go stale");
+                    None
+                }
+                Ok(BusEvent::InterfaceUp) => {
+                    tracing::info!(bus = bus.name(), "interface up again");
+                    None
+                }
+                Err(BusError::Closed { .. }) => break,
+                Err(e) => return Err(e.into()),
+            },
+            () = sleep_until(deadline) => {
+                // The sleep ended, so the deadline has passed; converting it to a Duration
+                // and back may round below it, which would leave the timer due forever.
+                let now_s = since(tokio::time::Instant::now()).max(timer_s.unwrap_or(0.0));
+                node.on_timer(now_s)?
+            }
+        };
+        if let Some(frame) = out {
+            match bus.send(&frame).await {
+                Ok(()) => {}
+                // The interface may go down and come back: keep running, inputs go stale.
+                Err(BusError::InterfaceDown { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if let Some(o) = node.last_outputs() {
+            let now = (o.state, o.exit_reason);
+            if last_reported != Some(now) {
+                tracing::info!(
+                    state = o.state.as_str(),
+                    exit_code = o.exit_reason.code(),
+                    command = ?o.hitch_position_command,
+                    "ECU state"
+                );
+                last_reported = Some(now);
+            }
+        }
+    }
+    summary.node = node.stats();
+    tracing::info!(?summary, "emulated hitch ECU stopped");
+    Ok(summary)
+}
+
+async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}

@@ -1,9 +1,139 @@
-//! `hitchbench ecu` (skeleton; filled by the ECU work).
-use anyhow::{Result, bail};
+//! `hitchbench ecu`: the emulated hitch ECU as its own process on a CAN interface.
+//!
+//! Wiring only: config and signal map from files, a SocketCAN bus, the adapter's driver on a
+//! tokio runtime; SIGINT and SIGTERM stop it cleanly (exit 0).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, anyhow};
+use hitchbench_can::MappedCodec;
+use hitchbench_can::bus::{SocketCanBus, SocketCanOptions};
+use hitchbench_ecu::adapter;
+use hitchbench_ecu::{ClockMode, EcuConfig, EcuNode, EcuParams};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Clock {
+    /// Real time until the first lockstep tick arrives, lockstep from then on.
+    Auto,
+    /// Timer driven only (ticks are ignored).
+    Realtime,
+    /// One step per lockstep tick frame only.
+    Lockstep,
+}
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// CAN interface (e.g. vcan0).
+    #[arg(long)]
+    iface: String,
+    /// ECU configuration (default: the embedded bench-configs/ecu/default.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Signal map (default: the embedded ISOBUS map, bench-configs/can/isobus-map.toml).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// DBC file replacing the one the map names.
+    #[arg(long, requires = "map")]
+    dbc: Option<PathBuf>,
+    /// Override a tunable parameter, NAME=VALUE (repeatable; names as in the config file).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
+    /// Clock mode.
+    #[arg(long, value_enum, default_value_t = Clock::Auto)]
+    clock: Clock,
+    /// Allow transmitting on a non-virtual (real) CAN interface.
+    #[arg(long)]
+    allow_tx: bool,
+}
 
-pub fn run(_args: Args) -> Result<()> {
-    bail!("ecu is not built yet")
+pub fn run(args: Args) -> Result<()> {
+    let mut config = match &args.config {
+        Some(path) => EcuConfig::from_file(path)?,
+        None => EcuConfig::embedded_default()?,
+    };
+    for item in &args.set {
+        apply_override(&mut config.params, item)?;
+    }
+    let codec = match &args.map {
+        Some(map) => MappedCodec::from_files(map, args.dbc.as_deref())
+            .with_context(|| format!("loading signal map {}", map.display()))?,
+        None => MappedCodec::isobus(),
+    };
+    let mode = match args.clock {
+        Clock::Auto => ClockMode::Auto,
+        Clock::Realtime => ClockMode::RealTime,
+        Clock::Lockstep => ClockMode::Lockstep,
+    };
+    let mut node = EcuNode::new(config, codec, mode)?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    runtime.block_on(async {
+        let options = SocketCanOptions {
+            allow_tx: args.allow_tx,
+            ..SocketCanOptions::default()
+        };
+        let bus = SocketCanBus::open(&args.iface, &options)?;
+        let shutdown = shutdown_signal()?;
+        let summary = adapter::run(&bus, &mut node, shutdown).await?;
+        tracing::info!(
+            steps = summary.node.steps,
+            commands = summary.node.commands_sent,
+            frames = summary.node.frames_decoded,
+            ticks = summary.node.ticks,
+            bus_errors = summary.bus_errors,
+            "stopped cleanly"
+        );
+        Ok(())
+    })
+}
+
+/// `NAME=VALUE` onto the parameters, with the parameter table's checks.
+fn apply_override(params: &mut EcuParams, item: &str) -> Result<()> {
+    let (name, value) = item
+        .split_once('=')
+        .ok_or_else(|| anyhow!("--set {item:?}: expected NAME=VALUE"))?;
+    let value: f64 = value
+        .trim()
+        .parse()
+        .with_context(|| format!("--set {item:?}: {value:?} is not a number"))?;
+    params
+        .set_by_name(name.trim(), value)
+        .with_context(|| format!("--set {item:?}"))?;
+    Ok(())
+}
+
+/// Completes on SIGINT or SIGTERM.
+fn shutdown_signal() -> Result<impl std::future::Future<Output = ()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    Ok(async move {
+        tokio::select! {
+            _ = term.recv() => tracing::info!("SIGTERM: stopping"),
+            _ = int.recv() => tracing::info!("SIGINT: stopping"),
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_are_checked_by_the_parameter_table() {
+        let mut p = EcuParams::default();
+        apply_override(&mut p, "slip_gain_per_slip=3.5").unwrap();
+        assert_eq!(p.slip_gain_per_slip, 3.5);
+        let e = format!("{:#}", apply_override(&mut p, "slip_gain=1").unwrap_err());
+        assert!(e.contains("unknown ECU parameter `slip_gain`"), "{e}");
+        let e = format!(
+            "{:#}",
+            apply_override(&mut p, "lift_rate_per_s=9").unwrap_err()
+        );
+        assert!(e.contains("expected 0.01 ..= 5"), "{e}");
+        assert!(apply_override(&mut p, "lift_rate_per_s").is_err());
+        assert!(apply_override(&mut p, "lift_rate_per_s=fast").is_err());
+    }
 }

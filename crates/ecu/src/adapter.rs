@@ -236,6 +236,11 @@ impl EcuNode {
         &self.operator
     }
 
+    /// The controller (for its learned reference and parameters).
+    pub fn controller(&self) -> &HitchController {
+        &self.controller
+    }
+
     /// Outputs of the last controller step.
     pub fn last_outputs(&self) -> Option<&ControllerOutputs> {
         self.last_outputs.as_ref()

@@ -1,6 +1,6 @@
 //! Controller inputs and outputs: plain values, no I/O (the name says what flows, not how).
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// One received signal: the last value and how long ago its frame arrived.
 ///
@@ -54,7 +54,7 @@ impl Default for Measurement {
 }
 
 /// Control mode selected by the operator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ControlMode {
     /// Hold the position set-point (mix 0).
@@ -83,7 +83,7 @@ pub enum DraftSetpoint {
 }
 
 /// The operator's lift/lower request (the quick-raise rocker switch).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum HitchRequest {
     /// Lower into work and control in the selected mode.
@@ -141,8 +141,9 @@ pub struct ControllerInputs {
     pub operator: OperatorSettings,
 }
 
-/// Controller state, reported every step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Controller state, reported every step (serialised as the [`ControllerState::as_str`] name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum ControllerState {
     /// Raised (or raising) to the transport position.
     Transport,
@@ -173,8 +174,10 @@ impl ControllerState {
     }
 }
 
-/// Exit/reason code, numbered as SPN 5819 (6 bit) where a standard value fits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Exit/reason code, numbered as SPN 5819 (6 bit) where a standard value fits (serialised as
+/// its snake_case name; the number is [`ExitReason::code`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum ExitReason {
     /// 0: no reason / all clear (ISO 11783-7).
     Clear,
@@ -199,7 +202,7 @@ impl ExitReason {
 }
 
 /// Which inputs are meant (a set of the four signals).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash, Serialize)]
 pub struct InputSet {
     /// Hitch position.
     pub hitch_position: bool,
@@ -227,7 +230,7 @@ impl InputSet {
 }
 
 /// Internal values worth recording (`/ecu/state`).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct Diagnostics {
     /// Target the command slews to (after the deadband) [fraction of stroke].
     pub target_position: Option<f64>,
@@ -252,8 +255,9 @@ pub struct Diagnostics {
     pub slip_engaged: bool,
 }
 
-/// Everything the controller returns from one step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Everything the controller returns from one step. Serialises (serde) to one flat-ish JSON
+/// object for `/ecu/state`; add `exit_code` from [`ExitReason::code`] if the number is wanted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ControllerOutputs {
     /// Rear hitch position command [fraction of stroke, 0..1] (SPN 1875); `None` until the
     /// first valid hitch position has been received (nothing to hold yet).

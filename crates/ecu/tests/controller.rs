@@ -678,3 +678,21 @@ mod properties {
         }
     }
 }
+
+#[test]
+fn outputs_serialise_for_the_recording() {
+    let mut rig = Rig::new(slip_params(), slip_op(), 0.3);
+    rig.slip(0.2);
+    let out = *rig.run(2.0).last().unwrap();
+    let v = serde_json::to_value(out).unwrap();
+    assert_eq!(v["state"], "slip_lift");
+    assert_eq!(v["exit_reason"], "clear");
+    assert_eq!(v["missing_inputs"]["draft"], false);
+    let lift = v["diagnostics"]["slip_lift"].as_f64().unwrap();
+    assert!((lift - 2.0 * (0.2 - 0.12)).abs() < 1e-9);
+    assert_eq!(
+        v["hitch_position_command"].as_f64(),
+        out.hitch_position_command
+    );
+    assert_eq!(ControllerState::SlipLift.as_str(), "slip_lift");
+}

@@ -118,7 +118,7 @@ impl Env {
             .stdout(out)
             .stderr(Stdio::piped())
             .spawn()
-            .context("spawn candump (can-utils; run tests/setup.sh)")?;
+            .map_err(|e| spawn_error("candump", e))?;
         let mut bg = Background::new("candump", child);
         wait_for_receivers(&self.iface, before + 1, Duration::from_secs(20), &mut bg)?;
         Ok(Candump { bg, path })
@@ -126,11 +126,11 @@ impl Env {
 
     /// Runs `cmd` to completion, failing with its stderr when it exits unsuccessfully.
     pub fn run_ok(&self, cmd: &mut Command) -> anyhow::Result<std::process::Output> {
-        let what = format!("{cmd:?}");
+        let what = describe(cmd);
         let out = cmd
             .stdin(Stdio::null())
             .output()
-            .with_context(|| format!("spawn {what}"))?;
+            .map_err(|e| spawn_error(&what, e))?;
         ensure!(
             out.status.success(),
             "{what} failed ({}):\nstdout: {}\nstderr: {}",
@@ -149,6 +149,35 @@ impl Drop for Env {
                 delete_vcan(&name);
             }
         }
+    }
+}
+
+/// `program arg...` for messages, long arguments (inline scripts) shortened.
+pub fn describe(cmd: &Command) -> String {
+    let mut s = cmd.get_program().to_string_lossy().into_owned();
+    for a in cmd.get_args() {
+        let a = a.to_string_lossy();
+        let a = a.trim();
+        s.push(' ');
+        if a.chars().count() > 40 || a.contains('\n') {
+            let head: String = a.chars().take(30).collect();
+            s.push_str(&format!("{:?}...", head.replace('\n', " ")));
+        } else {
+            s.push_str(a);
+        }
+    }
+    s
+}
+
+/// A spawn error naming the program and, when it is missing, the fix.
+pub fn spawn_error(what: &str, e: std::io::Error) -> anyhow::Error {
+    if e.kind() == std::io::ErrorKind::NotFound {
+        anyhow!(
+            "cannot run `{what}`: program not found (run `bash tests/setup.sh`, which installs \
+             can-utils, iproute2 and the venv at .venv; or set HITCHBENCH_PYTHON)"
+        )
+    } else {
+        anyhow!("cannot run `{what}`: {e}")
     }
 }
 
@@ -595,17 +624,18 @@ fn run_native(case: Case, iface: NativeIface) -> Result<()> {
     let _ = done_tx.send(());
     let _ = watchdog.join();
     drop(env);
+    let iface_name = iface.name().to_owned();
     drop(iface);
 
     match result {
         Ok(()) => Ok(()),
         Err(e) => {
-            if let Some(tmp) = owned_tmp {
-                let kept = tmp.keep();
-                Err(e.context(format!("work dir kept: {}", kept.display())))
-            } else {
-                Err(e.context(format!("work dir: {}", work_dir.display())))
-            }
+            let kept = owned_tmp.map_or(work_dir, |tmp| tmp.keep());
+            Err(anyhow!(
+                "{e:#}\n(case {name} on {}; work dir kept: {})",
+                iface_name,
+                kept.display()
+            ))
         }
     }
 }

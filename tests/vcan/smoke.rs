@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, ensure};
 
-use crate::harness::{Background, Case, Env, wait_for_receivers};
+use crate::harness::{Background, Case, Env, spawn_error, wait_for_receivers};
 
 pub fn cases() -> Vec<Case> {
     vec![
@@ -192,7 +192,7 @@ with can.Bus(interface="socketcan", channel=iface) as bus:
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .context("spawn python")?;
+        .map_err(|e| spawn_error("python", e))?;
     let mut py = Background::new("python-can receiver", child);
     wait_for_receivers(&env.iface, 1, Duration::from_secs(30), &mut py)?;
     env.run_ok(env.command("cansend").args([&env.iface, "18EAFFFE#00EE00"]))?;

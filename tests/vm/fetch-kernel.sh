@@ -88,15 +88,22 @@ fi
 
 debdir="$cache/debs"
 mkdir -p "$debdir"
+download() {
+  (cd "$debdir" && apt-get download -q "$pkg" >&2 2>"$cache/apt-download.log")
+}
 deb="$(ls "$debdir/${pkg}_"*.deb 2>/dev/null | head -1 || true)"
 if [ -z "$deb" ]; then
   log "downloading $pkg"
-  if ! (cd "$debdir" && apt-get download -q "$pkg" >&2 2>"$cache/apt-download.log"); then
+  if ! download; then
     cat "$cache/apt-download.log" >&2 || true
     apt_update "apt-get download $pkg failed"
-    (cd "$debdir" && apt-get download -q "$pkg" >&2) || die "apt-get download $pkg failed"
+    # The index may now name a newer kernel package.
+    pkg="$(kernel_pkg_name || true)"
+    [ -n "$pkg" ] || die "apt-cache depends linux-image-amd64 names no linux-image-* package"
+    log "downloading $pkg"
+    download || { cat "$cache/apt-download.log" >&2; die "apt-get download $pkg failed"; }
   fi
-  # Keep only the newest package of this name around.
+  rm -f "$cache/apt-download.log"
   deb="$(ls -t "$debdir/${pkg}_"*.deb | head -1)"
 fi
 

@@ -47,6 +47,13 @@ mount -t tmpfs -o mode=1777 tmpfs "$r/tmp" || die "mount /tmp"
 mount -t tmpfs -o mode=0755 tmpfs "$r/run" || die "mount /run"
 mkdir -p "$r/run/hitchbench-vm"
 mount -o bind /mnt/ctl "$r/run/hitchbench-vm" || die "cannot mount the control share in the chroot"
+i=0
+while [ "$i" -lt "${HB_RO_COUNT:-0}" ]; do
+  eval "d=\$HB_RO_$i"
+  mkdir -p "$r$d" 2>/dev/null
+  mount -t 9p -o "$p9,ro,cache=loose" "hb_ro$i" "$r$d" || die "cannot mount the read-only share at $d"
+  i=$((i + 1))
+done
 if [ -n "$HB_WORK" ]; then
   mkdir -p "$r$HB_WORK" 2>/dev/null
   mount -t 9p -o "$p9,cache=mmap" hb_work "$r$HB_WORK" || die "cannot mount the work share at $HB_WORK"
@@ -54,11 +61,14 @@ fi
 
 ip=/usr/sbin/ip
 [ -x "$r$ip" ] || ip=/sbin/ip
-chroot "$r" "$ip" link set lo up || die "ip link set lo up failed"
-if [ -n "$HB_IFACE" ]; then
-  chroot "$r" "$ip" link add dev "$HB_IFACE" type vcan || die "ip link add dev $HB_IFACE type vcan failed"
-  chroot "$r" "$ip" link set "$HB_IFACE" up || die "ip link set $HB_IFACE up failed"
-fi
+{
+  echo "link set lo up"
+  if [ -n "$HB_IFACE" ]; then
+    echo "link add dev $HB_IFACE type vcan"
+    echo "link set $HB_IFACE up"
+  fi
+} >/tmp/ip.batch
+chroot "$r" "$ip" -batch - </tmp/ip.batch || die "ip -batch failed: $(cat /tmp/ip.batch)"
 
 # Byte-exact output channels: no CR/LF translation, no echo.
 stty -F /dev/ttyS1 raw -echo 115200 2>/dev/null

@@ -13,6 +13,9 @@
 #
 # Options:
 #   --work DIR        share DIR read-write at the same path (created if missing)
+#   --ro DIR          share DIR read-only at the same path (repeatable). Needed only for paths
+#                     under /tmp, /run or /dev/shm, which are fresh tmpfs in the guest; the
+#                     working directory and CMD's top folder there are shared automatically.
 #   --timeout SECS    kill the VM after SECS seconds (default 300, env HITCHBENCH_VM_TIMEOUT_S)
 #   --mem MIB         guest memory (default 1536)
 #   --smp N           guest CPUs (default 2)
@@ -35,6 +38,7 @@ iface=vcan0
 verbose=0
 keep_console=0
 extra_env=()
+ro_dirs=()
 
 say() { echo "run-in-vm: $*" >&2; }
 fail_prep() { say "error: $*"; exit 125; }
@@ -42,6 +46,7 @@ fail_prep() { say "error: $*"; exit 125; }
 while [ $# -gt 0 ]; do
   case "$1" in
     --work) work="$2"; shift 2 ;;
+    --ro) ro_dirs+=("$2"); shift 2 ;;
     --timeout) timeout_s="$2"; shift 2 ;;
     --mem) mem_mib="$2"; shift 2 ;;
     --smp) smp="$2"; shift 2 ;;
@@ -69,6 +74,37 @@ if [ -n "$work" ]; then
   work="$(cd "$work" && pwd -P)"
 fi
 
+# Paths under the guest's tmpfs mounts are hidden by them: share their top folder read-only.
+masked_top() {
+  case "$1" in
+    /tmp/*|/run/*|/dev/shm/*) ;;
+    *) return 1 ;;
+  esac
+  local prefix rest
+  case "$1" in
+    /dev/shm/*) prefix=/dev/shm; rest="${1#/dev/shm/}" ;;
+    /tmp/*) prefix=/tmp; rest="${1#/tmp/}" ;;
+    /run/*) prefix=/run; rest="${1#/run/}" ;;
+  esac
+  echo "$prefix/${rest%%/*}"
+}
+under() { [ "$1" = "$2" ] || case "$1" in "$2"/*) true ;; *) false ;; esac; }
+auto_share() {
+  local path="$1" top
+  top="$(masked_top "$path")" || return 0
+  [ -n "$work" ] && under "$path" "$work" && return 0
+  [ -d "$top" ] || fail_prep "$path is in $(dirname "$top"), which is a fresh tmpfs in the guest: move it into a folder there or pass --work/--ro"
+  ro_dirs+=("$top")
+}
+auto_share "$cwd"
+cmd_path="$(command -v -- "$1" || true)"
+case "$cmd_path" in /*) auto_share "$(readlink -f -- "$cmd_path")" ;; esac
+ro_real=()
+for d in "${ro_dirs[@]+"${ro_dirs[@]}"}"; do
+  [ -d "$d" ] || fail_prep "--ro $d: no such directory"
+  ro_real+=("$(cd "$d" && pwd -P)")
+done
+
 ctl="$(mktemp -d "${TMPDIR:-/tmp}/hitchbench-vm.XXXXXX")"
 qemu_pid=""
 relay_pids=""
@@ -94,6 +130,12 @@ nonce="$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
   echo "HB_NONCE=$(q "$nonce")"
   echo "HB_WORK=$(q "$work")"
   echo "HB_IFACE=$(q "$iface")"
+  echo "HB_RO_COUNT=${#ro_real[@]}"
+  i=0
+  for d in "${ro_real[@]+"${ro_real[@]}"}"; do
+    echo "HB_RO_$i=$(q "$d")"
+    i=$((i + 1))
+  done
 } >"$ctl/vm.conf"
 
 {
@@ -122,7 +164,7 @@ nonce="$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
 
 fsdev_common="security_model=none,multidevs=remap"
 args=(
-  -accel tcg -cpu max -smp "$smp" -m "$mem_mib"
+  -accel tcg -cpu Nehalem -smp "$smp" -m "$mem_mib"
   -nographic -no-reboot -nodefaults -monitor none
   -kernel "$cache/vmlinuz" -initrd "$cache/initramfs.cpio.gz"
   -append "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off"
@@ -135,6 +177,12 @@ args=(
   -fsdev "local,id=fs_ctl,path=$ctl,$fsdev_common"
   -device virtio-9p-pci,fsdev=fs_ctl,mount_tag=hb_ctl
 )
+i=0
+for d in "${ro_real[@]+"${ro_real[@]}"}"; do
+  args+=(-fsdev "local,id=fs_ro$i,path=$d,readonly=on,$fsdev_common"
+    -device "virtio-9p-pci,fsdev=fs_ro$i,mount_tag=hb_ro$i")
+  i=$((i + 1))
+done
 if [ -n "$work" ]; then
   args+=(-fsdev "local,id=fs_work,path=$work,$fsdev_common"
     -device virtio-9p-pci,fsdev=fs_work,mount_tag=hb_work)
@@ -175,7 +223,8 @@ end_ns="$(date +%s%N)"
 console="$ctl/console.log"
 show_console() {
   say "guest console log:"
-  sed 's/^/  | /' "$console" >&2 2>/dev/null || true
+  # Without SeaBIOS' terminal escapes.
+  sed -e 's/\x1b\[[0-9;?]*[A-Za-z]//g' -e 's/\x1bc//g' -e 's/^/  | /' "$console" >&2 2>/dev/null || true
 }
 if [ "$verbose" = 1 ]; then
   say "VM ran $(((end_ns - start_ns) / 1000000)) ms (qemu exit $qemu_rc)"

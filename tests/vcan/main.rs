@@ -2,8 +2,9 @@
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
 mod harness;
+mod can_layer;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases()]);
 }

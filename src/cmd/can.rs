@@ -43,18 +43,40 @@ pub enum CanCommand {
 }
 
 pub fn run(c: CanCommand) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the tokio runtime")?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
     rt.block_on(async move {
         match c {
-            CanCommand::Monitor { iface, dbc, map, table, count } => monitor(&iface, dbc, map, table, count).await,
-            CanCommand::Send { iface, allow_tx, frames } => send(&iface, allow_tx, &frames).await,
+            CanCommand::Monitor {
+                iface,
+                dbc,
+                map,
+                table,
+                count,
+            } => monitor(&iface, dbc, map, table, count).await,
+            CanCommand::Send {
+                iface,
+                allow_tx,
+                frames,
+            } => send(&iface, allow_tx, &frames).await,
         }
     })
 }
 
 async fn send(iface: &str, allow_tx: bool, frames: &[String]) -> Result<()> {
-    let parsed: Vec<Frame> = frames.iter().map(|t| Frame::from_candump(t)).collect::<Result<_, _>>()?;
-    let bus = SocketCanBus::open(iface, &SocketCanOptions { allow_tx, ..Default::default() })?;
+    let parsed: Vec<Frame> = frames
+        .iter()
+        .map(|t| Frame::from_candump(t))
+        .collect::<Result<_, _>>()?;
+    let bus = SocketCanBus::open(
+        iface,
+        &SocketCanOptions {
+            allow_tx,
+            ..Default::default()
+        },
+    )?;
     for f in &parsed {
         bus.send(f).await?;
     }
@@ -62,7 +84,9 @@ async fn send(iface: &str, allow_tx: bool, frames: &[String]) -> Result<()> {
 }
 
 fn fmt_time(t: SystemTime) -> String {
-    let d = t.duration_since(SystemTime::UNIX_EPOCH).unwrap_or(Duration::ZERO);
+    let d = t
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .unwrap_or(Duration::ZERO);
     format!("({}.{:06})", d.as_secs(), d.subsec_micros())
 }
 
@@ -93,7 +117,10 @@ pub fn line(db: &Database, map: Option<&MappedCodec>, frame: &Frame, ts: SystemT
             if let Some((_, vals)) = map.and_then(|c| c.decode_incoming(frame)) {
                 s.push_str(" |");
                 for (n, v) in vals {
-                    s.push_str(&format!(" {n}={}", v.map_or_else(|| "n/a".to_string(), |x| format!("{x}"))));
+                    s.push_str(&format!(
+                        " {n}={}",
+                        v.map_or_else(|| "n/a".to_string(), |x| format!("{x}"))
+                    ));
                 }
             }
         }
@@ -102,7 +129,13 @@ pub fn line(db: &Database, map: Option<&MappedCodec>, frame: &Frame, ts: SystemT
     s
 }
 
-async fn monitor(iface: &str, dbc: Option<PathBuf>, map: Option<PathBuf>, table: bool, count: Option<u64>) -> Result<()> {
+async fn monitor(
+    iface: &str,
+    dbc: Option<PathBuf>,
+    map: Option<PathBuf>,
+    table: bool,
+    count: Option<u64>,
+) -> Result<()> {
     let db = match &dbc {
         Some(p) => Database::from_file(p)?,
         None => Database::isobus(),
@@ -112,7 +145,10 @@ async fn monitor(iface: &str, dbc: Option<PathBuf>, map: Option<PathBuf>, table:
         None => None,
     };
     let bus = SocketCanBus::open(iface, &SocketCanOptions::default())?;
-    eprintln!("monitoring {iface} ({} messages in the DBC); Ctrl-C to stop", db.messages().len());
+    eprintln!(
+        "monitoring {iface} ({} messages in the DBC); Ctrl-C to stop",
+        db.messages().len()
+    );
     let mut latest: BTreeMap<String, (String, SystemTime)> = BTreeMap::new();
     let mut seen = 0u64;
     let mut last_draw = std::time::Instant::now();
@@ -136,8 +172,18 @@ async fn monitor(iface: &str, dbc: Option<PathBuf>, map: Option<PathBuf>, table:
                     writeln!(out, "{}", line(&db, codec.as_ref(), &frame, timestamp))?;
                 }
             }
-            BusEvent::Error(e) => writeln!(out, "{} ERROR class 0x{:08X}: {}", fmt_time(SystemTime::now()), e.class, e.description)?,
-            BusEvent::InterfaceDown { reason } => writeln!(out, "{} INTERFACE DOWN: {reason}", fmt_time(SystemTime::now()))?,
+            BusEvent::Error(e) => writeln!(
+                out,
+                "{} ERROR class 0x{:08X}: {}",
+                fmt_time(SystemTime::now()),
+                e.class,
+                e.description
+            )?,
+            BusEvent::InterfaceDown { reason } => writeln!(
+                out,
+                "{} INTERFACE DOWN: {reason}",
+                fmt_time(SystemTime::now())
+            )?,
             BusEvent::InterfaceUp => writeln!(out, "{} INTERFACE UP", fmt_time(SystemTime::now()))?,
         }
         out.flush()?;
@@ -149,15 +195,28 @@ async fn monitor(iface: &str, dbc: Option<PathBuf>, map: Option<PathBuf>, table:
         draw(&mut stdout.lock(), &latest)?;
     }
     let st = bus.stats();
-    eprintln!("{seen} frames, {} error frames, {} socket drops", st.errors_rx, st.socket_drops);
+    eprintln!(
+        "{seen} frames, {} error frames, {} socket drops",
+        st.errors_rx, st.socket_drops
+    );
     Ok(())
 }
 
-fn record_latest(db: &Database, frame: &Frame, ts: SystemTime, latest: &mut BTreeMap<String, (String, SystemTime)>) {
-    let Some(m): Option<&MessageDef> = db.message_for(frame) else { return };
+fn record_latest(
+    db: &Database,
+    frame: &Frame,
+    ts: SystemTime,
+    latest: &mut BTreeMap<String, (String, SystemTime)>,
+) {
+    let Some(m): Option<&MessageDef> = db.message_for(frame) else {
+        return;
+    };
     let sa = J1939Id::from_raw(frame.id()).source_address;
     for (sig, v) in m.decode(frame) {
-        latest.insert(format!("{}.{} (SA {sa:02X})", m.name, sig.name), (fmt_value(v, &sig.unit), ts));
+        latest.insert(
+            format!("{}.{} (SA {sa:02X})", m.name, sig.name),
+            (fmt_value(v, &sig.unit), ts),
+        );
     }
 }
 
@@ -169,4 +228,3 @@ fn draw(out: &mut impl Write, latest: &BTreeMap<String, (String, SystemTime)>) -
     }
     Ok(())
 }
-

@@ -12,41 +12,82 @@ use crate::harness::{Background, Case, Env, spawn_error, wait_for_receivers};
 
 pub fn cases() -> Vec<Case> {
     vec![
-        Case { name: "can_layer::hitchbench_frames_captured_by_candump", run: hitchbench_frames_captured_by_candump },
-        Case { name: "can_layer::cansend_frames_decoded_by_can_monitor", run: cansend_frames_decoded_by_can_monitor },
-        Case { name: "can_layer::python_can_frames_received_and_decoded", run: python_can_frames_received_and_decoded },
-        Case { name: "can_layer::filters_drop_other_pgns", run: filters_drop_other_pgns },
-        Case { name: "can_layer::error_frame_arrives_as_event", run: error_frame_arrives_as_event },
-        Case { name: "can_layer::missing_interface_gives_clear_error", run: missing_interface_gives_clear_error },
-        Case { name: "can_layer::interface_down_up_reported", run: interface_down_up_reported },
-        Case { name: "can_layer::receive_flood_no_socket_drops", run: receive_flood_no_socket_drops },
+        Case {
+            name: "can_layer::hitchbench_frames_captured_by_candump",
+            run: hitchbench_frames_captured_by_candump,
+        },
+        Case {
+            name: "can_layer::cansend_frames_decoded_by_can_monitor",
+            run: cansend_frames_decoded_by_can_monitor,
+        },
+        Case {
+            name: "can_layer::python_can_frames_received_and_decoded",
+            run: python_can_frames_received_and_decoded,
+        },
+        Case {
+            name: "can_layer::filters_drop_other_pgns",
+            run: filters_drop_other_pgns,
+        },
+        Case {
+            name: "can_layer::error_frame_arrives_as_event",
+            run: error_frame_arrives_as_event,
+        },
+        Case {
+            name: "can_layer::missing_interface_gives_clear_error",
+            run: missing_interface_gives_clear_error,
+        },
+        Case {
+            name: "can_layer::interface_down_up_reported",
+            run: interface_down_up_reported,
+        },
+        Case {
+            name: "can_layer::receive_flood_no_socket_drops",
+            run: receive_flood_no_socket_drops,
+        },
     ]
 }
 
 fn rt() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_current_thread().enable_all().build().context("tokio runtime")
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")
 }
 
 const RHS: &str = "0CFE45F0#64479BC486FFFFFF";
 const WBSD: &str = "0CFE48F0#C40940E20100FA15";
 
 async fn next_frame(bus: &SocketCanBus, t: Duration) -> Result<(Frame, std::time::SystemTime)> {
-    loop {
-        match tokio::time::timeout(t, bus.recv()).await.context("timed out waiting for a frame")?? {
-            BusEvent::Frame { frame, timestamp } => return Ok((frame, timestamp)),
-            other => bail!("expected a frame, got {other:?}"),
-        }
+    match tokio::time::timeout(t, bus.recv())
+        .await
+        .context("timed out waiting for a frame")??
+    {
+        BusEvent::Frame { frame, timestamp } => Ok((frame, timestamp)),
+        other => bail!("expected a frame, got {other:?}"),
     }
 }
 
 fn hitchbench_frames_captured_by_candump(env: &Env) -> Result<()> {
-    let sent = vec![RHS, WBSD, "18EAFF26#00EE00", "123#DEADBEEF", "0CFE4280#3CFF"];
+    let sent = vec![
+        RHS,
+        WBSD,
+        "18EAFF26#00EE00",
+        "123#DEADBEEF",
+        "0CFE4280#3CFF",
+    ];
     let dump = env.candump(&[], "candump.log")?;
-    env.run_ok(env.command(&env.hitchbench).args(["can", "send", "--iface", &env.iface]).args(&sent))?;
+    env.run_ok(
+        env.command(&env.hitchbench)
+            .args(["can", "send", "--iface", &env.iface])
+            .args(&sent),
+    )?;
     let mut dump = dump;
     let lines = dump.wait_for_lines(sent.len(), Duration::from_secs(20))?;
     let got: Vec<&str> = lines.iter().map(|l| l.frame.as_str()).collect();
-    ensure!(got == sent, "candump captured {got:?}, hitchbench sent {sent:?}");
+    ensure!(
+        got == sent,
+        "candump captured {got:?}, hitchbench sent {sent:?}"
+    );
     Ok(())
 }
 
@@ -79,8 +120,17 @@ fn cansend_frames_decoded_by_can_monitor(env: &Env) -> Result<()> {
     ] {
         ensure!(l0.contains(want), "line {l0:?} lacks {want:?}");
     }
-    for want in ["PGN 65096 SA F0", "WheelBasedMachineSpeed=2.5 m/s", "WheelBasedMachineDistance=123.456 m", "MaximumTimeOfTractorPower=250 min"] {
-        ensure!(lines[1].contains(want), "line {:?} lacks {want:?}", lines[1]);
+    for want in [
+        "PGN 65096 SA F0",
+        "WheelBasedMachineSpeed=2.5 m/s",
+        "WheelBasedMachineDistance=123.456 m",
+        "MaximumTimeOfTractorPower=250 min",
+    ] {
+        ensure!(
+            lines[1].contains(want),
+            "line {:?} lacks {want:?}",
+            lines[1]
+        );
     }
     Ok(())
 }
@@ -112,15 +162,32 @@ fn python_can_frames_received_and_decoded(env: &Env) -> Result<()> {
 fn filters_drop_other_pgns(env: &Env) -> Result<()> {
     let rt = rt()?;
     rt.block_on(async {
-        let opts = SocketCanOptions { filters: vec![IdFilter::pgn(Pgn::new(65096))], ..Default::default() };
+        let opts = SocketCanOptions {
+            filters: vec![IdFilter::pgn(Pgn::new(65096))],
+            ..Default::default()
+        };
         let bus = SocketCanBus::open(&env.iface, &opts)?;
-        for f in [RHS, "123#00", "18FE4801#0100000000000000", "0CFE49F0#0000000000000000", WBSD] {
+        for f in [
+            RHS,
+            "123#00",
+            "18FE4801#0100000000000000",
+            "0CFE49F0#0000000000000000",
+            WBSD,
+        ] {
             env.run_ok(env.command("cansend").args([&env.iface, f]))?;
         }
         let (a, _) = next_frame(&bus, Duration::from_secs(20)).await?;
         let (b, _) = next_frame(&bus, Duration::from_secs(20)).await?;
-        ensure!(a.id() == 0x18FE_4801 && b.id() == 0x0CFE_48F0, "got {a:?} {b:?}");
-        ensure!(tokio::time::timeout(Duration::from_millis(500), bus.recv()).await.is_err(), "a filtered frame got through");
+        ensure!(
+            a.id() == 0x18FE_4801 && b.id() == 0x0CFE_48F0,
+            "got {a:?} {b:?}"
+        );
+        ensure!(
+            tokio::time::timeout(Duration::from_millis(500), bus.recv())
+                .await
+                .is_err(),
+            "a filtered frame got through"
+        );
         Ok(())
     })
 }
@@ -132,12 +199,21 @@ fn error_frame_arrives_as_event(env: &Env) -> Result<()> {
     let rt = rt()?;
     rt.block_on(async {
         let bus = SocketCanBus::open(&env.iface, &SocketCanOptions::default())?;
-        env.run_ok(env.command("cansend").args([&env.iface, "20000040#0000000000000000"]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv()).await.context("no event")??;
+        env.run_ok(
+            env.command("cansend")
+                .args([&env.iface, "20000040#0000000000000000"]),
+        )?;
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no event")??;
         match ev {
             BusEvent::Error(e) => {
                 ensure!(e.class == 0x40, "class {:#x}", e.class);
-                ensure!(e.description.to_lowercase().contains("bus") , "description {:?}", e.description);
+                ensure!(
+                    e.description.to_lowercase().contains("bus"),
+                    "description {:?}",
+                    e.description
+                );
             }
             other => bail!("expected an error event, got {other:?}"),
         }
@@ -147,11 +223,19 @@ fn error_frame_arrives_as_event(env: &Env) -> Result<()> {
 }
 
 fn missing_interface_gives_clear_error(env: &Env) -> Result<()> {
-    let out = env.command(&env.hitchbench).args(["can", "monitor", "--iface", "hbmissing0"]).output()?;
-    ensure!(!out.status.success(), "monitor on a missing interface succeeded");
+    let out = env
+        .command(&env.hitchbench)
+        .args(["can", "monitor", "--iface", "hbmissing0"])
+        .output()?;
+    ensure!(
+        !out.status.success(),
+        "monitor on a missing interface succeeded"
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     ensure!(
-        err.contains("hbmissing0") && err.contains("no such interface") && err.contains("ip link add dev hbmissing0 type vcan"),
+        err.contains("hbmissing0")
+            && err.contains("no such interface")
+            && err.contains("ip link add dev hbmissing0 type vcan"),
         "stderr: {err}"
     );
     Ok(())
@@ -162,10 +246,14 @@ fn interface_down_up_reported(env: &Env) -> Result<()> {
     rt.block_on(async {
         let bus = SocketCanBus::open(&env.iface, &SocketCanOptions::default())?;
         env.run_ok(env.command("ip").args(["link", "set", "down", &env.iface]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv()).await.context("no down event")??;
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no down event")??;
         ensure!(matches!(ev, BusEvent::InterfaceDown { .. }), "got {ev:?}");
         env.run_ok(env.command("ip").args(["link", "set", "up", &env.iface]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv()).await.context("no up event")??;
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no up event")??;
         ensure!(ev == BusEvent::InterfaceUp, "got {ev:?}");
         env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
         let (f, _) = next_frame(&bus, Duration::from_secs(20)).await?;

@@ -1,8 +1,8 @@
 //! vcan tests: run through a real Linux CAN stack, natively where the kernel has CAN, else each
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
-mod harness;
 mod can_layer;
+mod harness;
 mod smoke;
 
 fn main() {

@@ -13,7 +13,12 @@ fn bench(c: &mut Criterion) {
     // Values within range and off the missing ranges: snap to raw 1/3 of the valid raw span.
     let vals: Vec<Vec<Option<f64>>> = msgs
         .iter()
-        .map(|m| m.signals.iter().map(|s| Some((s.raw_limits().1 / 3.0).round() * s.factor + s.offset)).collect())
+        .map(|m| {
+            m.signals
+                .iter()
+                .map(|s| Some((s.raw_limits().1 / 3.0).round() * s.factor + s.offset))
+                .collect()
+        })
         .collect();
     let mut g = c.benchmark_group("isobus");
     g.throughput(Throughput::Elements(msgs.len() as u64));
@@ -22,8 +27,12 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let mut acc = 0.0;
             for (m, v) in msgs.iter().zip(&vals) {
-                let f = m.encode(black_box(v), None).unwrap_or_else(|_| unreachable!());
-                let mm = db.message_for(black_box(&f)).unwrap_or_else(|| unreachable!());
+                let f = m
+                    .encode(black_box(v), None)
+                    .unwrap_or_else(|_| unreachable!());
+                let mm = db
+                    .message_for(black_box(&f))
+                    .unwrap_or_else(|| unreachable!());
                 mm.decode_into(&f, &mut out);
                 acc += out[0].value().unwrap_or(0.0);
             }
@@ -32,7 +41,13 @@ fn bench(c: &mut Criterion) {
     });
     let codec = MappedCodec::isobus();
     let frames = codec
-        .encode_outgoing(hitchbench_can::Direction::PlantToEcu, &|n: &str| if n.starts_with("lockstep") { Some(1.0) } else { Some(0.5) })
+        .encode_outgoing(hitchbench_can::Direction::PlantToEcu, &|n: &str| {
+            if n.starts_with("lockstep") {
+                Some(1.0)
+            } else {
+                Some(0.5)
+            }
+        })
         .unwrap_or_default();
     g.throughput(Throughput::Elements(frames.len() as u64));
     g.bench_function("mapped decode (SI, bench names), per frame", |b| {

@@ -76,7 +76,10 @@ impl Name {
 
 /// The Address Claimed frame for `name` from `sa` (0xFE = cannot claim).
 pub fn address_claimed_frame(name: Name, sa: u8) -> Frame {
-    Frame::j1939(J1939Id::to_destination(6, Pgn::ADDRESS_CLAIMED, sa, ADDRESS_GLOBAL), name.to_bytes())
+    Frame::j1939(
+        J1939Id::to_destination(6, Pgn::ADDRESS_CLAIMED, sa, ADDRESS_GLOBAL),
+        name.to_bytes(),
+    )
 }
 
 /// A Request for `pgn` from `sa` to `destination` (0xFF = global).
@@ -146,7 +149,11 @@ pub struct ClaimOutput {
 impl AddressClaimer {
     /// A claimer for `address` with `name`.
     pub fn new(name: Name, address: u8) -> AddressClaimer {
-        AddressClaimer { name, address, state: ClaimState::Idle }
+        AddressClaimer {
+            name,
+            address,
+            state: ClaimState::Idle,
+        }
     }
     /// Our NAME.
     pub fn name(&self) -> Name {
@@ -171,7 +178,10 @@ impl AddressClaimer {
     /// Starts claiming: sends Address Claimed.
     pub fn start(&mut self, now: Duration) -> ClaimOutput {
         self.state = ClaimState::Claiming { since: now };
-        ClaimOutput { frames: vec![address_claimed_frame(self.name, self.address)], events: vec![] }
+        ClaimOutput {
+            frames: vec![address_claimed_frame(self.name, self.address)],
+            events: vec![],
+        }
     }
 
     /// Advances time: Claiming -> Claimed after [`CLAIM_TIMEOUT`].
@@ -181,7 +191,9 @@ impl AddressClaimer {
             && now.saturating_sub(since) >= CLAIM_TIMEOUT
         {
             self.state = ClaimState::Claimed;
-            out.events.push(ClaimEvent::Claimed { address: self.address });
+            out.events.push(ClaimEvent::Claimed {
+                address: self.address,
+            });
         }
         out
     }
@@ -198,37 +210,59 @@ impl AddressClaimer {
     /// ignored).
     pub fn handle_frame(&mut self, frame: &Frame, now: Duration) -> ClaimOutput {
         let mut out = ClaimOutput::default();
-        let Some(id) = frame.j1939_id() else { return out };
+        let Some(id) = frame.j1939_id() else {
+            return out;
+        };
         if self.state == ClaimState::Idle {
             return out;
         }
         if id.pgn == Pgn::REQUEST {
-            let Some(b) = frame.data().get(..3) else { return out };
+            let Some(b) = frame.data().get(..3) else {
+                return out;
+            };
             let requested = u32::from(b[0]) | u32::from(b[1]) << 8 | u32::from(b[2]) << 16;
-            let to_us = matches!(id.destination, Some(d) if d == ADDRESS_GLOBAL || d == self.address);
+            let to_us =
+                matches!(id.destination, Some(d) if d == ADDRESS_GLOBAL || d == self.address);
             if requested == Pgn::ADDRESS_CLAIMED.value() && to_us {
-                let sa = if self.state == ClaimState::CannotClaim { ADDRESS_NULL } else { self.address };
+                let sa = if self.state == ClaimState::CannotClaim {
+                    ADDRESS_NULL
+                } else {
+                    self.address
+                };
                 out.frames.push(address_claimed_frame(self.name, sa));
             }
-        } else if id.pgn == Pgn::ADDRESS_CLAIMED && id.source_address == self.address && self.state != ClaimState::CannotClaim {
+        } else if id.pgn == Pgn::ADDRESS_CLAIMED
+            && id.source_address == self.address
+            && self.state != ClaimState::CannotClaim
+        {
             let mut b = [0u8; 8];
-            let Some(d) = frame.data().get(..8) else { return out };
+            let Some(d) = frame.data().get(..8) else {
+                return out;
+            };
             b.copy_from_slice(d);
             let other = Name::from_bytes(b);
             if other == self.name {
                 return out; // our own claim looped back
             }
             let we_won = self.name < other;
-            out.events.push(ClaimEvent::Conflict { address: self.address, other, we_won });
+            out.events.push(ClaimEvent::Conflict {
+                address: self.address,
+                other,
+                we_won,
+            });
             if we_won {
-                out.frames.push(address_claimed_frame(self.name, self.address));
+                out.frames
+                    .push(address_claimed_frame(self.name, self.address));
                 if let ClaimState::Claiming { .. } = self.state {
                     self.state = ClaimState::Claiming { since: now };
                 }
             } else {
                 self.state = ClaimState::CannotClaim;
-                out.frames.push(address_claimed_frame(self.name, ADDRESS_NULL));
-                out.events.push(ClaimEvent::CannotClaim { address: self.address });
+                out.frames
+                    .push(address_claimed_frame(self.name, ADDRESS_NULL));
+                out.events.push(ClaimEvent::CannotClaim {
+                    address: self.address,
+                });
             }
         }
         out
@@ -247,7 +281,10 @@ pub struct ClaimOutcome {
 /// Drives an [`AddressClaimer`] on `bus` until the address is claimed or lost. Other frames
 /// received meanwhile are discarded; afterwards keep feeding received frames to
 /// [`AddressClaimer::handle_frame`] to answer requests and later conflicts.
-pub async fn claim_address<B: Bus>(bus: &B, claimer: &mut AddressClaimer) -> Result<ClaimOutcome, BusError> {
+pub async fn claim_address<B: Bus>(
+    bus: &B,
+    claimer: &mut AddressClaimer,
+) -> Result<ClaimOutcome, BusError> {
     let t0 = tokio::time::Instant::now();
     let mut events = Vec::new();
     for f in claimer.start(Duration::ZERO).frames {
@@ -257,8 +294,14 @@ pub async fn claim_address<B: Bus>(bus: &B, claimer: &mut AddressClaimer) -> Res
         let now = t0.elapsed();
         let out = claimer.poll(now);
         events.extend(out.events);
-        if matches!(claimer.state(), ClaimState::Claimed | ClaimState::CannotClaim) {
-            return Ok(ClaimOutcome { state: claimer.state(), events });
+        if matches!(
+            claimer.state(),
+            ClaimState::Claimed | ClaimState::CannotClaim
+        ) {
+            return Ok(ClaimOutcome {
+                state: claimer.state(),
+                events,
+            });
         }
         let deadline = claimer.deadline().unwrap_or(now);
         let wait = deadline.saturating_sub(now);

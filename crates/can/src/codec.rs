@@ -184,7 +184,11 @@ impl SignalDef {
                 max: hi * self.factor + self.offset,
             });
         }
-        let raw = if self.signed { (r as i64) as u64 } else { r as u64 };
+        let raw = if self.signed {
+            (r as i64) as u64
+        } else {
+            r as u64
+        };
         Ok(raw & self.mask)
     }
 
@@ -200,7 +204,11 @@ impl SignalDef {
             let half = (1u128 << (self.size - 1)) as f64;
             (-half, half - 1.0)
         } else {
-            let top = if self.missing_from <= self.mask { self.missing_from - 1 } else { self.mask };
+            let top = if self.missing_from <= self.mask {
+                self.missing_from - 1
+            } else {
+                self.mask
+            };
             (0.0, top as f64)
         }
     }
@@ -297,13 +305,19 @@ impl MessageDef {
             Some(v) => s.value_to_raw(v).map_err(|kind| self.err(s, Some(v), kind)),
             // J1939PG messages send a missing value as all ones (the n/a pattern, or the fill).
             None if self.j1939 => Ok(s.mask),
-            None => s.not_available_raw().ok_or_else(|| self.err(s, None, EncodeErrorKind::Missing)),
+            None => s
+                .not_available_raw()
+                .ok_or_else(|| self.err(s, None, EncodeErrorKind::Missing)),
         }
     }
 
     /// Encodes into a frame with the DBC identifier, optionally replacing the J1939 priority,
     /// source and destination (J1939PG messages only).
-    pub fn encode(&self, values: &[Option<f64>], addr: Option<Addressing>) -> Result<Frame, EncodeError> {
+    pub fn encode(
+        &self,
+        values: &[Option<f64>],
+        addr: Option<Addressing>,
+    ) -> Result<Frame, EncodeError> {
         let data = self.encode_data(values)?;
         Ok(self.frame(data, addr))
     }
@@ -317,7 +331,11 @@ impl MessageDef {
             (Some(a), true) => a.apply(J1939Id::from_raw(self.id)).to_raw(),
             _ => self.id,
         };
-        let f = if self.extended { Frame::extended(id, bytes) } else { Frame::standard(id as u16, bytes) };
+        let f = if self.extended {
+            Frame::extended(id, bytes)
+        } else {
+            Frame::standard(id as u16, bytes)
+        };
         f.unwrap_or_else(|| Frame::from_parts(id, data))
     }
 
@@ -333,14 +351,22 @@ impl MessageDef {
     }
 
     /// Iterator over `(signal, value)` for a frame, no allocation.
-    pub fn decode<'a>(&'a self, frame: &'a Frame) -> impl Iterator<Item = (&'a SignalDef, SignalValue)> + 'a {
+    pub fn decode<'a>(
+        &'a self,
+        frame: &'a Frame,
+    ) -> impl Iterator<Item = (&'a SignalDef, SignalValue)> + 'a {
         let data = *frame.data8();
         let len = frame.len();
         self.signals.iter().map(move |s| (s, s.decode(&data, len)))
     }
 
     fn err(&self, s: &SignalDef, value: Option<f64>, kind: EncodeErrorKind) -> EncodeError {
-        EncodeError { message: self.name.clone(), signal: s.name.clone(), value, kind }
+        EncodeError {
+            message: self.name.clone(),
+            signal: s.name.clone(),
+            value,
+            kind,
+        }
     }
 }
 
@@ -419,7 +445,9 @@ fn fmt_kind(k: &EncodeErrorKind) -> String {
             format!("does not fit the signal's raw bits (valid {min} ..= {max})")
         }
         EncodeErrorKind::NotFinite => "not a finite number".to_string(),
-        EncodeErrorKind::Missing => "a value is required (the signal has no not-available pattern)".to_string(),
+        EncodeErrorKind::Missing => {
+            "a value is required (the signal has no not-available pattern)".to_string()
+        }
     }
 }
 
@@ -471,7 +499,10 @@ impl Database {
     /// Reads and compiles a DBC file.
     pub fn from_file(path: &std::path::Path) -> Result<Database, DbcLoadError> {
         let label = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| DbcLoadError::Io { path: label.clone(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| DbcLoadError::Io {
+            path: label.clone(),
+            source,
+        })?;
         // DBC files are often cp1252; accept that by mapping invalid UTF-8 bytes 1:1.
         let text = match String::from_utf8(bytes) {
             Ok(s) => s,
@@ -482,7 +513,10 @@ impl Database {
 
     /// Compiles DBC text; `label` names it in errors.
     pub fn from_str(text: &str, label: &str) -> Result<Database, DbcLoadError> {
-        let dbc = Dbc::try_from(text).map_err(|e| DbcLoadError::Parse { path: label.to_string(), detail: e.to_string() })?;
+        let dbc = Dbc::try_from(text).map_err(|e| DbcLoadError::Parse {
+            path: label.to_string(),
+            detail: e.to_string(),
+        })?;
         Database::from_dbc(&dbc, label)
     }
 
@@ -497,7 +531,10 @@ impl Database {
                 skipped.push(format!("{}: {} bytes", m.name, m.size));
                 continue;
             }
-            if m.signals.iter().any(|s| s.multiplexer_indicator != MultiplexIndicator::Plain) {
+            if m.signals
+                .iter()
+                .any(|s| s.multiplexer_indicator != MultiplexIndicator::Plain)
+            {
                 tracing::warn!(message = %m.name, "multiplexed DBC message skipped (not supported)");
                 skipped.push(format!("{}: multiplexed", m.name));
                 continue;
@@ -520,11 +557,13 @@ impl Database {
                     None => MissingRule::None,
                 };
                 let comment = dbc.signal_comment(m.id, &s.name).unwrap_or("").to_string();
-                let sig = compile_signal(s, m.size as u32, missing, comment).map_err(|what| DbcLoadError::Signal {
-                    path: label.to_string(),
-                    message: m.name.clone(),
-                    signal: s.name.clone(),
-                    what,
+                let sig = compile_signal(s, m.size as u32, missing, comment).map_err(|what| {
+                    DbcLoadError::Signal {
+                        path: label.to_string(),
+                        message: m.name.clone(),
+                        signal: s.name.clone(),
+                        what,
+                    }
                 })?;
                 signals.push(sig);
             }
@@ -558,7 +597,12 @@ impl Database {
         }
         by_id.sort_unstable();
         by_pgn.sort_unstable();
-        Ok(Database { messages, by_id, by_pgn, skipped })
+        Ok(Database {
+            messages,
+            by_id,
+            by_pgn,
+            skipped,
+        })
     }
 
     /// The shipped ISOBUS database (`bench-configs/can/isobus.dbc`, embedded).
@@ -664,7 +708,10 @@ fn is_j1939pg(dbc: &Dbc, id: MessageId) -> bool {
 }
 
 fn parse_missing_rule(dbc: &Dbc, v: &AttributeValue) -> Option<MissingRule> {
-    match attr_string(dbc, "HbMissingRule", true, v)?.to_ascii_lowercase().as_str() {
+    match attr_string(dbc, "HbMissingRule", true, v)?
+        .to_ascii_lowercase()
+        .as_str()
+    {
         "none" => Some(MissingRule::None),
         "j1939" => Some(MissingRule::J1939),
         _ => None,
@@ -693,7 +740,10 @@ pub fn compile_signal(
         return Err(format!("size {size} bits is not in 1..=64"));
     }
     if s.factor == 0.0 || !s.factor.is_finite() || !s.offset.is_finite() {
-        return Err(format!("factor {} / offset {} unusable", s.factor, s.offset));
+        return Err(format!(
+            "factor {} / offset {} unusable",
+            s.factor, s.offset
+        ));
     }
     let (byte_order, shift, min_len) = match s.byte_order {
         can_dbc::ByteOrder::LittleEndian => {
@@ -709,16 +759,24 @@ pub fn compile_signal(
             }
             let msb_w = (7 - start / 8) * 8 + start % 8;
             if msb_w + 1 < size {
-                return Err(format!("Motorola signal of {size} bits from bit {start} runs past byte 8"));
+                return Err(format!(
+                    "Motorola signal of {size} bits from bit {start} runs past byte 8"
+                ));
             }
             let lsb_w = msb_w + 1 - size;
             (ByteOrder::Motorola, lsb_w, 8 - lsb_w / 8)
         }
     };
     if min_len > message_len {
-        return Err(format!("needs {min_len} bytes but the message has {message_len}"));
+        return Err(format!(
+            "needs {min_len} bytes but the message has {message_len}"
+        ));
     }
-    let mask = if size == 64 { u64::MAX } else { (1u64 << size) - 1 };
+    let mask = if size == 64 {
+        u64::MAX
+    } else {
+        (1u64 << size) - 1
+    };
     let missing_from = match missing {
         MissingRule::J1939 if size >= 8 => 0xFBu64 << (size - 8),
         MissingRule::J1939 if size >= 2 => mask - 1,
@@ -735,7 +793,11 @@ pub fn compile_signal(
         signed: s.value_type == can_dbc::ValueType::Signed,
         factor: s.factor,
         offset: s.offset,
-        range: if min == 0.0 && max == 0.0 { None } else { Some((min, max)) },
+        range: if min == 0.0 && max == 0.0 {
+            None
+        } else {
+            Some((min, max))
+        },
         missing,
         shift,
         mask,

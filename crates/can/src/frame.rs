@@ -29,11 +29,21 @@ impl Frame {
     }
     /// An extended 8-byte frame from a J1939 identifier.
     pub fn j1939(id: J1939Id, data: [u8; 8]) -> Frame {
-        Frame { id: id.to_raw(), extended: true, len: 8, data }
+        Frame {
+            id: id.to_raw(),
+            extended: true,
+            len: 8,
+            data,
+        }
     }
     /// An extended 8-byte frame from a raw identifier (bits above 28 dropped).
     pub const fn from_parts(id: u32, data: [u8; 8]) -> Frame {
-        Frame { id: id & EFF_MASK, extended: true, len: 8, data }
+        Frame {
+            id: id & EFF_MASK,
+            extended: true,
+            len: 8,
+            data,
+        }
     }
     fn build(id: u32, extended: bool, data: &[u8]) -> Option<Frame> {
         if data.len() > 8 {
@@ -41,7 +51,12 @@ impl Frame {
         }
         let mut d = [0u8; 8];
         d[..data.len()].copy_from_slice(data);
-        Some(Frame { id, extended, len: data.len() as u8, data: d })
+        Some(Frame {
+            id,
+            extended,
+            len: data.len() as u8,
+            data: d,
+        })
     }
     /// The identifier without flag bits.
     pub const fn id(&self) -> u32 {
@@ -53,7 +68,11 @@ impl Frame {
     }
     /// The J1939 view of the identifier (`None` for standard frames).
     pub const fn j1939_id(&self) -> Option<J1939Id> {
-        if self.extended { Some(J1939Id::from_raw(self.id)) } else { None }
+        if self.extended {
+            Some(J1939Id::from_raw(self.id))
+        } else {
+            None
+        }
     }
     /// Data length (DLC) 0..=8.
     pub const fn len(&self) -> usize {
@@ -75,7 +94,11 @@ impl Frame {
     /// 3), as printed by `candump -L` and accepted by `cansend`.
     pub fn to_candump(&self) -> String {
         use std::fmt::Write;
-        let mut s = if self.extended { format!("{:08X}#", self.id) } else { format!("{:03X}#", self.id) };
+        let mut s = if self.extended {
+            format!("{:08X}#", self.id)
+        } else {
+            format!("{:03X}#", self.id)
+        };
         for b in self.data() {
             let _ = write!(s, "{b:02X}");
         }
@@ -84,11 +107,17 @@ impl Frame {
     /// Parses candump / cansend text `ID#HEX` (3 hex digits: standard, 8: extended). Data may
     /// contain `.` separators. Remote, error and FD syntax are rejected.
     pub fn from_candump(text: &str) -> Result<Frame, FrameParseError> {
-        let err = |what: &'static str| FrameParseError { text: text.to_string(), what };
-        let (id_s, data_s) = text.trim().split_once('#').ok_or(err("missing '#' between id and data"))?;
+        let err = |what: &'static str| FrameParseError {
+            text: text.to_string(),
+            what,
+        };
+        let (id_s, data_s) = text
+            .trim()
+            .split_once('#')
+            .ok_or(err("missing '#' between id and data"))?;
         let id = u32::from_str_radix(id_s, 16).map_err(|_| err("id is not hexadecimal"))?;
         let hex: String = data_s.chars().filter(|c| *c != '.').collect();
-        if hex.len() % 2 != 0 || hex.len() > 16 {
+        if !hex.len().is_multiple_of(2) || hex.len() > 16 {
             return Err(err("data must be 0..=8 bytes as pairs of hex digits"));
         }
         let mut data = Vec::with_capacity(8);
@@ -99,7 +128,9 @@ impl Frame {
         match id_s.len() {
             3 => Frame::standard(id as u16, &data).ok_or(err("standard id above 0x7FF")),
             8 if id <= EFF_MASK => Frame::extended(id, &data).ok_or(err("bad data")),
-            8 => Err(err("extended id above 0x1FFFFFFF (error/remote flags are not accepted)")),
+            8 => Err(err(
+                "extended id above 0x1FFFFFFF (error/remote flags are not accepted)",
+            )),
             _ => Err(err("id must be 3 (standard) or 8 (extended) hex digits")),
         }
     }

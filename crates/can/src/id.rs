@@ -87,7 +87,12 @@ impl J1939Id {
         }
     }
     /// A PDU1 identifier to `destination`. For a PDU2 PGN the destination is ignored.
-    pub const fn to_destination(priority: u8, pgn: Pgn, source_address: u8, destination: u8) -> J1939Id {
+    pub const fn to_destination(
+        priority: u8,
+        pgn: Pgn,
+        source_address: u8,
+        destination: u8,
+    ) -> J1939Id {
         let mut id = J1939Id::new(priority, pgn, source_address);
         if pgn.is_pdu1() {
             id.destination = Some(destination);
@@ -139,9 +144,15 @@ impl IdFilter {
     /// PDU1: matches EDP/DP/PF from any destination (use [`IdFilter::pgn_to`] for one).
     pub const fn pgn(pgn: Pgn) -> IdFilter {
         if pgn.is_pdu1() {
-            IdFilter { id: pgn.value() << 8, mask: 0x03FF_0000 }
+            IdFilter {
+                id: pgn.value() << 8,
+                mask: 0x03FF_0000,
+            }
         } else {
-            IdFilter { id: pgn.value() << 8, mask: 0x03FF_FF00 }
+            IdFilter {
+                id: pgn.value() << 8,
+                mask: 0x03FF_FF00,
+            }
         }
     }
     /// PDU1 `pgn` addressed to `destination`, from any source and priority. For a PDU2 PGN
@@ -158,7 +169,10 @@ impl IdFilter {
     }
     /// Exactly this identifier.
     pub const fn exact(id: u32) -> IdFilter {
-        IdFilter { id: id & EFF_MASK, mask: EFF_MASK }
+        IdFilter {
+            id: id & EFF_MASK,
+            mask: EFF_MASK,
+        }
     }
     /// Whether a 29-bit identifier passes.
     pub const fn matches(&self, raw_id: u32) -> bool {

@@ -128,7 +128,10 @@ pub enum MapError {
 impl SignalMap {
     /// Parses TOML text; `label` names it in errors.
     pub fn from_toml(text: &str, label: &str) -> Result<SignalMap, MapError> {
-        toml::from_str(text).map_err(|e| MapError::Parse { path: label.to_string(), detail: e.to_string() })
+        toml::from_str(text).map_err(|e| MapError::Parse {
+            path: label.to_string(),
+            detail: e.to_string(),
+        })
     }
     /// The shipped ISOBUS map.
     pub fn isobus() -> SignalMap {
@@ -175,6 +178,9 @@ impl<F: Fn(&str) -> Option<f64>> SignalSource for F {
     }
 }
 
+/// Decoded bench signals: `(bench name, SI value or None)`.
+pub type DecodedSignals<'a> = Vec<(&'a str, Option<f64>)>;
+
 /// A mapped bench signal.
 #[derive(Debug, Clone)]
 pub struct MappedSignal {
@@ -219,7 +225,11 @@ pub struct MappedCodec {
 impl MappedCodec {
     /// The shipped ISOBUS DBC + map.
     pub fn isobus() -> MappedCodec {
-        match MappedCodec::new(Database::isobus(), &SignalMap::isobus(), "isobus-map.toml (embedded)") {
+        match MappedCodec::new(
+            Database::isobus(),
+            &SignalMap::isobus(),
+            "isobus-map.toml (embedded)",
+        ) {
             Ok(c) => c,
             Err(e) => unreachable!("embedded ISOBUS map does not match the DBC: {e}"),
         }
@@ -227,9 +237,15 @@ impl MappedCodec {
 
     /// Loads a map file and its DBC (relative to the map file; the embedded ISOBUS DBC when
     /// the map names none). `dbc_override` replaces the map's DBC.
-    pub fn from_files(map_path: &Path, dbc_override: Option<&Path>) -> Result<MappedCodec, MapError> {
+    pub fn from_files(
+        map_path: &Path,
+        dbc_override: Option<&Path>,
+    ) -> Result<MappedCodec, MapError> {
         let label = map_path.display().to_string();
-        let text = std::fs::read_to_string(map_path).map_err(|source| MapError::Io { path: label.clone(), source })?;
+        let text = std::fs::read_to_string(map_path).map_err(|source| MapError::Io {
+            path: label.clone(),
+            source,
+        })?;
         let map = SignalMap::from_toml(&text, &label)?;
         let db = match (dbc_override, &map.dbc) {
             (Some(p), _) => Database::from_file(p)?,
@@ -244,21 +260,34 @@ impl MappedCodec {
 
     /// Validates `map` against `db`.
     pub fn new(db: Database, map: &SignalMap, label: &str) -> Result<MappedCodec, MapError> {
-        let invalid = |what: String| MapError::Invalid { path: label.to_string(), what };
+        let invalid = |what: String| MapError::Invalid {
+            path: label.to_string(),
+            what,
+        };
         let mut messages: Vec<MappedMessage> = Vec::new();
         let mut by_db = vec![None; db.messages().len()];
         for (n, e) in map.messages.iter().enumerate() {
             let idx = db.message_index(&e.message).ok_or_else(|| {
-                invalid(format!("[[message]] #{} names DBC message {:?}, which the DBC does not have", n + 1, e.message))
+                invalid(format!(
+                    "[[message]] #{} names DBC message {:?}, which the DBC does not have",
+                    n + 1,
+                    e.message
+                ))
             })?;
             if by_db.get(idx).copied().flatten().is_some() {
                 return Err(invalid(format!("message {:?} is listed twice", e.message)));
             }
             if !(e.period_s.is_finite() && e.period_s >= 0.0) {
-                return Err(invalid(format!("message {:?}: period_s must be >= 0", e.message)));
+                return Err(invalid(format!(
+                    "message {:?}: period_s must be >= 0",
+                    e.message
+                )));
             }
             if e.priority.is_some_and(|p| p > 7) {
-                return Err(invalid(format!("message {:?}: priority must be 0..=7", e.message)));
+                return Err(invalid(format!(
+                    "message {:?}: priority must be 0..=7",
+                    e.message
+                )));
             }
             if let Some(slot) = by_db.get_mut(idx) {
                 *slot = Some(messages.len());
@@ -279,7 +308,10 @@ impl MappedCodec {
         let mut seen = std::collections::HashSet::new();
         for (n, s) in map.signals.iter().enumerate() {
             if !seen.insert(s.name.as_str()) {
-                return Err(invalid(format!("bench signal {:?} is mapped twice", s.name)));
+                return Err(invalid(format!(
+                    "bench signal {:?} is mapped twice",
+                    s.name
+                )));
             }
             let mi = db
                 .message_index(&s.message)
@@ -292,18 +324,43 @@ impl MappedCodec {
                         s.message
                     ))
                 })?;
-            let mm = messages.get_mut(mi).ok_or_else(|| invalid("internal index".into()))?;
-            let def = db.message(mm.message_index).ok_or_else(|| invalid("internal index".into()))?;
+            let mm = messages
+                .get_mut(mi)
+                .ok_or_else(|| invalid("internal index".into()))?;
+            let def = db
+                .message(mm.message_index)
+                .ok_or_else(|| invalid("internal index".into()))?;
             let si = def.signal_index(&s.signal).ok_or_else(|| {
-                invalid(format!("[[signal]] {:?}: DBC message {} has no signal {:?}", s.name, s.message, s.signal))
+                invalid(format!(
+                    "[[signal]] {:?}: DBC message {} has no signal {:?}",
+                    s.name, s.message, s.signal
+                ))
             })?;
             if !(s.scale.is_finite() && s.scale != 0.0 && s.si_offset.is_finite()) {
-                return Err(invalid(format!("[[signal]] {:?}: scale must be finite and non-zero", s.name)));
+                return Err(invalid(format!(
+                    "[[signal]] {:?}: scale must be finite and non-zero",
+                    s.name
+                )));
             }
-            let unit = s.unit.clone().unwrap_or_else(|| def.signals.get(si).map(|d| d.unit.clone()).unwrap_or_default());
-            mm.signals.push(MappedSignal { name: s.name.clone(), signal_index: si, scale: s.scale, si_offset: s.si_offset, unit });
+            let unit = s.unit.clone().unwrap_or_else(|| {
+                def.signals
+                    .get(si)
+                    .map(|d| d.unit.clone())
+                    .unwrap_or_default()
+            });
+            mm.signals.push(MappedSignal {
+                name: s.name.clone(),
+                signal_index: si,
+                scale: s.scale,
+                si_offset: s.si_offset,
+                unit,
+            });
         }
-        Ok(MappedCodec { db, messages, by_db })
+        Ok(MappedCodec {
+            db,
+            messages,
+            by_db,
+        })
     }
 
     /// The compiled DBC.
@@ -316,7 +373,9 @@ impl MappedCodec {
     }
     /// Mapped messages sent in `direction`.
     pub fn outgoing(&self, direction: Direction) -> impl Iterator<Item = &MappedMessage> {
-        self.messages.iter().filter(move |m| m.direction == direction)
+        self.messages
+            .iter()
+            .filter(move |m| m.direction == direction)
     }
     /// A mapped message by DBC name.
     pub fn message(&self, name: &str) -> Option<&MappedMessage> {
@@ -324,12 +383,18 @@ impl MappedCodec {
     }
     /// Which message carries a bench signal.
     pub fn message_of_signal(&self, bench_name: &str) -> Option<&MappedMessage> {
-        self.messages.iter().find(|m| m.signals.iter().any(|s| s.name == bench_name))
+        self.messages
+            .iter()
+            .find(|m| m.signals.iter().any(|s| s.name == bench_name))
     }
 
     /// Encodes one mapped message from bench values. Unmapped signals and missing values are
     /// sent as "not available" (J1939 rule) or fail with an [`EncodeError`].
-    pub fn encode_message(&self, mapped: &MappedMessage, values: &(impl SignalSource + ?Sized)) -> Result<Frame, MapError> {
+    pub fn encode_message(
+        &self,
+        mapped: &MappedMessage,
+        values: &(impl SignalSource + ?Sized),
+    ) -> Result<Frame, MapError> {
         let def = self.def(mapped)?;
         let mut raw = [None; 64];
         for s in &mapped.signals {
@@ -342,13 +407,19 @@ impl MappedCodec {
     }
 
     /// Encodes every message sent in `direction` (one frame each, map order).
-    pub fn encode_outgoing(&self, direction: Direction, values: &(impl SignalSource + ?Sized)) -> Result<Vec<Frame>, MapError> {
-        self.outgoing(direction).map(|m| self.encode_message(m, values)).collect()
+    pub fn encode_outgoing(
+        &self,
+        direction: Direction,
+        values: &(impl SignalSource + ?Sized),
+    ) -> Result<Vec<Frame>, MapError> {
+        self.outgoing(direction)
+            .map(|m| self.encode_message(m, values))
+            .collect()
     }
 
     /// Decodes a frame of a mapped message into `(message, [(bench name, SI value or None)])`.
     /// Frames of unmapped messages give `None`.
-    pub fn decode_incoming(&self, frame: &Frame) -> Option<(&MappedMessage, Vec<(&str, Option<f64>)>)> {
+    pub fn decode_incoming(&self, frame: &Frame) -> Option<(&MappedMessage, DecodedSignals<'_>)> {
         let mut out = Vec::new();
         let m = self.decode_incoming_with(frame, |name, v| out.push((name, v)))?;
         Some((m, out))
@@ -356,7 +427,11 @@ impl MappedCodec {
 
     /// Allocation-free decode: calls `sink(bench name, SI value)` per mapped signal.
     #[inline]
-    pub fn decode_incoming_with<'a>(&'a self, frame: &Frame, mut sink: impl FnMut(&'a str, Option<f64>)) -> Option<&'a MappedMessage> {
+    pub fn decode_incoming_with<'a>(
+        &'a self,
+        frame: &Frame,
+        mut sink: impl FnMut(&'a str, Option<f64>),
+    ) -> Option<&'a MappedMessage> {
         let di = self.db.lookup(frame)?;
         let mi = self.by_db.get(di).copied().flatten()?;
         let mapped = self.messages.get(mi)?;
@@ -373,6 +448,8 @@ impl MappedCodec {
     }
 
     fn def(&self, m: &MappedMessage) -> Result<&MessageDef, MapError> {
-        self.db.message(m.message_index).ok_or_else(|| MapError::UnknownMessage(m.name.clone()))
+        self.db
+            .message(m.message_index)
+            .ok_or_else(|| MapError::UnknownMessage(m.name.clone()))
     }
 }

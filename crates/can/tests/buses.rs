@@ -1,8 +1,12 @@
 //! In-memory bus, transmit policy, address claim on the in-memory bus, and the SocketCAN open
 //! errors on this machine's kernel.
 
-use hitchbench_can::address_claim::{AddressClaimer, ClaimEvent, ClaimState, Name, claim_address, request_frame};
-use hitchbench_can::bus::{BusErrorEvent, InterfaceKind, MemoryBus, SocketCanBus, SocketCanOptions};
+use hitchbench_can::address_claim::{
+    AddressClaimer, ClaimEvent, ClaimState, Name, claim_address, request_frame,
+};
+use hitchbench_can::bus::{
+    BusErrorEvent, InterfaceKind, MemoryBus, SocketCanBus, SocketCanOptions,
+};
 use hitchbench_can::{Bus, BusError, BusEvent, Frame, IdFilter, Pgn, TxPolicy};
 use std::time::Duration;
 
@@ -11,7 +15,11 @@ fn frame(id: u32, b: u8) -> Frame {
 }
 
 async fn next_frame(n: &impl Bus) -> Frame {
-    match tokio::time::timeout(Duration::from_secs(1), n.recv()).await.unwrap().unwrap() {
+    match tokio::time::timeout(Duration::from_secs(1), n.recv())
+        .await
+        .unwrap()
+        .unwrap()
+    {
         BusEvent::Frame { frame, .. } => frame,
         e => panic!("unexpected {e:?}"),
     }
@@ -37,7 +45,11 @@ async fn memory_bus_broadcast_order_own_frames_and_filters() {
         assert_eq!(next_frame(&c).await.data()[0], want);
     }
     assert_eq!(a.stats().frames_tx, 2);
-    bus.inject(BusEvent::Error(BusErrorEvent { class: 0x40, data: [0; 8], description: "bus-off".into() }));
+    bus.inject(BusEvent::Error(BusErrorEvent {
+        class: 0x40,
+        data: [0; 8],
+        description: "bus-off".into(),
+    }));
     assert!(matches!(a.recv().await.unwrap(), BusEvent::Error(e) if e.class == 0x40));
 }
 
@@ -55,12 +67,27 @@ async fn socketcan_open_error_is_clear() {
     // On this kernel without CAN: EAFNOSUPPORT; on a CAN kernel the interface does not exist.
     let e = SocketCanBus::open("hbnosuch0", &SocketCanOptions::default()).unwrap_err();
     let text = e.to_string();
-    assert!(matches!(e, BusError::NoCanSupport { .. } | BusError::NoSuchInterface { .. }), "{e:?}");
-    assert!(text.contains("hbnosuch0") && text.contains("modprobe vcan") && text.contains("ip link add dev hbnosuch0 type vcan"), "{text}");
+    assert!(
+        matches!(
+            e,
+            BusError::NoCanSupport { .. } | BusError::NoSuchInterface { .. }
+        ),
+        "{e:?}"
+    );
+    assert!(
+        text.contains("hbnosuch0")
+            && text.contains("modprobe vcan")
+            && text.contains("ip link add dev hbnosuch0 type vcan"),
+        "{text}"
+    );
 }
 
 fn name(id: u32) -> Name {
-    Name::builder().with_identity_number(id).with_manufacturer_code(0x7FF).with_function(0x80).with_industry_group(2)
+    Name::builder()
+        .with_identity_number(id)
+        .with_manufacturer_code(0x7FF)
+        .with_function(0x80)
+        .with_industry_group(2)
 }
 
 #[test]
@@ -75,9 +102,25 @@ fn name_fields_pack_as_iso11783_5() {
         .with_device_class_instance(0xA)
         .with_industry_group(2)
         .with_self_configurable(true);
-    let expect = 0x1F_FFFFu64 | 0x123 << 21 | 5 << 32 | 0x11 << 35 | 0x80 << 40 | 0x7F << 49 | 0xA << 56 | 2 << 60 | 1 << 63;
+    let expect = 0x1F_FFFFu64
+        | 0x123 << 21
+        | 5 << 32
+        | 0x11 << 35
+        | 0x80 << 40
+        | 0x7F << 49
+        | 0xA << 56
+        | 2 << 60
+        | 1 << 63;
     assert_eq!(n.0, expect);
-    assert_eq!((n.identity_number(), n.manufacturer_code(), n.function(), n.industry_group()), (0x1F_FFFF, 0x123, 0x80, 2));
+    assert_eq!(
+        (
+            n.identity_number(),
+            n.manufacturer_code(),
+            n.function(),
+            n.industry_group()
+        ),
+        (0x1F_FFFF, 0x123, 0x80, 2)
+    );
     assert_eq!(Name::from_bytes(n.to_bytes()), n);
 }
 
@@ -95,24 +138,50 @@ async fn address_claim_answers_requests_and_resolves_conflicts() {
     assert_eq!(claim.data(), &name(100).to_bytes());
 
     // A request for address claim (global) is answered.
-    tool.send(&request_frame(Pgn::ADDRESS_CLAIMED, 0x26, 0xFF)).await.unwrap();
+    tool.send(&request_frame(Pgn::ADDRESS_CLAIMED, 0x26, 0xFF))
+        .await
+        .unwrap();
     let req = next_frame(&ecu).await;
     assert_eq!(req.id(), 0x18EA_FF26);
     assert_eq!(req.data(), &[0x00, 0xEE, 0x00]);
     let out = c.handle_frame(&req, Duration::from_secs(1));
     assert_eq!(out.frames, vec![claim]);
     // A request to another address is not.
-    assert!(c.handle_frame(&request_frame(Pgn::ADDRESS_CLAIMED, 0x26, 0x81), Duration::from_secs(1)).frames.is_empty());
+    assert!(
+        c.handle_frame(
+            &request_frame(Pgn::ADDRESS_CLAIMED, 0x26, 0x81),
+            Duration::from_secs(1)
+        )
+        .frames
+        .is_empty()
+    );
 
     // A contender with a higher NAME loses: we re-claim.
     let hi = hitchbench_can::address_claim::address_claimed_frame(name(200), 0x80);
     let out = c.handle_frame(&hi, Duration::from_secs(2));
-    assert_eq!(out.events, vec![ClaimEvent::Conflict { address: 0x80, other: name(200), we_won: true }]);
+    assert_eq!(
+        out.events,
+        vec![ClaimEvent::Conflict {
+            address: 0x80,
+            other: name(200),
+            we_won: true
+        }]
+    );
     assert_eq!(out.frames, vec![claim]);
     // A contender with a lower NAME wins: we send Cannot Claim (SA 0xFE) and report it.
     let lo = hitchbench_can::address_claim::address_claimed_frame(name(1), 0x80);
     let out = c.handle_frame(&lo, Duration::from_secs(3));
-    assert_eq!(out.events, vec![ClaimEvent::Conflict { address: 0x80, other: name(1), we_won: false }, ClaimEvent::CannotClaim { address: 0x80 }]);
+    assert_eq!(
+        out.events,
+        vec![
+            ClaimEvent::Conflict {
+                address: 0x80,
+                other: name(1),
+                we_won: false
+            },
+            ClaimEvent::CannotClaim { address: 0x80 }
+        ]
+    );
     assert_eq!(out.frames.len(), 1);
     assert_eq!(out.frames[0].id(), 0x18EE_FFFE);
     assert_eq!(c.state(), ClaimState::CannotClaim);
@@ -130,5 +199,8 @@ async fn two_claimers_on_the_memory_bus_lower_name_wins() {
     assert_eq!(ra.unwrap().state, ClaimState::Claimed);
     let rb = rb.unwrap();
     assert_eq!(rb.state, ClaimState::CannotClaim);
-    assert!(rb.events.contains(&ClaimEvent::CannotClaim { address: 0x90 }));
+    assert!(
+        rb.events
+            .contains(&ClaimEvent::CannotClaim { address: 0x90 })
+    );
 }

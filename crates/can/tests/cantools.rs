@@ -16,7 +16,10 @@ fn python() -> PathBuf {
     if let Some(p) = std::env::var_os("HITCHBENCH_PYTHON") {
         return PathBuf::from(p);
     }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python"))
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../.venv/bin/python"
+    ))
 }
 
 const SCRIPT: &str = r#"
@@ -61,7 +64,10 @@ fn hitchbench_and_cantools_agree() {
         );
     }
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../");
-    let paths = [format!("{root}bench-configs/can/isobus.dbc"), concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/motorola.dbc").to_string()];
+    let paths = [
+        format!("{root}bench-configs/can/isobus.dbc"),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/motorola.dbc").to_string(),
+    ];
     let mut rng = rand::rngs::StdRng::seed_from_u64(0x5EED_CA17);
     let mut dbs = Vec::new();
     let mut req = Vec::new();
@@ -72,11 +78,19 @@ fn hitchbench_and_cantools_agree() {
         let mut exp = Vec::new();
         for m in db.messages() {
             for _ in 0..N {
-                let vals: Vec<f64> = m.signals.iter().map(|s| random_value(&mut rng, s)).collect();
+                let vals: Vec<f64> = m
+                    .signals
+                    .iter()
+                    .map(|s| random_value(&mut rng, s))
+                    .collect();
                 let opt: Vec<Option<f64>> = vals.iter().map(|v| Some(*v)).collect();
                 let data = m.encode_data(&opt).unwrap();
-                let values: serde_json::Map<String, serde_json::Value> =
-                    m.signals.iter().zip(&vals).map(|(s, v)| (s.name.clone(), serde_json::json!(v))).collect();
+                let values: serde_json::Map<String, serde_json::Value> = m
+                    .signals
+                    .iter()
+                    .zip(&vals)
+                    .map(|(s, v)| (s.name.clone(), serde_json::json!(v)))
+                    .collect();
                 cases.push(serde_json::json!({
                     "message": m.name,
                     "data": data.iter().map(|b| format!("{b:02x}")).collect::<String>(),
@@ -95,7 +109,12 @@ fn hitchbench_and_cantools_agree() {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap_or_else(|e| panic!("cannot run {}: {e} (fix: bash tests/setup.sh)", py.display()));
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {}: {e} (fix: bash tests/setup.sh)",
+                py.display()
+            )
+        });
     let body = serde_json::to_vec(&req).unwrap();
     let mut stdin = child.stdin.take().unwrap();
     let writer = std::thread::spawn(move || stdin.write_all(&body));
@@ -113,9 +132,16 @@ fn hitchbench_and_cantools_agree() {
         assert_eq!(exp.len(), res.len());
         for ((name, vals, ours), r) in exp.iter().zip(res) {
             let m = db.message(db.message_index(name).unwrap()).unwrap();
-            assert_eq!(r["frame_id"].as_u64().unwrap() as u32, m.id, "{name} frame id");
+            assert_eq!(
+                r["frame_id"].as_u64().unwrap() as u32,
+                m.id,
+                "{name} frame id"
+            );
             let theirs_hex = r["data"].as_str().unwrap();
-            let theirs: Vec<u8> = (0..theirs_hex.len()).step_by(2).map(|i| u8::from_str_radix(&theirs_hex[i..i + 2], 16).unwrap()).collect();
+            let theirs: Vec<u8> = (0..theirs_hex.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&theirs_hex[i..i + 2], 16).unwrap())
+                .collect();
             let mut t8 = [0u8; 8];
             t8[..theirs.len()].copy_from_slice(&theirs);
             let frame = m.frame(t8, None);
@@ -123,13 +149,31 @@ fn hitchbench_and_cantools_agree() {
                 let tol = s.factor.abs() * 1e-6 + 1e-9 * v.abs();
                 // cantools decodes hitchbench's bytes
                 let c = r["decoded"][&s.name].as_f64().unwrap();
-                assert!((c - v).abs() <= tol, "{name}.{}: cantools decoded {c}, hitchbench encoded {v}", s.name);
+                assert!(
+                    (c - v).abs() <= tol,
+                    "{name}.{}: cantools decoded {c}, hitchbench encoded {v}",
+                    s.name
+                );
                 // hitchbench decodes cantools' bytes
-                let h = ours_dec.value().unwrap_or_else(|| panic!("{name}.{}: missing from cantools bytes {theirs_hex}", s.name));
-                assert!((h - v).abs() <= tol, "{name}.{}: hitchbench decoded {h} from cantools, want {v}", s.name);
+                let h = ours_dec.value().unwrap_or_else(|| {
+                    panic!(
+                        "{name}.{}: missing from cantools bytes {theirs_hex}",
+                        s.name
+                    )
+                });
+                assert!(
+                    (h - v).abs() <= tol,
+                    "{name}.{}: hitchbench decoded {h} from cantools, want {v}",
+                    s.name
+                );
                 // identical signal bits
                 let fp = s.footprint();
-                assert_eq!(u64::from_le_bytes(*ours) & fp, u64::from_le_bytes(t8) & fp, "{name}.{} bits", s.name);
+                assert_eq!(
+                    u64::from_le_bytes(*ours) & fp,
+                    u64::from_le_bytes(t8) & fp,
+                    "{name}.{} bits",
+                    s.name
+                );
             }
             checked += 1;
         }

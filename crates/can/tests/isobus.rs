@@ -18,7 +18,9 @@ fn rear_hitch_status_example_reserved_bits_as_ones() {
     // `64 40 9B C4 86 3F 00 00` with zero fill; with reserved bits 1: byte 2 bits 1-3 set
     // (0x40 | 0x07 = 0x47), byte 6 bits 7-8 set (0x3F | 0xC0), bytes 7-8 0xFF. Limit status 0.
     let db = Database::isobus();
-    let m = db.message(db.message_index("RearHitchStatus").unwrap()).unwrap();
+    let m = db
+        .message(db.message_index("RearHitchStatus").unwrap())
+        .unwrap();
     let v = values(
         &db,
         "RearHitchStatus",
@@ -48,7 +50,11 @@ fn rear_hitch_status_example_reserved_bits_as_ones() {
     assert_eq!(dec[4], SignalValue::Value(25_000.0));
     assert_eq!(dec[5], SignalValue::NotAvailable);
     // The zero-filled cantools bytes decode the same numbers.
-    let z = Frame::extended(0x0CFE_45F0, &[0x64, 0x40, 0x9B, 0xC4, 0x86, 0x3F, 0x00, 0x00]).unwrap();
+    let z = Frame::extended(
+        0x0CFE_45F0,
+        &[0x64, 0x40, 0x9B, 0xC4, 0x86, 0x3F, 0x00, 0x00],
+    )
+    .unwrap();
     let dz: Vec<SignalValue> = m.decode(&z).map(|(_, v)| v).collect();
     assert_eq!(&dz[..], &dec[..]);
 }
@@ -57,7 +63,9 @@ fn rear_hitch_status_example_reserved_bits_as_ones() {
 fn wbsd_example_and_identifier() {
     // isobus.md: 2.5 m/s, 123.456 m, 250 min, forward, key not off, start -> C4 09 40 E2 01 00 FA 15.
     let db = Database::isobus();
-    let m = db.message(db.message_index("WheelBasedSpeedDistance").unwrap()).unwrap();
+    let m = db
+        .message(db.message_index("WheelBasedSpeedDistance").unwrap())
+        .unwrap();
     let v = values(
         &db,
         "WheelBasedSpeedDistance",
@@ -82,17 +90,33 @@ fn j1939pg_matches_by_pgn_any_source_and_priority() {
     let data = [0xC4, 0x09, 0x40, 0xE2, 0x01, 0x00, 0xFA, 0x15];
     for raw in [0x0CFE_48F0u32, 0x18FE_4801, 0x00FE_4822] {
         let f = Frame::extended(raw, &data).unwrap();
-        assert_eq!(db.message_for(&f).unwrap().name, "WheelBasedSpeedDistance", "{raw:08X}");
+        assert_eq!(
+            db.message_for(&f).unwrap().name,
+            "WheelBasedSpeedDistance",
+            "{raw:08X}"
+        );
     }
-    assert!(db.message_for(&Frame::extended(0x0CFE_47F0, &data).unwrap()).is_none());
-    assert!(db.message_for(&Frame::standard(0x48, &data).unwrap()).is_none());
+    assert!(
+        db.message_for(&Frame::extended(0x0CFE_47F0, &data).unwrap())
+            .is_none()
+    );
+    assert!(
+        db.message_for(&Frame::standard(0x48, &data).unwrap())
+            .is_none()
+    );
 }
 
 #[test]
 fn missing_ranges_decode_as_none() {
     let db = Database::isobus();
-    let m = db.message(db.message_index("RearHitchStatus").unwrap()).unwrap();
-    let decode = |d: [u8; 8]| -> Vec<SignalValue> { m.decode(&Frame::from_parts(0x0CFE_45F0, d)).map(|(_, v)| v).collect() };
+    let m = db
+        .message(db.message_index("RearHitchStatus").unwrap())
+        .unwrap();
+    let decode = |d: [u8; 8]| -> Vec<SignalValue> {
+        m.decode(&Frame::from_parts(0x0CFE_45F0, d))
+            .map(|(_, v)| v)
+            .collect()
+    };
     // position 0xFB reserved, 0xFE error, 0xFF n/a; in-work 0b10 error, 0b11 n/a; draft 0xFB00.. missing.
     let d = decode([0xFB, 0b1000_0000, 0xFA, 0x00, 0xFB, 0x3E, 0xFF, 0xFF]);
     assert_eq!(d[0], SignalValue::Reserved);
@@ -111,11 +135,19 @@ fn missing_ranges_decode_as_none() {
     assert_eq!(d[4], SignalValue::Value(64255.0 * 10.0 - 320_000.0));
     // HbMissingRule none: EEC1 source address 0xFF and the lockstep counter stay numbers.
     let e = db.message(db.message_index("EEC1").unwrap()).unwrap();
-    let d: Vec<_> = e.decode(&Frame::from_parts(0x0CF0_0400, [0xFF; 8])).map(|(_, v)| v).collect();
+    let d: Vec<_> = e
+        .decode(&Frame::from_parts(0x0CF0_0400, [0xFF; 8]))
+        .map(|(_, v)| v)
+        .collect();
     assert_eq!(d[4], SignalValue::Value(255.0));
     assert_eq!(d[3], SignalValue::NotAvailable);
-    let t = db.message(db.message_index("HbLockstepTick").unwrap()).unwrap();
-    let d: Vec<_> = t.decode(&Frame::from_parts(0x0CFF_11F0, [0xFF; 8])).map(|(_, v)| v).collect();
+    let t = db
+        .message(db.message_index("HbLockstepTick").unwrap())
+        .unwrap();
+    let d: Vec<_> = t
+        .decode(&Frame::from_parts(0x0CFF_11F0, [0xFF; 8]))
+        .map(|(_, v)| v)
+        .collect();
     assert_eq!(d[0], SignalValue::Value(4_294_967_295.0));
     // Short frames: signals beyond the data are absent.
     let short = Frame::extended(0x0CFE_45F0, &[0x64, 0x40]).unwrap();
@@ -127,21 +159,35 @@ fn missing_ranges_decode_as_none() {
 #[test]
 fn encode_range_errors_are_clear() {
     let db = Database::isobus();
-    let m = db.message(db.message_index("RearHitchStatus").unwrap()).unwrap();
+    let m = db
+        .message(db.message_index("RearHitchStatus").unwrap())
+        .unwrap();
     let mut v = vec![None; m.signals.len()];
     v[0] = Some(100.5);
     let e = m.encode_data(&v).unwrap_err();
     let text = e.to_string();
-    assert!(text.contains("RearHitchStatus.RearHitchPosition") && text.contains("[0, 100]"), "{text}");
+    assert!(
+        text.contains("RearHitchStatus.RearHitchPosition") && text.contains("[0, 100]"),
+        "{text}"
+    );
     v[0] = Some(f64::NAN);
-    assert!(m.encode_data(&v).unwrap_err().to_string().contains("finite"));
+    assert!(
+        m.encode_data(&v)
+            .unwrap_err()
+            .to_string()
+            .contains("finite")
+    );
 }
 
 #[test]
 fn motorola_and_signed_layouts() {
     // Hand-computed: MotoU12 at start bit 7 (MSB of byte 0), 12 bits -> byte0 + high nibble of
     // byte1. raw 0xABC -> byte0 0xAB, byte1 0xC?.
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/motorola.dbc")).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/motorola.dbc"
+    ))
+    .unwrap();
     let db = Database::from_str(&text, "motorola.dbc").unwrap();
     let m = db.message(db.message_index("MotoMix").unwrap()).unwrap();
     let mut v = vec![None; m.signals.len()];
@@ -189,10 +235,20 @@ fn default_map_roundtrip_in_si_units() {
     .collect();
     let frames = c.encode_outgoing(Direction::PlantToEcu, &vals).unwrap();
     assert_eq!(frames.len(), 8);
-    let rhs = frames.iter().find(|f| J1939Id::from_raw(f.id()).pgn == Pgn::new(65093)).unwrap();
+    let rhs = frames
+        .iter()
+        .find(|f| J1939Id::from_raw(f.id()).pgn == Pgn::new(65093))
+        .unwrap();
     assert_eq!(rhs.id(), 0x0CFE_45F0);
     assert_eq!(rhs.data()[0], 0x64); // 0.4 -> 40 % -> raw 100
-    assert_eq!(frames.iter().find(|f| J1939Id::from_raw(f.id()).pgn == Pgn::new(61444)).unwrap().id(), 0x0CF0_0400);
+    assert_eq!(
+        frames
+            .iter()
+            .find(|f| J1939Id::from_raw(f.id()).pgn == Pgn::new(61444))
+            .unwrap()
+            .id(),
+        0x0CF0_0400
+    );
     let mut got = std::collections::HashMap::new();
     for f in &frames {
         let (m, sigs) = c.decode_incoming(f).unwrap();
@@ -208,7 +264,9 @@ fn default_map_roundtrip_in_si_units() {
     // Unset bench signals arrive as None (sent as n/a).
     assert_eq!(got["wheel_slip"], None);
     // ECU side: the rear hitch position command from the ECU at 0x80, decoded from any SA.
-    let cmd = c.encode_outgoing(Direction::EcuToPlant, &[("hitch_position_command", 0.62)]).unwrap();
+    let cmd = c
+        .encode_outgoing(Direction::EcuToPlant, &[("hitch_position_command", 0.62)])
+        .unwrap();
     assert_eq!(cmd.len(), 1);
     assert_eq!(cmd[0].id(), 0x0CFE_4280);
     assert_eq!(cmd[0].data()[1], 155); // 62 % / 0.4
@@ -222,21 +280,33 @@ fn default_map_roundtrip_in_si_units() {
 fn map_errors_name_file_and_entry() {
     let bad = "[[message]]\nmessage = \"NoSuch\"\ndirection = \"plant_to_ecu\"\n";
     let m = SignalMap::from_toml(bad, "x.toml").unwrap();
-    let e = MappedCodec::new(Database::isobus(), &m, "x.toml").unwrap_err().to_string();
+    let e = MappedCodec::new(Database::isobus(), &m, "x.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("x.toml") && e.contains("NoSuch"), "{e}");
-    let e = SignalMap::from_toml("[[message]]\nmessage = 3\n", "y.toml").unwrap_err().to_string();
+    let e = SignalMap::from_toml("[[message]]\nmessage = 3\n", "y.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("y.toml") && e.contains("line 2"), "{e}");
     let overlap = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 1 M: 8 A\n SG_ a : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ b : 7|4@1+ (1,0) [0|0] \"\" A\n";
-    let e = Database::from_str(overlap, "ov.dbc").unwrap_err().to_string();
+    let e = Database::from_str(overlap, "ov.dbc")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("ov.dbc") && e.contains("overlaps"), "{e}");
-    let e = Database::from_str("VERSION \"\"\nBO_ x y\n", "bad.dbc").unwrap_err().to_string();
+    let e = Database::from_str("VERSION \"\"\nBO_ x y\n", "bad.dbc")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("bad.dbc"), "{e}");
 }
 
 #[test]
 fn shipped_files_agree_with_the_embedded_copies() {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../../bench-configs/can/");
-    let c = MappedCodec::from_files(std::path::Path::new(&format!("{root}isobus-map.toml")), Some(std::path::Path::new(&format!("{root}isobus.dbc")))).unwrap();
+    let c = MappedCodec::from_files(
+        std::path::Path::new(&format!("{root}isobus-map.toml")),
+        Some(std::path::Path::new(&format!("{root}isobus.dbc"))),
+    )
+    .unwrap();
     assert_eq!(c.messages().len(), MappedCodec::isobus().messages().len());
     // Every message documented (CM_) and every signal too.
     for m in Database::isobus().messages() {

@@ -58,7 +58,12 @@ impl MemoryBus {
             let mut hub = self.hub.lock().unwrap_or_else(|e| e.into_inner());
             let id = hub.next_id;
             hub.next_id += 1;
-            hub.ports.push(Port { id, own, filters: filters.clone(), tx });
+            hub.ports.push(Port {
+                id,
+                own,
+                filters: filters.clone(),
+                tx,
+            });
             id
         };
         MemoryNode {
@@ -90,7 +95,10 @@ impl MemoryBus {
             }
             let ok = passes(&p.filters.lock().unwrap_or_else(|e| e.into_inner()), frame);
             if ok {
-                let _ = p.tx.send(BusEvent::Frame { frame: *frame, timestamp });
+                let _ = p.tx.send(BusEvent::Frame {
+                    frame: *frame,
+                    timestamp,
+                });
             }
         }
     }
@@ -143,7 +151,15 @@ impl Bus for MemoryNode {
         Ok(())
     }
     async fn recv(&self) -> Result<BusEvent, BusError> {
-        let ev = self.rx.lock().await.recv().await.ok_or_else(|| BusError::Closed { iface: self.name.clone() })?;
+        let ev = self
+            .rx
+            .lock()
+            .await
+            .recv()
+            .await
+            .ok_or_else(|| BusError::Closed {
+                iface: self.name.clone(),
+            })?;
         self.count(&ev);
         Ok(ev)
     }

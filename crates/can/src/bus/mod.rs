@@ -100,7 +100,9 @@ pub enum BusError {
         reason: String,
     },
     /// The interface is down.
-    #[error("CAN interface {iface} is down ({detail}); bring it up with `sudo ip link set up {iface}`")]
+    #[error(
+        "CAN interface {iface} is down ({detail}); bring it up with `sudo ip link set up {iface}`"
+    )]
     InterfaceDown {
         /// Interface name.
         iface: String,
@@ -175,10 +177,19 @@ impl TxPolicy {
     /// (`--allow-tx` / `allow_tx = true`). Logs a warning when listen-only.
     pub fn decide(iface: &str, kind: InterfaceKind, allow_tx: bool) -> TxPolicy {
         match (kind, allow_tx) {
-            (InterfaceKind::Virtual, _) => TxPolicy::Allowed { reason: format!("{iface} is a virtual CAN interface") },
+            (InterfaceKind::Virtual, _) => TxPolicy::Allowed {
+                reason: format!("{iface} is a virtual CAN interface"),
+            },
             (InterfaceKind::Physical, true) => {
-                tracing::warn!(iface, "transmitting on a non-virtual CAN interface: allowed by --allow-tx / allow_tx = true");
-                TxPolicy::Allowed { reason: format!("{iface} is not virtual; transmission allowed by --allow-tx / allow_tx = true") }
+                tracing::warn!(
+                    iface,
+                    "transmitting on a non-virtual CAN interface: allowed by --allow-tx / allow_tx = true"
+                );
+                TxPolicy::Allowed {
+                    reason: format!(
+                        "{iface} is not virtual; transmission allowed by --allow-tx / allow_tx = true"
+                    ),
+                }
             }
             (InterfaceKind::Physical, false) => {
                 let reason = format!(
@@ -192,13 +203,18 @@ impl TxPolicy {
     }
     /// Always allowed (in-memory bus).
     pub fn allowed(reason: &str) -> TxPolicy {
-        TxPolicy::Allowed { reason: reason.to_string() }
+        TxPolicy::Allowed {
+            reason: reason.to_string(),
+        }
     }
     /// Ok if transmission is allowed, else the refusal.
     pub fn check(&self, iface: &str) -> Result<(), BusError> {
         match self {
             TxPolicy::Allowed { .. } => Ok(()),
-            TxPolicy::ListenOnly { reason } => Err(BusError::TxRefused { iface: iface.to_string(), reason: reason.clone() }),
+            TxPolicy::ListenOnly { reason } => Err(BusError::TxRefused {
+                iface: iface.to_string(),
+                reason: reason.clone(),
+            }),
         }
     }
     /// True when allowed.

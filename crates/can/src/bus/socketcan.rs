@@ -41,7 +41,13 @@ pub struct SocketCanOptions {
 
 impl Default for SocketCanOptions {
     fn default() -> Self {
-        SocketCanOptions { allow_tx: false, filters: Vec::new(), rcvbuf_bytes: 4 << 20, receive_own: false, error_frames: true }
+        SocketCanOptions {
+            allow_tx: false,
+            filters: Vec::new(),
+            rcvbuf_bytes: 4 << 20,
+            receive_own: false,
+            error_frames: true,
+        }
     }
 }
 
@@ -64,17 +70,34 @@ pub struct SocketCanBus {
 
 fn map_open_error(iface: &str, op: &'static str, e: std::io::Error) -> BusError {
     match e.raw_os_error() {
-        Some(libc::EAFNOSUPPORT) => BusError::NoCanSupport { iface: iface.to_string() },
-        Some(libc::ENODEV) => BusError::NoSuchInterface { iface: iface.to_string() },
-        Some(libc::ENETDOWN) => BusError::InterfaceDown { iface: iface.to_string(), detail: e.to_string() },
-        _ => BusError::Io { iface: iface.to_string(), op, source: e },
+        Some(libc::EAFNOSUPPORT) => BusError::NoCanSupport {
+            iface: iface.to_string(),
+        },
+        Some(libc::ENODEV) => BusError::NoSuchInterface {
+            iface: iface.to_string(),
+        },
+        Some(libc::ENETDOWN) => BusError::InterfaceDown {
+            iface: iface.to_string(),
+            detail: e.to_string(),
+        },
+        _ => BusError::Io {
+            iface: iface.to_string(),
+            op,
+            source: e,
+        },
     }
 }
 
 /// True if the kernel has SocketCAN (a `socket(AF_CAN, SOCK_RAW, CAN_RAW)` succeeds).
 pub fn kernel_has_can() -> Result<(), std::io::Error> {
     // SAFETY: plain socket(2) call; the fd is closed right away.
-    let fd = unsafe { libc::socket(libc::AF_CAN, libc::SOCK_RAW | libc::SOCK_CLOEXEC, libc::CAN_RAW) };
+    let fd = unsafe {
+        libc::socket(
+            libc::AF_CAN,
+            libc::SOCK_RAW | libc::SOCK_CLOEXEC,
+            libc::CAN_RAW,
+        )
+    };
     if fd < 0 {
         return Err(std::io::Error::last_os_error());
     }
@@ -93,7 +116,9 @@ pub fn interface_kind(iface: &str) -> InterfaceKind {
         return InterfaceKind::Physical;
     }
     match CanInterface::open(iface).and_then(|i| i.details()) {
-        Ok(d) if d.can.clock.is_none() && d.can.state.is_none() && d.can.bit_timing.is_none() => InterfaceKind::Virtual,
+        Ok(d) if d.can.clock.is_none() && d.can.state.is_none() && d.can.bit_timing.is_none() => {
+            InterfaceKind::Virtual
+        }
         _ => InterfaceKind::Physical,
     }
 }
@@ -115,7 +140,11 @@ fn set_int_opt(fd: i32, name: i32, val: i32) -> std::io::Result<()> {
             std::mem::size_of::<i32>() as libc::socklen_t,
         )
     };
-    if r < 0 { Err(std::io::Error::last_os_error()) } else { Ok(()) }
+    if r < 0 {
+        Err(std::io::Error::last_os_error())
+    } else {
+        Ok(())
+    }
 }
 
 enum Raw {
@@ -132,7 +161,8 @@ impl SocketCanBus {
         let sock = CanSocket::open(iface).map_err(|e| map_open_error(iface, "open", e))?;
         let io = |op: &'static str| move |e: std::io::Error| map_open_error(iface, op, e);
         sock.set_nonblocking(true).map_err(io("set_nonblocking"))?;
-        sock.set_recv_timestamp(true).map_err(io("SO_TIMESTAMPNS"))?;
+        sock.set_recv_timestamp(true)
+            .map_err(io("SO_TIMESTAMPNS"))?;
         let raw = sock.as_raw_fd();
         set_int_opt(raw, libc::SO_RXQ_OVFL, 1).map_err(io("SO_RXQ_OVFL"))?;
         let want = i32::try_from(opts.rcvbuf_bytes).unwrap_or(i32::MAX);
@@ -140,9 +170,11 @@ impl SocketCanBus {
             set_int_opt(raw, libc::SO_RCVBUF, want).map_err(io("SO_RCVBUF"))?;
         }
         if opts.error_frames {
-            sock.set_error_filter_accept_all().map_err(io("CAN_RAW_ERR_FILTER"))?;
+            sock.set_error_filter_accept_all()
+                .map_err(io("CAN_RAW_ERR_FILTER"))?;
         }
-        sock.set_recv_own_msgs(opts.receive_own).map_err(io("CAN_RAW_RECV_OWN_MSGS"))?;
+        sock.set_recv_own_msgs(opts.receive_own)
+            .map_err(io("CAN_RAW_RECV_OWN_MSGS"))?;
         apply_filters(&sock, &opts.filters).map_err(io("CAN_RAW_FILTER"))?;
         let kind = interface_kind(iface);
         let policy = TxPolicy::decide(iface, kind, opts.allow_tx);
@@ -150,12 +182,25 @@ impl SocketCanBus {
             return Err(BusError::Io {
                 iface: iface.to_string(),
                 op: "register with tokio",
-                source: std::io::Error::other("SocketCanBus::open must be called inside a tokio runtime"),
+                source: std::io::Error::other(
+                    "SocketCanBus::open must be called inside a tokio runtime",
+                ),
             });
         }
         // SAFETY: `sock` owns its descriptor and keeps it open for the AsyncFd's lifetime.
-        let fd = unsafe { AsyncFd::register_with_interest(sock, Interest::READABLE | Interest::WRITABLE) }
-            .map_err(|e| map_open_error(iface, "register with tokio", std::io::Error::other(e.to_string())))?;
+        let fd = unsafe {
+            AsyncFd::register_with_interest(
+                sock,
+                Interest::READABLE | Interest::WRITABLE | Interest::ERROR,
+            )
+        }
+        .map_err(|e| {
+            map_open_error(
+                iface,
+                "register with tokio",
+                std::io::Error::other(e.to_string()),
+            )
+        })?;
         Ok(SocketCanBus {
             iface: iface.to_string(),
             fd,
@@ -183,7 +228,13 @@ impl SocketCanBus {
         let mut len = std::mem::size_of::<i32>() as libc::socklen_t;
         // SAFETY: getsockopt into a live c_int with its size.
         let r = unsafe {
-            libc::getsockopt(self.fd.as_raw_fd(), libc::SOL_SOCKET, libc::SO_RCVBUF, (&mut v as *mut i32).cast(), &mut len)
+            libc::getsockopt(
+                self.fd.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_RCVBUF,
+                (&mut v as *mut i32).cast(),
+                &mut len,
+            )
         };
         (r == 0).then_some(v as usize)
     }
@@ -191,7 +242,10 @@ impl SocketCanBus {
     fn recv_raw(&self) -> std::io::Result<Raw> {
         let mut frame: libc::can_frame = unsafe { std::mem::zeroed() };
         let mut ctrl = [0u64; 16];
-        let mut iov = libc::iovec { iov_base: (&mut frame as *mut libc::can_frame).cast(), iov_len: std::mem::size_of::<libc::can_frame>() };
+        let mut iov = libc::iovec {
+            iov_base: (&mut frame as *mut libc::can_frame).cast(),
+            iov_len: std::mem::size_of::<libc::can_frame>(),
+        };
         // SAFETY: msghdr zeroed then pointed at live buffers.
         let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
         msg.msg_iov = &mut iov;
@@ -213,7 +267,9 @@ impl SocketCanBus {
                 let data = libc::CMSG_DATA(c);
                 if level == libc::SOL_SOCKET && ty == libc::SO_TIMESTAMPNS {
                     let t: libc::timespec = std::ptr::read_unaligned(data.cast());
-                    ts = Some(SystemTime::UNIX_EPOCH + Duration::new(t.tv_sec as u64, t.tv_nsec as u32));
+                    ts = Some(
+                        SystemTime::UNIX_EPOCH + Duration::new(t.tv_sec as u64, t.tv_nsec as u32),
+                    );
                 } else if level == libc::SOL_SOCKET && ty == libc::SO_RXQ_OVFL {
                     let d: u32 = std::ptr::read_unaligned(data.cast());
                     self.drops.store(u64::from(d), Ordering::Relaxed);
@@ -233,13 +289,21 @@ impl SocketCanBus {
                 Ok(f) => f.into_error().to_string(),
                 Err(_) => format!("error frame class 0x{class:08X}"),
             };
-            return Ok(Raw::Error(BusErrorEvent { class, data, description }));
+            return Ok(Raw::Error(BusErrorEvent {
+                class,
+                data,
+                description,
+            }));
         }
         if id & CAN_RTR_FLAG != 0 {
             return Ok(Raw::Ignored);
         }
         let bytes = data.get(..len).unwrap_or(&[]);
-        let f = if id & CAN_EFF_FLAG != 0 { Frame::extended(id, bytes) } else { Frame::standard((id & 0x7FF) as u16, bytes) };
+        let f = if id & CAN_EFF_FLAG != 0 {
+            Frame::extended(id, bytes)
+        } else {
+            Frame::standard((id & 0x7FF) as u16, bytes)
+        };
         Ok(match f {
             Some(f) => Raw::Data(f, ts.unwrap_or_else(SystemTime::now)),
             None => Raw::Ignored,
@@ -248,20 +312,35 @@ impl SocketCanBus {
 
     fn write_raw(&self, frame: &Frame) -> std::io::Result<()> {
         let mut cf: libc::can_frame = unsafe { std::mem::zeroed() };
-        cf.can_id = if frame.is_extended() { frame.id() | CAN_EFF_FLAG } else { frame.id() };
+        cf.can_id = if frame.is_extended() {
+            frame.id() | CAN_EFF_FLAG
+        } else {
+            frame.id()
+        };
         cf.can_dlc = frame.len() as u8;
         cf.data = *frame.data8();
         // SAFETY: write(2) of a fully initialised can_frame.
         let n = unsafe {
-            libc::write(self.fd.as_raw_fd(), (&cf as *const libc::can_frame).cast(), std::mem::size_of::<libc::can_frame>())
+            libc::write(
+                self.fd.as_raw_fd(),
+                (&cf as *const libc::can_frame).cast(),
+                std::mem::size_of::<libc::can_frame>(),
+            )
         };
-        if n < 0 { Err(std::io::Error::last_os_error()) } else { Ok(()) }
+        if n < 0 {
+            Err(std::io::Error::last_os_error())
+        } else {
+            Ok(())
+        }
     }
 
     async fn wait_up(&self) -> Result<BusEvent, BusError> {
         loop {
             if self.gone.load(Ordering::Relaxed) {
-                return Err(BusError::InterfaceDown { iface: self.iface.clone(), detail: "interface removed".into() });
+                return Err(BusError::InterfaceDown {
+                    iface: self.iface.clone(),
+                    detail: "interface removed".into(),
+                });
             }
             if iface_is_up(&self.iface) == Some(true) {
                 self.down.store(false, Ordering::Relaxed);
@@ -276,8 +355,10 @@ fn apply_filters(sock: &CanSocket, filters: &[IdFilter]) -> std::io::Result<()> 
     if filters.is_empty() {
         sock.set_filter_accept_all()
     } else {
-        let fs: Vec<CanFilter> =
-            filters.iter().map(|f| CanFilter::new(f.id | CAN_EFF_FLAG, (f.mask & CAN_ERR_MASK) | CAN_EFF_FLAG)).collect();
+        let fs: Vec<CanFilter> = filters
+            .iter()
+            .map(|f| CanFilter::new(f.id | CAN_EFF_FLAG, (f.mask & CAN_ERR_MASK) | CAN_EFF_FLAG))
+            .collect();
         sock.set_filters(&fs)
     }
 }
@@ -291,11 +372,11 @@ impl Bus for SocketCanBus {
         self.policy.check(&self.iface)?;
         let mut backoff = Duration::from_micros(50);
         loop {
-            let mut guard = self
-                .fd
-                .writable()
-                .await
-                .map_err(|source| BusError::Io { iface: self.iface.clone(), op: "poll writable", source })?;
+            let mut guard = self.fd.writable().await.map_err(|source| BusError::Io {
+                iface: self.iface.clone(),
+                op: "poll writable",
+                source,
+            })?;
             match guard.try_io(|_| self.write_raw(frame)) {
                 Ok(Ok(())) => {
                     self.frames_tx.fetch_add(1, Ordering::Relaxed);
@@ -308,10 +389,24 @@ impl Bus for SocketCanBus {
                     tokio::time::sleep(backoff).await;
                     backoff = (backoff * 2).min(Duration::from_millis(5));
                 }
-                Ok(Err(e)) if matches!(e.raw_os_error(), Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO)) => {
-                    return Err(BusError::InterfaceDown { iface: self.iface.clone(), detail: e.to_string() });
+                Ok(Err(e))
+                    if matches!(
+                        e.raw_os_error(),
+                        Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO)
+                    ) =>
+                {
+                    return Err(BusError::InterfaceDown {
+                        iface: self.iface.clone(),
+                        detail: e.to_string(),
+                    });
                 }
-                Ok(Err(e)) => return Err(BusError::Io { iface: self.iface.clone(), op: "write", source: e }),
+                Ok(Err(e)) => {
+                    return Err(BusError::Io {
+                        iface: self.iface.clone(),
+                        op: "write",
+                        source: e,
+                    });
+                }
                 Err(_would_block) => continue,
             }
         }
@@ -323,11 +418,16 @@ impl Bus for SocketCanBus {
             return self.wait_up().await;
         }
         loop {
+            // ERROR interest too: the kernel reports ENETDOWN/ENODEV as EPOLLERR only.
             let mut guard = self
                 .fd
-                .readable()
+                .ready(Interest::READABLE | Interest::ERROR)
                 .await
-                .map_err(|source| BusError::Io { iface: self.iface.clone(), op: "poll readable", source })?;
+                .map_err(|source| BusError::Io {
+                    iface: self.iface.clone(),
+                    op: "poll readable",
+                    source,
+                })?;
             match guard.try_io(|_| self.recv_raw()) {
                 Ok(Ok(Raw::Data(frame, timestamp))) => {
                     self.frames_rx.fetch_add(1, Ordering::Relaxed);
@@ -340,21 +440,35 @@ impl Bus for SocketCanBus {
                 Ok(Ok(Raw::Ignored)) => continue,
                 Ok(Err(e)) if e.raw_os_error() == Some(libc::ENETDOWN) => {
                     self.down.store(true, Ordering::Relaxed);
-                    return Ok(BusEvent::InterfaceDown { reason: format!("{}: interface set down (ENETDOWN)", self.iface) });
+                    return Ok(BusEvent::InterfaceDown {
+                        reason: format!("{}: interface set down (ENETDOWN)", self.iface),
+                    });
                 }
                 Ok(Err(e)) if e.raw_os_error() == Some(libc::ENODEV) => {
                     self.down.store(true, Ordering::Relaxed);
                     self.gone.store(true, Ordering::Relaxed);
-                    return Ok(BusEvent::InterfaceDown { reason: format!("{}: interface removed (ENODEV)", self.iface) });
+                    return Ok(BusEvent::InterfaceDown {
+                        reason: format!("{}: interface removed (ENODEV)", self.iface),
+                    });
                 }
-                Ok(Err(e)) => return Err(BusError::Io { iface: self.iface.clone(), op: "recvmsg", source: e }),
+                Ok(Err(e)) => {
+                    return Err(BusError::Io {
+                        iface: self.iface.clone(),
+                        op: "recvmsg",
+                        source: e,
+                    });
+                }
                 Err(_would_block) => continue,
             }
         }
     }
 
     fn set_filters(&self, filters: &[IdFilter]) -> Result<(), BusError> {
-        apply_filters(self.fd.get_ref(), filters).map_err(|source| BusError::Io { iface: self.iface.clone(), op: "CAN_RAW_FILTER", source })
+        apply_filters(self.fd.get_ref(), filters).map_err(|source| BusError::Io {
+            iface: self.iface.clone(),
+            op: "CAN_RAW_FILTER",
+            source,
+        })
     }
 
     fn stats(&self) -> BusStats {

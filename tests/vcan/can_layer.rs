@@ -5,7 +5,7 @@ use std::process::Stdio;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail, ensure};
-use hitchbench_can::bus::{SocketCanBus, SocketCanOptions};
+use hitchbench_can::bus::{InterfaceKind, SocketCanBus, SocketCanOptions};
 use hitchbench_can::{Bus, BusEvent, Database, Frame, IdFilter, Pgn};
 
 use crate::harness::{Background, Case, Env, spawn_error, wait_for_receivers};
@@ -167,6 +167,13 @@ fn filters_drop_other_pgns(env: &Env) -> Result<()> {
             ..Default::default()
         };
         let bus = SocketCanBus::open(&env.iface, &opts)?;
+        // TxPolicy: a vcan is detected as virtual, so transmission is allowed without --allow-tx.
+        ensure!(
+            bus.kind() == InterfaceKind::Virtual,
+            "{} not detected as virtual",
+            env.iface
+        );
+        ensure!(bus.tx_policy().is_allowed());
         for f in [
             RHS,
             "123#00",

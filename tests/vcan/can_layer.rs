@@ -44,6 +44,10 @@ pub fn cases() -> Vec<Case> {
             name: "can_layer::receive_flood_no_socket_drops",
             run: receive_flood_no_socket_drops,
         },
+        Case {
+            name: "can_layer::send_flood_loses_nothing",
+            run: send_flood_loses_nothing,
+        },
     ]
 }
 
@@ -308,6 +312,55 @@ fn receive_flood_no_socket_drops(env: &Env) -> Result<()> {
         );
         ensure!(st.socket_drops == 0, "{} frames dropped at hitchbench's socket", st.socket_drops);
         ensure!(got as f64 >= 0.99 * captured as f64, "received {got} < 99 % of candump's {captured}");
+        Ok(())
+    })
+}
+
+/// hitchbench's sender as fast as it can (ENOBUFS retried, never dropped) into a second
+/// hitchbench socket: every frame arrives, in order, and no socket drops.
+fn send_flood_loses_nothing(env: &Env) -> Result<()> {
+    const N: u32 = 10_000;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let rx = SocketCanBus::open(&env.iface, &SocketCanOptions { rcvbuf_bytes: 8 << 20, ..Default::default() })?;
+        let tx = SocketCanBus::open(&env.iface, &SocketCanOptions::default())?;
+        let reader = tokio::spawn(async move {
+            let mut next = 0u32;
+            while next < N {
+                match tokio::time::timeout(Duration::from_secs(10), rx.recv()).await {
+                    Ok(Ok(BusEvent::Frame { frame, .. })) => {
+                        let k = u32::from_le_bytes([frame.data()[0], frame.data()[1], frame.data()[2], frame.data()[3]]);
+                        if k != next {
+                            bail!("frame {k} arrived where {next} was expected");
+                        }
+                        next += 1;
+                    }
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => return Err(e.into()),
+                    Err(_) => bail!("only {next} of {N} frames arrived"),
+                }
+            }
+            Ok(rx.stats())
+        });
+        let t0 = std::time::Instant::now();
+        for k in 0..N {
+            let b = k.to_le_bytes();
+            let f = Frame::extended(0x0CFF_11F0, &[b[0], b[1], b[2], b[3], 0, 0, 0, 0]).context("frame")?;
+            tx.send(&f).await?;
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        let st = reader.await.context("reader task")??;
+        println!(
+            "send flood: {N} frames in {secs:.2} s ({:.0} frames/s), ENOBUFS retries {}, receiver drops {}",
+            f64::from(N) / secs,
+            tx.stats().tx_retries,
+            st.socket_drops
+        );
+        ensure!(tx.stats().frames_tx == u64::from(N));
+        ensure!(st.socket_drops == 0, "receiver dropped {}", st.socket_drops);
         Ok(())
     })
 }

@@ -50,6 +50,9 @@ pub const SIGNAL_TICK: &str = "lockstep_tick";
 /// Bench name of the lockstep tick's simulated time [s].
 pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
 
+/// The lockstep sequence number wraps at 2^32.
+const TICK_SEQUENCE_MODULUS: f64 = 4_294_967_296.0;
+
 /// How the node keeps time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ClockMode {
@@ -355,12 +358,14 @@ impl EcuNode {
             }
         }
         self.stats.ticks += 1;
+        // The sequence number is 32 bit and wraps (bench-configs/can/README.md).
+        let successor = |s: f64| (s + 1.0) % TICK_SEQUENCE_MODULUS;
         if let (Some(prev), Some(seq)) = (self.last_tick_seq, seq)
-            && seq != prev + 1.0
+            && seq != successor(prev)
         {
             self.stats.ticks_skipped += 1;
         }
-        self.last_tick_seq = seq.or(self.last_tick_seq.map(|s| s + 1.0));
+        self.last_tick_seq = seq.or(self.last_tick_seq.map(successor));
         let prev = self.last_tick_time_s;
         let now = match (time_s, prev) {
             (Some(t), _) => t,

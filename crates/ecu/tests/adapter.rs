@@ -213,6 +213,16 @@ fn auto_mode_switches_to_lockstep_on_the_first_tick() {
     assert_eq!(node.next_timer_s(), None);
     // The frame received before the switch counts as fresh at the tick.
     assert_eq!(node.last_outputs().unwrap().state, ControllerState::InWork);
+    // Sequence numbers: a gap is counted, the 32-bit wrap is not.
+    node.on_frame(&tick(&codec, 9, 12.51), 0.0).unwrap();
+    assert_eq!(node.stats().ticks_skipped, 1);
+    node.on_frame(&tick(&codec, u32::MAX, 12.52), 0.0).unwrap();
+    node.on_frame(&tick(&codec, 0, 12.53), 0.0).unwrap();
+    assert_eq!(
+        node.stats().ticks_skipped,
+        2,
+        "9 -> MAX is a gap, MAX -> 0 is not"
+    );
     // In pure real-time mode a tick is just ignored.
     let mut rt = EcuNode::new(
         config(ControlMode::Position, 0.4, None),

@@ -355,3 +355,42 @@ async fn driver_answers_on_the_memory_bus_and_stops_on_shutdown() {
     assert_eq!(node.last_outputs().unwrap().state, ControllerState::InWork);
     assert_eq!(summary.node.commands_sent as usize, received.len());
 }
+
+mod robustness {
+    use super::*;
+    use proptest::prelude::*;
+
+    static CODEC: std::sync::LazyLock<MappedCodec> = std::sync::LazyLock::new(MappedCodec::isobus);
+
+    proptest! {
+        /// Arbitrary frames (ids, lengths, data) interleaved with timers never panic and never
+        /// produce a command outside 0..=100 % (or n/a).
+        #[test]
+        fn arbitrary_frames_never_panic(
+            mode in prop::sample::select(vec![ClockMode::RealTime, ClockMode::Lockstep, ClockMode::Auto]),
+            frames in prop::collection::vec(
+                (prop::sample::select(vec![HITCH_STATUS_ID, WBSD_ID, GBSD_ID, 0x0CFF_11F0, COMMAND_ID, 0x1234_5678]),
+                 any::<u32>(), 0_usize..=8, any::<[u8; 8]>(), any::<bool>()), 1..100),
+        ) {
+            let mut node = EcuNode::new(
+                config(ControlMode::Draft, 0.3, Some(0.15)),
+                CODEC.clone(),
+                mode,
+            ).unwrap();
+            let mut t = 0.0;
+            for (id, noise, len, data, random_id) in frames {
+                let id = if random_id { noise } else { id };
+                let f = Frame::extended(id, data.get(..len).unwrap_or(&[])).unwrap();
+                t += 0.003;
+                let mut out = vec![node.on_frame(&f, t).unwrap()];
+                if let Some(due) = node.next_timer_s() {
+                    out.push(node.on_timer(due.max(t)).unwrap());
+                }
+                for cmd in out.into_iter().flatten() {
+                    let b = cmd.data8()[1];
+                    prop_assert!(b <= 250 || b == 0xFF, "command byte {:#x}", b);
+                }
+            }
+        }
+    }
+}

@@ -194,3 +194,60 @@ fn missing_file_names_the_path() {
             .starts_with("/nonexistent/ecu.toml: cannot read ECU config")
     );
 }
+
+mod robustness {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn key() -> impl Strategy<Value = String> {
+        let mut names: Vec<String> = EcuParams::tunable()
+            .iter()
+            .map(|s| s.name.to_owned())
+            .collect();
+        names.extend(
+            [
+                "[operator]",
+                "mode",
+                "mix",
+                "slip_limit",
+                "draft_setpoint",
+                "x",
+            ]
+            .map(String::from),
+        );
+        prop::sample::select(names)
+    }
+
+    fn value() -> impl Strategy<Value = String> {
+        prop_oneof![
+            any::<f64>().prop_map(|v| format!("{v:?}")),
+            any::<i64>().prop_map(|v| v.to_string()),
+            "[a-z\"=\\[\\]. ]{0,12}",
+            Just("\"learned\"".to_owned()),
+            Just("\"off\"".to_owned()),
+            Just("inf".to_owned()),
+            Just("nan".to_owned()),
+        ]
+    }
+
+    proptest! {
+        /// Any text, and any mix of real keys with odd values, gives a config or an error with
+        /// a position - never a panic, and never a value outside its range.
+        #[test]
+        fn arbitrary_files_never_panic(
+            lines in prop::collection::vec((key(), value()), 0..12),
+            noise in "\\PC{0,64}",
+        ) {
+            let text: String = lines
+                .iter()
+                .map(|(k, v)| if k.starts_with('[') { format!("{k}\n") } else { format!("{k} = {v}\n") })
+                .collect();
+            for t in [text.as_str(), noise.as_str()] {
+                match EcuConfig::from_toml_str(t, "fuzz.toml") {
+                    Ok(c) => prop_assert!(c.params.validate().is_ok()),
+                    Err(e) => prop_assert!(e.to_string().starts_with("fuzz.toml")),
+                }
+            }
+        }
+    }
+}

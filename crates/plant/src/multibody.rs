@@ -157,6 +157,8 @@ pub struct Multibody {
     l_rod: f64,
     plough_top: Vector2<f64>,
     lu: Option<LU<f64, Const<NQ>, Const<NQ>>>,
+    sub_lu: Option<LU<f64, Const<NL>, Const<NL>>>,
+    lambda_prev: SVector<f64, NL>,
 }
 
 #[inline]
@@ -294,6 +296,8 @@ impl Multibody {
             l_rod: h.lift_rod_length_m,
             plough_top: v2(p.top_link_point_m),
             lu: None,
+            sub_lu: None,
+            lambda_prev: SVector::zeros(),
         }
     }
 
@@ -623,6 +627,7 @@ impl Multibody {
     /// Forgets the stored factorisation (next solve refactors).
     pub fn reset_factorisation(&mut self) {
         self.lu = None;
+        self.sub_lu = None;
     }
 
     /// Generalized external forces on the linkage bodies 1-5 (gravity, plough forces, gauge
@@ -653,15 +658,70 @@ impl Multibody {
         g
     }
 
+    /// J_sub^T lambda for the linkage sub-system (rows 0-14, columns 3-17 of Phi_q), formed
+    /// from the joint table without building the matrix.
+    fn sub_jt_times(&self, q: &Coords, lambda: &SVector<f64, NL>) -> SVector<f64, NL> {
+        let mut out = SVector::<f64, NL>::zeros();
+        let mut sc = [(0.0, 1.0); 6];
+        for (b, v) in sc.iter_mut().enumerate().skip(1) {
+            *v = q[3 * b + 2].sin_cos();
+        }
+        for (k, jt) in self.joints.iter().enumerate() {
+            let l = Vector2::new(lambda[2 * k], lambda[2 * k + 1]);
+            for (b, sp, sign) in [(jt.bi, &jt.si, 1.0), (jt.bj, &jt.sj, -1.0)] {
+                if b == TRACTOR {
+                    continue;
+                }
+                let (sn, c) = sc[b];
+                let bs = perp(&rot(c, sn, sp));
+                let o = 3 * (b - 1);
+                out[o] += sign * l.x;
+                out[o + 1] += sign * l.y;
+                out[o + 2] += sign * bs.dot(&l);
+            }
+        }
+        out[3 * (LIFT_ARM - 1) + 2] += lambda[14];
+        out
+    }
+
     /// Reaction forces from the Lagrange multipliers of the linkage sub-system:
-    /// Phi_q^T lambda = g_ext with rows 0-14 and columns 3-17 of Phi_q (tractor held).
-    /// The constraint force on body j of joint k (Phi_k = p_i - p_j) is +lambda_k, on body i
-    /// it is -lambda_k.
-    pub fn reactions(&self, q: &Coords, loads: &Loads) -> Result<Reactions, SolveError> {
-        let jac = self.jacobian(q, loads);
-        let sub: SMatrix<f64, NL, NL> = jac.fixed_view::<NL, NL>(0, 3).into_owned();
+    /// Phi_q^T lambda = g_ext with rows 0-14 and columns 3-17 of Phi_q (tractor held; the
+    /// paper's lambda = (Phi_q^T)^-1 g_ext). The constraint force on body j of joint k
+    /// (Phi_k = p_i - p_j) is +lambda_k, on body i it is -lambda_k.
+    ///
+    /// Speed: the LU factorisation of Phi_q^T is kept between calls; while the pose changes
+    /// little, the previous multipliers are corrected by iterative refinement with it
+    /// (residual g_ext - Phi_q^T lambda below 1e-12 of the total weight), else it refactors.
+    pub fn reactions(&mut self, q: &Coords, loads: &Loads) -> Result<Reactions, SolveError> {
         let g = self.linkage_external_forces(q, loads);
-        let lambda = sub.transpose().lu().solve(&g).ok_or(SolveError::Singular)?;
+        let tol = 1e-12 * self.w_ref_n;
+        let mut refined = None;
+        if let Some(lu) = &self.sub_lu {
+            let mut lambda = self.lambda_prev;
+            for _ in 0..4 {
+                let r = g - self.sub_jt_times(q, &lambda);
+                if r.amax() <= tol {
+                    refined = Some(lambda);
+                    break;
+                }
+                match lu.solve(&r) {
+                    Some(d) => lambda += d,
+                    None => break,
+                }
+            }
+        }
+        let lambda = match refined {
+            Some(l) => l,
+            None => {
+                let jac = self.jacobian(q, loads);
+                let sub_t: SMatrix<f64, NL, NL> = jac.fixed_view::<NL, NL>(0, 3).transpose();
+                let lu = sub_t.lu();
+                let l = lu.solve(&g).ok_or(SolveError::Singular)?;
+                self.sub_lu = Some(lu);
+                l
+            }
+        };
+        self.lambda_prev = lambda;
         Ok(Reactions {
             lower_link_on_tractor_n: [-lambda[0], -lambda[1]],
             top_link_on_tractor_n: [-lambda[2], -lambda[3]],
@@ -669,6 +729,44 @@ impl Multibody {
             lift_arm_torque_nm: -lambda[14],
         })
     }
+
+    /// Global positions of the points the plant samples the field at, with two sin/cos.
+    pub fn kinematics(&self, q: &Coords) -> Kinematics {
+        let (st, ct) = q[3 * TRACTOR + 2].sin_cos();
+        let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
+        let rt = Vector2::new(q[0], q[1]);
+        let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
+        let mut tips = [Vector2::zeros(); MAX_BODIES];
+        for (t, s) in tips.iter_mut().zip(&self.tips).take(self.body_count) {
+            *t = rp + rot(cp, sp, s);
+        }
+        Kinematics {
+            tips,
+            axles: [
+                rt + rot(ct, st, &self.axle[0]),
+                rt + rot(ct, st, &self.axle[1]),
+            ],
+            gauge: self.gauge.map(|(s, _)| rp + rot(cp, sp, &s)),
+        }
+    }
+
+    /// Tire deflection [m] for an axle-centre height and the surface under it.
+    pub fn deflection_at(&self, j: usize, axle_y_m: f64, surface_m: f64) -> f64 {
+        self.free_radius_m[j.min(1)] - (axle_y_m - surface_m)
+    }
+
+    /// Tire normal force [N] for a deflection (zero when lifted).
+    pub fn tire_force_for(&self, j: usize, deflection_m: f64) -> f64 {
+        self.stiffness_n_per_m[j.min(1)] * deflection_m.max(0.0)
+    }
+}
+
+/// Global positions of share tips, axle centres and gauge-wheel contact for one pose.
+#[derive(Debug, Clone, Copy)]
+pub struct Kinematics {
+    pub tips: [Vector2<f64>; MAX_BODIES],
+    pub axles: [Vector2<f64>; 2],
+    pub gauge: Option<Vector2<f64>>,
 }
 
 fn set_body(q: &mut Coords, b: usize, origin: Vector2<f64>, angle_rad: f64) {

@@ -186,11 +186,19 @@ enum SpeedSpec {
     Ground(f64),
 }
 
+/// What warm-starts a solve: pose, plough forces (with their failure angles) and the
+/// traction split.
+#[derive(Debug, Clone, Copy)]
+struct Warm {
+    q: Coords,
+    forces: [BodyForce; MAX_BODIES],
+    traction_n: [f64; 2],
+}
+
 /// The converged state carried from step to step.
 #[derive(Debug, Clone, Copy)]
 struct State {
-    q: Coords,
-    forces: [BodyForce; MAX_BODIES],
+    warm: Warm,
     outputs: PlantOutputs,
 }
 
@@ -204,9 +212,18 @@ struct AxleTire {
     driven: bool,
 }
 
+/// Inputs of one body-force evaluation (memo key; compared bit for bit via `==`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ForceKey {
+    soil: Soil,
+    depth_m: f64,
+    speed_mps: f64,
+}
+
 /// The tractor-plough-soil plant.
 #[derive(Debug, Clone)]
 pub struct Plant {
+    force_memo: [Option<(ForceKey, BodyForce)>; MAX_BODIES],
     config: PlantConfig,
     field: FieldProfile,
     mb: Multibody,
@@ -279,8 +296,7 @@ fn combined_slip(sum: &CurveSum, mu_star: f64) -> Option<(f64, f64)> {
 
 /// Result of one coupled solve (before it is accepted as the new state).
 struct Solved {
-    q: Coords,
-    forces: [BodyForce; MAX_BODIES],
+    warm: Warm,
     outputs: PlantOutputs,
 }
 
@@ -321,6 +337,7 @@ impl Plant {
         let tires = [axle(&config.tractor.front_axle), axle(rear)];
         let field_length_m = field.length_m();
         let mut plant = Plant {
+            force_memo: [None; MAX_BODIES],
             actuator: HitchActuator::new(config.actuator, initial_position),
             body: config.plough.body_geometry(),
             traction: config.traction,
@@ -328,8 +345,11 @@ impl Plant {
             rolling_radius_m: rolling,
             field_length_m,
             state: State {
-                q,
-                forces: [BodyForce::default(); MAX_BODIES],
+                warm: Warm {
+                    q,
+                    forces: [BodyForce::default(); MAX_BODIES],
+                    traction_n: [0.0; 2],
+                },
                 outputs: empty_outputs(),
             },
             mb,
@@ -340,8 +360,7 @@ impl Plant {
             0.0,
             initial_position,
             SpeedSpec::Wheel(0.0),
-            q,
-            plant.state.forces,
+            plant.state.warm,
         )?;
         plant.accept(solved);
         Ok(plant)
@@ -380,18 +399,12 @@ impl Plant {
         };
         let prev = self.state.outputs;
         let distance = prev.distance_m + prev.ground_speed_mps * dt;
-        let mut q0 = self.state.q;
-        let dx = distance - q0[0];
+        let mut warm = self.state.warm;
+        let dx = distance - warm.q[0];
         for b in 0..6 {
-            q0[3 * b] += dx;
+            warm.q[3 * b] += dx;
         }
-        match self.solve_steady(
-            distance,
-            position,
-            SpeedSpec::Wheel(omega),
-            q0,
-            self.state.forces,
-        ) {
+        match self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm) {
             Ok(solved) => {
                 self.accept(solved);
                 self.state.outputs
@@ -452,7 +465,7 @@ impl Plant {
             }
             OperatingHitch::MeanDepth(d) => self.position_for_depth(x, d, speed)?,
         };
-        let s = self.solve_steady(x, position, speed, self.state.q, self.state.forces)?;
+        let s = self.solve_steady(x, position, speed, self.state.warm)?;
         Ok(s.outputs)
     }
 
@@ -465,12 +478,9 @@ impl Plant {
     ) -> Result<f64, PlantError> {
         // Every evaluation starts from the same state, so the result does not depend on the
         // order of the bisection (no hysteresis between branches).
-        let (q, forces) = (self.state.q, self.state.forces);
+        let warm = self.state.warm;
         let depth_at = |plant: &mut Plant, p: f64| -> Result<f64, PlantError> {
-            Ok(plant
-                .solve_steady(x, p, speed, q, forces)?
-                .outputs
-                .mean_depth_m)
+            Ok(plant.solve_steady(x, p, speed, warm)?.outputs.mean_depth_m)
         };
         let d_low = depth_at(self, 1.0)?;
         let d_high = depth_at(self, 0.0)?;
@@ -498,8 +508,7 @@ impl Plant {
 
     fn accept(&mut self, s: Solved) {
         self.state = State {
-            q: s.q,
-            forces: s.forces,
+            warm: s.warm,
             outputs: s.outputs,
         };
     }
@@ -515,10 +524,42 @@ impl Plant {
     }
 
     /// Plough force on one body at a depth, soil and speed, warm-started from `prev`.
-    fn body_force(&self, soil: &Soil, depth_m: f64, speed_mps: f64, prev: &BodyForce) -> BodyForce {
+    fn body_force(
+        &mut self,
+        i: usize,
+        soil: &Soil,
+        depth_m: f64,
+        speed_mps: f64,
+        prev: &BodyForce,
+    ) -> BodyForce {
         if !(depth_m > 0.0) {
             return BodyForce::default();
         }
+        // Same inputs as the last evaluation of this body (steady ploughing): same force.
+        let key = ForceKey {
+            soil: *soil,
+            depth_m,
+            speed_mps,
+        };
+        if let Some((k, f)) = self.force_memo.get(i).copied().flatten() {
+            if k == key {
+                return f;
+            }
+        }
+        let f = self.body_force_uncached(soil, depth_m, speed_mps, prev);
+        if let Some(slot) = self.force_memo.get_mut(i) {
+            *slot = Some((key, f));
+        }
+        f
+    }
+
+    fn body_force_uncached(
+        &self,
+        soil: &Soil,
+        depth_m: f64,
+        speed_mps: f64,
+        prev: &BodyForce,
+    ) -> BodyForce {
         match self.config.plough.model {
             PloughModel::McKyes => {
                 mckyes_body_force_warm(soil, &self.body, depth_m, speed_mps, prev.failure_angle_rad)
@@ -542,9 +583,13 @@ impl Plant {
         x_m: f64,
         position_fraction: f64,
         speed: SpeedSpec,
-        mut q: Coords,
-        mut forces: [BodyForce; MAX_BODIES],
+        warm: Warm,
     ) -> Result<Solved, SolveError> {
+        let Warm {
+            mut q,
+            mut forces,
+            traction_n: mut traction,
+        } = warm;
         let n = self.mb.body_count();
         let theta = self.config.hitch.lift_arm_angle_rad(position_fraction);
         let solver = self.config.solver;
@@ -563,17 +608,21 @@ impl Plant {
             q = self.mb.assemble_at([q[0], q[1], q[2]], theta)?;
             self.mb.reset_factorisation();
         }
-        let mut traction = [0.0; 2];
         let mut loads = Loads::unloaded(x_m, theta);
         let mut converged = false;
         let mut result = None;
         for _ in 0..solver.max_coupling_iterations {
-            // Field under the wheels, tips and gauge wheel at the current pose.
+            // Field under the wheels and the gauge wheel at the current pose (held during the
+            // Newton solve; the wheels move micrometres in x within a step).
+            let kin = self.mb.kinematics(&q);
+            let axle_samples = [
+                self.sample(kin.axles[FRONT].x),
+                self.sample(kin.axles[REAR].x),
+            ];
             for j in [FRONT, REAR] {
-                loads.wheel_surface_m[j] =
-                    self.sample(self.mb.axle_centre(&q, j).x).surface_height_m;
+                loads.wheel_surface_m[j] = axle_samples[j].surface_height_m;
             }
-            if let Some(g) = self.mb.gauge_point(&q) {
+            if let Some(g) = kin.gauge {
                 loads.gauge_surface_m = self.sample(g.x).surface_height_m;
             }
             for i in 0..n {
@@ -592,11 +641,12 @@ impl Plant {
             let mut new_forces = [BodyForce::default(); MAX_BODIES];
             let mut h_sum = 0.0;
             let mut v_sum = 0.0;
+            let kin = self.mb.kinematics(&q);
             for i in 0..n {
-                let tip = self.mb.share_tip(&q, i);
+                let tip = kin.tips[i];
                 let fs = self.sample(tip.x);
                 depths[i] = fs.surface_height_m - tip.y;
-                new_forces[i] = self.body_force(&fs.soil, depths[i], v, &forces[i]);
+                new_forces[i] = self.body_force(i, &fs.soil, depths[i], v, &forces[i]);
                 h_sum += new_forces[i].horizontal_n;
                 v_sum += new_forces[i].vertical_n;
             }
@@ -611,21 +661,20 @@ impl Plant {
             };
             let mut driven_loads = [0.0; 2];
             let mut non_driven_rr = 0.0;
-            let rear_sample = self.sample(self.mb.axle_centre(&q, REAR).x);
+            let rear_sample = axle_samples[REAR];
             for j in [FRONT, REAR] {
                 let t = &self.tires[j];
-                let f_n = self.mb.tire_force_n(&q, &loads, j);
+                let defl = self
+                    .mb
+                    .deflection_at(j, kin.axles[j].y, loads.wheel_surface_m[j]);
+                let f_n = self.mb.tire_force_for(j, defl);
                 axle_loads[j] = f_n;
-                let ci = self
-                    .sample(self.mb.axle_centre(&q, j).x)
-                    .soil
-                    .cone_index_kpa;
                 let b = mobility_number(
-                    ci,
+                    axle_samples[j].soil.cone_index_kpa,
                     t.width_m,
                     t.diameter_m,
                     f_n / t.tire_count,
-                    self.mb.tire_deflection_m(&q, &loads, j),
+                    defl,
                     t.section_height_m,
                 );
                 if t.driven {
@@ -773,7 +822,14 @@ impl Plant {
             });
         }
         let _ = G_MPS2;
-        Ok(Solved { q, forces, outputs })
+        Ok(Solved {
+            warm: Warm {
+                q,
+                forces,
+                traction_n: traction,
+            },
+            outputs,
+        })
     }
 }
 

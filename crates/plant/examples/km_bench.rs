@@ -1,0 +1,46 @@
+//! Drives 1 km of ploughing at 100 Hz through `Plant::step` with a fixed hitch and prints the
+//! wall time and the real-time factor. Target: under 0.2 s (over 2500x real time).
+//!
+//! Run: `cargo run --release -p hitchbench-plant --example km_bench`
+
+use hitchbench_plant::config::PlantConfig;
+use hitchbench_plant::field::FieldProfile;
+use hitchbench_plant::plant::{HitchInput, OperatingHitch, Plant, PlantInputs};
+use std::time::Instant;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let cfg = PlantConfig::from_toml_str(
+        include_str!("../../../bench-configs/default.toml"),
+        "default.toml",
+    )?;
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 2000.0);
+    let mut plant = Plant::new(cfg, field)?;
+    let op = plant.steady_state(OperatingHitch::MeanDepth(0.25), 7.0 / 3.6)?;
+    let inputs = PlantInputs {
+        hitch: HitchInput::Measured(op.hitch_position_fraction),
+        wheel_angular_speed_rad_s: op.wheel_speed_mps / plant.rolling_radius_m(),
+    };
+    let dt_s = 0.01;
+    let start = Instant::now();
+    let mut steps: u64 = 0;
+    let mut not_converged: u64 = 0;
+    let mut last = *plant.last_outputs();
+    while last.distance_m < 1000.0 && steps < 10_000_000 {
+        last = plant.step(&inputs, dt_s);
+        not_converged += u64::from(last.flags.solver_not_converged);
+        steps += 1;
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    let sim_s = steps as f64 * dt_s;
+    println!(
+        "1 km at 100 Hz: {steps} steps, simulated {sim_s:.1} s, wall {wall_s:.4} s, \
+         {:.0}x real time, {:.3} us/step, {not_converged} not converged; \
+         final draft {:.1} kN, slip {:.3}, mean depth {:.3} m",
+        sim_s / wall_s,
+        wall_s / steps as f64 * 1e6,
+        last.draft_n / 1e3,
+        last.slip,
+        last.mean_depth_m
+    );
+    Ok(())
+}

@@ -43,10 +43,10 @@ pub fn run(args: Args) -> Result<()> {
         (None, Some(p)) => OperatingHitch::Position(p),
         _ => bail!("give exactly one of --depth-m and --hitch-position"),
     };
-    if let Some(ci) = args.cone_index_kpa {
-        if !(ci.is_finite() && (50.0..=5000.0).contains(&ci)) {
-            bail!("--cone-index-kpa {ci} is out of range: expected 50 ..= 5000 kPa");
-        }
+    if let Some(ci) = args.cone_index_kpa
+        && !(ci.is_finite() && (50.0..=5000.0).contains(&ci))
+    {
+        bail!("--cone-index-kpa {ci} is out of range: expected 50 ..= 5000 kPa");
     }
     if !(args.speed_kmh.is_finite() && (0.0..=54.0).contains(&args.speed_kmh)) {
         bail!(

@@ -599,10 +599,10 @@ impl Multibody {
             let q_new = *q - dq;
             let phi_new = self.residual(&q_new, loads);
             let norm_new = phi_new.amax();
-            if !fresh && !(norm_new < 0.25 * norm) {
+            if !fresh && norm_new.partial_cmp(&(0.25 * norm)) != Some(std::cmp::Ordering::Less) {
                 // The old factorisation no longer contracts well: refactor at the current q.
                 self.lu = None;
-                if !(norm_new < norm) {
+                if norm_new.partial_cmp(&norm) != Some(std::cmp::Ordering::Less) {
                     continue;
                 }
             }

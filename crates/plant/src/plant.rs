@@ -266,7 +266,7 @@ fn combined_slip(sum: &CurveSum, mu_star: f64) -> Option<(f64, f64)> {
         0.0
     };
     let peak = ratio(s_peak);
-    if !(mu_star <= peak) {
+    if mu_star.is_nan() || mu_star > peak {
         return None;
     }
     if mu_star <= r0 {
@@ -282,7 +282,7 @@ fn combined_slip(sum: &CurveSum, mu_star: f64) -> Option<(f64, f64)> {
         let e = (-c * s).exp();
         let f = ratio(s) - mu_star;
         let df = big_a * c * e - k;
-        if !(df > 0.0) {
+        if df.is_nan() || df <= 0.0 {
             break;
         }
         let step = f / df;
@@ -356,13 +356,18 @@ impl Plant {
             field,
             config,
         };
+        // The first solve starts from a rough assembly: give it a generous budget.
+        let budget = plant.config.solver;
+        plant.config.solver.max_newton_iterations = budget.max_newton_iterations.max(50);
+        plant.config.solver.max_coupling_iterations = budget.max_coupling_iterations.max(50);
         let solved = plant.solve_steady(
             0.0,
             initial_position,
             SpeedSpec::Wheel(0.0),
             plant.state.warm,
-        )?;
-        plant.accept(solved);
+        );
+        plant.config.solver = budget;
+        plant.accept(solved?);
         Ok(plant)
     }
 
@@ -532,7 +537,7 @@ impl Plant {
         speed_mps: f64,
         prev: &BodyForce,
     ) -> BodyForce {
-        if !(depth_m > 0.0) {
+        if depth_m.is_nan() || depth_m <= 0.0 {
             return BodyForce::default();
         }
         // Same inputs as the last evaluation of this body (steady ploughing): same force.
@@ -541,10 +546,10 @@ impl Plant {
             depth_m,
             speed_mps,
         };
-        if let Some((k, f)) = self.force_memo.get(i).copied().flatten() {
-            if k == key {
-                return f;
-            }
+        if let Some((k, f)) = self.force_memo.get(i).copied().flatten()
+            && k == key
+        {
+            return f;
         }
         let f = self.body_force_uncached(soil, depth_m, speed_mps, prev);
         if let Some(slot) = self.force_memo.get_mut(i) {
@@ -625,9 +630,9 @@ impl Plant {
             if let Some(g) = kin.gauge {
                 loads.gauge_surface_m = self.sample(g.x).surface_height_m;
             }
-            for i in 0..n {
-                loads.plough_h_n[i] = forces[i].horizontal_n;
-                loads.plough_v_n[i] = forces[i].vertical_n;
+            for (i, f) in forces.iter().enumerate().take(n) {
+                loads.plough_h_n[i] = f.horizontal_n;
+                loads.plough_v_n[i] = f.vertical_n;
             }
             loads.traction_n = traction;
             self.mb.solve(

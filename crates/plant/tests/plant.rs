@@ -1,0 +1,446 @@
+//! Plant-level tests: multibody Jacobian and solve, statics by hand, depth and draught trends,
+//! the ASABE D497 cross-check, traction limit, determinism, non-convergence, config errors.
+
+use hitchbench_plant::G_MPS2;
+use hitchbench_plant::config::{ConfigError, PlantConfig};
+use hitchbench_plant::field::FieldProfile;
+use hitchbench_plant::multibody::{Coords, Loads, Multibody, NQ, PLOUGH};
+use hitchbench_plant::plant::{HitchInput, OperatingHitch, Plant, PlantInputs, PlantOutputs};
+
+const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
+
+fn default_config() -> PlantConfig {
+    PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config is valid")
+}
+
+fn uniform_plant(cfg: PlantConfig) -> Plant {
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    Plant::new(cfg, field).expect("plant builds")
+}
+
+fn kmh(v: f64) -> f64 {
+    v / 3.6
+}
+
+/// ASABE D497 mouldboard plough, medium soil, by hand: D = 0.70 (652 + 5.1 S^2) W T.
+fn d497_medium_n(speed_kmh: f64, width_m: f64, depth_m: f64) -> f64 {
+    0.70 * (652.0 + 5.1 * speed_kmh * speed_kmh) * width_m * (depth_m * 100.0)
+}
+
+/// A working pose with plough forces and the gauge wheel in contact, for the Jacobian tests.
+fn working_state(cfg: &PlantConfig) -> (Multibody, Coords, Loads) {
+    let mut mb = Multibody::new(cfg);
+    let theta = cfg.hitch.lift_arm_angle_rad(0.15);
+    let mut q = mb.assemble(3.0, theta).expect("assembles");
+    let mut loads = Loads::unloaded(3.0, theta);
+    for i in 0..mb.body_count() {
+        loads.plough_h_n[i] = 6_000.0 + 100.0 * i as f64;
+        loads.plough_v_n[i] = 2_000.0 - 50.0 * i as f64;
+    }
+    loads.traction_n = [10_000.0, 21_000.0];
+    loads.wheel_surface_m = [0.02, -0.01];
+    loads.gauge_surface_m = 0.05;
+    mb.solve(&mut q, &loads, 1e-11, 50).expect("solves");
+    (mb, q, loads)
+}
+
+fn check_jacobian(cfg: &PlantConfig) {
+    let (mb, q, loads) = working_state(cfg);
+    assert!(mb.gauge_force_n(&q, &loads) > 0.0, "gauge wheel in contact");
+    let jac = mb.jacobian(&q, &loads);
+    let h = 1e-6;
+    let mut max_err: f64 = 0.0;
+    for c in 0..NQ {
+        let (mut qp, mut qm) = (q, q);
+        qp[c] += h;
+        qm[c] -= h;
+        let fd = (mb.residual(&qp, &loads) - mb.residual(&qm, &loads)) / (2.0 * h);
+        for r in 0..NQ {
+            let scale = jac[(r, c)].abs().max(1.0);
+            max_err = max_err.max((fd[r] - jac[(r, c)]).abs() / scale);
+        }
+    }
+    assert!(max_err < 1e-6, "max relative Jacobian error {max_err}");
+}
+
+#[test]
+fn analytic_jacobian_matches_finite_differences() {
+    let cfg = default_config();
+    check_jacobian(&cfg);
+    let mut paper = cfg.clone();
+    paper.solver.horizontal_forces_in_moment = false;
+    check_jacobian(&paper);
+}
+
+#[test]
+fn constraint_residual_after_solve_is_below_1e_9_m() {
+    let cfg = default_config();
+    let (mb, q, loads) = working_state(&cfg);
+    let phi = mb.residual(&q, &loads);
+    assert!(phi.amax() < 1e-9, "residual {}", phi.amax());
+    // And in the full plant after ploughing steps.
+    let mut plant = uniform_plant(cfg);
+    let inputs = PlantInputs {
+        hitch: HitchInput::Measured(0.2),
+        wheel_angular_speed_rad_s: 2.0 / plant.rolling_radius_m(),
+    };
+    let mut out = plant.step(&inputs, 0.01);
+    for _ in 0..100 {
+        out = plant.step(&inputs, 0.01);
+    }
+    assert!(!out.flags.solver_not_converged);
+    // The revolute joints hold: distances between joined points equal the link lengths.
+    let c = plant.config();
+    let qv = &out.pose.coordinates;
+    let link_len = |b: usize, l: f64| {
+        let _ = l;
+        let (x, y, phi) = (qv[3 * b], qv[3 * b + 1], qv[3 * b + 2]);
+        (x, y, phi)
+    };
+    let (lx, ly, lphi) = link_len(1, c.hitch.lower_link_length_m);
+    let ball = (
+        lx + c.hitch.lower_link_length_m * lphi.cos(),
+        ly + c.hitch.lower_link_length_m * lphi.sin(),
+    );
+    let (px, py) = (qv[3 * PLOUGH], qv[3 * PLOUGH + 1]);
+    assert!((ball.0 - px).abs() < 1e-9 && (ball.1 - py).abs() < 1e-9);
+}
+
+/// Raised plough: the axle loads carry the whole weight, and the moments about the rear axle
+/// balance, both computed by hand from the config masses and CG offsets at the solved pose.
+#[test]
+fn raised_plough_statics_by_hand() {
+    let cfg = default_config();
+    let out = Plant::operating_point(cfg.clone(), OperatingHitch::Position(1.0), 0.0, None)
+        .expect("operating point");
+    assert!(out.flags.raised);
+    let h = &cfg.hitch;
+    let masses = [
+        cfg.tractor.mass_kg,
+        h.lower_link_mass_kg,
+        h.top_link_mass_kg,
+        h.lift_arm_mass_kg,
+        h.lift_rod_mass_kg,
+        cfg.plough.mass_kg,
+    ];
+    let cg_local = [
+        cfg.tractor.cg_m,
+        [h.lower_link_length_m / 2.0, 0.0],
+        [h.top_link_length_m / 2.0, 0.0],
+        [h.lift_arm_length_m / 2.0, 0.0],
+        [h.lift_rod_length_m / 2.0, 0.0],
+        cfg.plough.cg_m,
+    ];
+    let q = &out.pose.coordinates;
+    let weight: f64 = masses.iter().sum::<f64>() * G_MPS2;
+    let sum = out.axle_loads_n[0] + out.axle_loads_n[1];
+    assert!(
+        ((sum - weight) / weight).abs() < 1e-3,
+        "axle loads {sum} vs weight {weight}"
+    );
+    // Moments about the rear axle centre's x (flat ground: contacts under the centres).
+    let (xr, phi_t) = (q[0], q[2]);
+    let x_front =
+        xr + cfg.tractor.wheelbase_m * phi_t.cos() - cfg.tractor.front_axle_dy_m * phi_t.sin();
+    let mut m_gravity = 0.0;
+    for b in 0..6 {
+        let (x, phi) = (q[3 * b], q[3 * b + 2]);
+        let [sx, sy] = cg_local[b];
+        let x_cg = x + sx * phi.cos() - sy * phi.sin();
+        m_gravity += masses[b] * G_MPS2 * (x_cg - xr);
+    }
+    let m_front = out.axle_loads_n[0] * (x_front - xr);
+    assert!(
+        ((m_front - m_gravity) / m_gravity.abs()).abs() < 1e-3,
+        "front axle moment {m_front} vs weight moment {m_gravity}"
+    );
+    // The tire springs: F = k (R - y_axle) by hand.
+    let k_r = cfg.tractor.rear_axle.vertical_stiffness_n_per_m;
+    let r_r = cfg.tractor.rear_axle.overall_diameter_m / 2.0;
+    assert!((out.axle_loads_n[1] - k_r * (r_r - q[1])).abs() < 1e-6 * weight);
+    // [S] implement manuals: the front axle keeps >= 20 % of the unladen mass, plough raised.
+    assert!(out.axle_loads_n[0] >= 0.2 * cfg.tractor.mass_kg * G_MPS2);
+}
+
+#[test]
+fn depth_rises_monotonically_as_the_hitch_lowers() {
+    let cfg = default_config();
+    let mut plant = uniform_plant(cfg);
+    let mut prev: Option<PlantOutputs> = None;
+    for k in (0..=40).rev() {
+        let p = f64::from(k) / 40.0;
+        let out = plant
+            .steady_state(OperatingHitch::Position(p), kmh(7.0))
+            .expect("steady state");
+        if let Some(prev) = prev {
+            assert!(out.mean_depth_m >= prev.mean_depth_m, "at {p}");
+            for (d, dp) in out.depths().iter().zip(prev.depths()) {
+                assert!(d > dp, "body depth at hitch {p}: {d} <= {dp}");
+            }
+        }
+        prev = Some(out);
+    }
+    let last = prev.expect("ran");
+    assert!(last.mean_depth_m > 0.30, "full depth {}", last.mean_depth_m);
+}
+
+#[test]
+fn draft_rises_with_depth_and_quadratically_with_speed() {
+    let cfg = default_config();
+    let mut plant = uniform_plant(cfg);
+    let mut prev: Option<PlantOutputs> = None;
+    for depth_cm in [15, 18, 21, 24, 27, 30] {
+        let out = plant
+            .steady_state(
+                OperatingHitch::MeanDepth(f64::from(depth_cm) / 100.0),
+                kmh(7.0),
+            )
+            .expect("steady state");
+        if let Some(p) = prev {
+            assert!(out.draft_n > p.draft_n, "F_AX at {depth_cm} cm");
+            assert!(out.plough_horizontal_n > p.plough_horizontal_n);
+        }
+        prev = Some(out);
+    }
+    // Speed: at a fixed depth, the draught increase over standstill scales with v^2.
+    let at = |plant: &mut Plant, v_kmh: f64| {
+        plant
+            .steady_state(OperatingHitch::MeanDepth(0.25), kmh(v_kmh))
+            .expect("steady state")
+    };
+    let h0 = at(&mut plant, 0.0);
+    let h5 = at(&mut plant, 5.0);
+    let h10 = at(&mut plant, 10.0);
+    let ratio_h = (h10.plough_horizontal_n - h0.plough_horizontal_n)
+        / (h5.plough_horizontal_n - h0.plough_horizontal_n);
+    assert!(
+        (ratio_h - 4.0).abs() < 0.2,
+        "H(10)-H(0) / H(5)-H(0) = {ratio_h}"
+    );
+    let ratio_d = (h10.draft_n - h0.draft_n) / (h5.draft_n - h0.draft_n);
+    assert!((ratio_d - 4.0).abs() < 0.4, "F_AX ratio {ratio_d}");
+    assert!(h10.draft_n > h5.draft_n && h5.draft_n > h0.draft_n);
+}
+
+#[test]
+fn default_plough_tracks_asabe_d497_medium() {
+    let cfg = default_config();
+    let width_m = cfg.plough.furrow_width_m * cfg.plough.body_count as f64;
+    assert!((d497_medium_n(7.0, width_m, 0.25) - 31_566.0).abs() < 1.0);
+    let mut plant = uniform_plant(cfg);
+    let out = plant
+        .steady_state(OperatingHitch::MeanDepth(0.25), kmh(7.0))
+        .expect("steady state");
+    let r = out.plough_horizontal_n / 31_600.0;
+    assert!((0.6..=1.4).contains(&r), "25 cm, 7 km/h: ratio {r}");
+    for depth_cm in [15, 20, 25, 30] {
+        for v in [4.0, 6.0, 8.0, 10.0] {
+            let d = f64::from(depth_cm) / 100.0;
+            let out = plant
+                .steady_state(OperatingHitch::MeanDepth(d), kmh(v))
+                .expect("steady state");
+            let ratio = out.plough_horizontal_n / d497_medium_n(v, width_m, out.mean_depth_m);
+            assert!(
+                (0.6..=1.4).contains(&ratio),
+                "{depth_cm} cm, {v} km/h: ratio {ratio}"
+            );
+        }
+    }
+}
+
+#[test]
+fn mud_at_full_depth_is_traction_limited() {
+    let cfg = default_config();
+    let mud = Plant::operating_point(
+        cfg.clone(),
+        OperatingHitch::Position(0.0),
+        kmh(7.0),
+        Some(300.0),
+    )
+    .expect("operating point");
+    assert!(mud.flags.traction_limited);
+    assert_eq!(mud.slip, 1.0);
+    assert_eq!(mud.ground_speed_mps, 0.0);
+    assert!(mud.draft_n.is_finite() && mud.mu_star.is_finite());
+    let firm = Plant::operating_point(cfg, OperatingHitch::MeanDepth(0.25), kmh(7.0), None)
+        .expect("operating point");
+    assert!(!firm.flags.traction_limited);
+    assert!(firm.slip > 0.0 && firm.slip < 0.15, "slip {}", firm.slip);
+}
+
+/// A command sequence over an undulating field: lower, plough, lift.
+fn run_sequence() -> Vec<String> {
+    let cfg = default_config();
+    let field = FieldProfile::from_toml_path(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../bench-configs/fields/undulating.toml"),
+    )
+    .expect("field file");
+    let mut plant = Plant::new(cfg, field).expect("plant");
+    let omega = 2.0 / plant.rolling_radius_m();
+    let mut outs = Vec::new();
+    for k in 0..1500 {
+        let cmd = if k < 1200 { 0.2 } else { 1.0 };
+        let out = plant.step(
+            &PlantInputs {
+                hitch: HitchInput::Command(cmd),
+                wheel_angular_speed_rad_s: omega,
+            },
+            0.01,
+        );
+        outs.push(format!("{out:?}"));
+    }
+    outs
+}
+
+#[test]
+fn same_inputs_give_bit_identical_outputs() {
+    let a = run_sequence();
+    let b = run_sequence();
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert_eq!(x, y, "step {i}");
+    }
+    // The sequence did plough and lift.
+    assert!(a.iter().any(|s| s.contains("raised: false")));
+    assert!(a.last().is_some_and(|s| s.contains("raised: true")));
+}
+
+#[test]
+fn non_convergence_keeps_the_last_good_state() {
+    // A one-iteration Newton cannot follow a jump of the hitch from raised to deep.
+    let mut cfg = default_config();
+    cfg.solver.max_newton_iterations = 1;
+    cfg.solver.max_coupling_iterations = 2;
+    let mut plant = uniform_plant(cfg);
+    let omega = 2.0 / plant.rolling_radius_m();
+    let before = *plant.last_outputs();
+    let out = plant.step(
+        &PlantInputs {
+            hitch: HitchInput::Measured(0.0),
+            wheel_angular_speed_rad_s: omega,
+        },
+        0.01,
+    );
+    assert!(out.flags.solver_not_converged);
+    let mut expect = before;
+    expect.flags.solver_not_converged = true;
+    assert_eq!(format!("{out:?}"), format!("{expect:?}"));
+    assert!(out.draft_n.is_finite() && out.depths().iter().all(|d| d.is_finite()));
+    // A small move from the kept state converges again and clears the flag.
+    let out = plant.step(
+        &PlantInputs {
+            hitch: HitchInput::Measured(1.0),
+            wheel_angular_speed_rad_s: omega,
+        },
+        0.01,
+    );
+    assert!(!out.flags.solver_not_converged);
+}
+
+#[test]
+fn config_errors_name_the_key_and_the_range() {
+    let bad = DEFAULT_TOML.replace(
+        "vertical_stiffness_n_per_m = 760000.0",
+        "vertical_stiffness_n_per_m = -5.0",
+    );
+    let e = PlantConfig::from_toml_str(&bad, "x.toml").expect_err("must fail");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("tractor.rear_axle.vertical_stiffness_n_per_m") && msg.contains("expected"),
+        "{msg}"
+    );
+    assert!(matches!(e, ConfigError::OutOfRange { .. }));
+
+    let unknown = DEFAULT_TOML.replace("mass_kg = 10000.0", "mass_kg = 10000.0\nmas_kg = 1.0");
+    let msg = PlantConfig::from_toml_str(&unknown, "x.toml")
+        .expect_err("must fail")
+        .to_string();
+    assert!(
+        msg.contains("x.toml") && msg.contains("mas_kg") && msg.contains("line"),
+        "{msg}"
+    );
+
+    let no_cat = DEFAULT_TOML.replace("category = \"III\"", "");
+    let msg = PlantConfig::from_toml_str(&no_cat, "x.toml")
+        .expect_err("must fail")
+        .to_string();
+    assert!(msg.contains("hitch.lower_link_pivot_m"), "{msg}");
+
+    let tips = DEFAULT_TOML.replace("body_count = 5", "body_count = 4");
+    let msg = PlantConfig::from_toml_str(&tips, "x.toml")
+        .expect_err("must fail")
+        .to_string();
+    assert!(msg.contains("plough.share_tips_m"), "{msg}");
+}
+
+#[test]
+fn reactions_balance_the_plough_forces() {
+    // Statics of the linkage: the forces it puts on the tractor sum to minus the external
+    // loads on it (sum x = -sum H, sum y = -(weights + sum V) + gauge wheel).
+    let cfg = default_config();
+    let (mut mb, q, loads) = working_state(&cfg);
+    let r = mb.reactions(&q, &loads).expect("reactions");
+    let h_sum: f64 = loads.plough_h_n.iter().sum();
+    let v_sum: f64 = loads.plough_v_n.iter().sum();
+    let fx = r.lower_link_on_tractor_n[0] + r.top_link_on_tractor_n[0] + r.lift_arm_on_tractor_n[0];
+    let fy = r.lower_link_on_tractor_n[1] + r.top_link_on_tractor_n[1] + r.lift_arm_on_tractor_n[1];
+    let h = &cfg.hitch;
+    let w_link = (h.lower_link_mass_kg
+        + h.top_link_mass_kg
+        + h.lift_arm_mass_kg
+        + h.lift_rod_mass_kg
+        + cfg.plough.mass_kg)
+        * G_MPS2;
+    assert!((fx + h_sum).abs() < 1e-6, "sum x {fx} vs -{h_sum}");
+    let gauge = mb.gauge_force_n(&q, &loads);
+    assert!((fy + w_link + v_sum - gauge).abs() < 1e-6, "sum y {fy}");
+}
+
+#[test]
+fn side_load_fraction_splits_the_pins() {
+    let mut cfg = default_config();
+    cfg.hitch.left_pin_fraction = 0.6;
+    let out = Plant::operating_point(cfg, OperatingHitch::MeanDepth(0.25), kmh(7.0), None)
+        .expect("operating point");
+    assert!((out.draft_left_n - 0.6 * out.draft_n).abs() < 1e-9 * out.draft_n.abs().max(1.0));
+    assert!((out.draft_left_n + out.draft_right_n - out.draft_n).abs() < 1e-6);
+}
+
+#[test]
+fn undulation_pitches_the_tractor_and_ends_the_field() {
+    let cfg = default_config();
+    let field = FieldProfile::from_toml_path(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../bench-configs/fields/undulating.toml"),
+    )
+    .expect("field file");
+    let length = field.length_m();
+    let mut plant = Plant::new(cfg, field).expect("plant");
+    let omega = 3.0 / plant.rolling_radius_m();
+    let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut last = *plant.last_outputs();
+    let mut steps = 0;
+    while !last.flags.end_of_field && steps < 200_000 {
+        last = plant.step(
+            &PlantInputs {
+                hitch: HitchInput::Measured(0.25),
+                wheel_angular_speed_rad_s: omega,
+            },
+            0.01,
+        );
+        if last.distance_m > 20.0 {
+            pmin = pmin.min(last.pose.tractor_pitch_rad());
+            pmax = pmax.max(last.pose.tractor_pitch_rad());
+        }
+        assert!(!last.flags.solver_not_converged, "at {} m", last.distance_m);
+        steps += 1;
+    }
+    assert!(last.flags.end_of_field && last.distance_m >= length);
+    // 0.10 m amplitude over a 2.8 m wheelbase: pitch swings of the order of degrees.
+    assert!(
+        pmax - pmin > 0.5_f64.to_radians(),
+        "pitch range {}",
+        pmax - pmin
+    );
+}

@@ -1,9 +1,10 @@
 //! vcan tests: run through a real Linux CAN stack, natively where the kernel has CAN, else each
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
+mod can_layer;
 mod harness;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases()]);
 }

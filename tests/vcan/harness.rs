@@ -532,11 +532,20 @@ fn create_vcan(name: &str) -> Result<()> {
             .stdin(Stdio::null())
             .output()
             .with_context(|| format!("run {} (iproute2)", ip.display()))?;
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let hint = if stderr.contains("Operation not permitted") {
+            " (creating interfaces needs root or CAP_NET_ADMIN; or run the vcan tests in the \
+             test VM: HITCHBENCH_VCAN_MODE=vm)"
+        } else if stderr.contains("Unknown device type") {
+            " (the vcan module is missing: sudo modprobe vcan)"
+        } else {
+            ""
+        };
         ensure!(
             out.status.success(),
-            "`ip {}` failed: {}",
+            "`ip {}` failed: {}{hint}",
             args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
+            stderr.trim()
         );
         Ok(())
     };

@@ -154,6 +154,29 @@ log "building initramfs for $kver"
 (cd "$rootfs" && find . -print0 | LC_ALL=C sort -z |
   cpio --null -o -H newc -R 0:0 --quiet) | gzip -1 >"$work/initramfs.cpio.gz"
 
+# The uncompressed ELF vmlinux boots through PVH (QEMU loads it directly): under TCG that skips
+# the bzImage's self-decompression, several seconds per boot. bzImage stays the fallback.
+extract_vmlinux() {
+  local magics=($'\xfd7zXZ' $'\x28\xb5\x2f\xfd' $'\x1f\x8b\x08')
+  local tools=("xz -dc" "zstd -qdc" "gzip -dc")
+  local i off
+  for i in 0 1 2; do
+    command -v "${tools[$i]%% *}" >/dev/null || continue
+    off="$(LC_ALL=C grep -abo -m1 "${magics[$i]}" "$vmlinuz" 2>/dev/null | head -1 | cut -d: -f1)"
+    [ -n "$off" ] || continue
+    tail -c +"$((off + 1))" "$vmlinuz" | ${tools[$i]} >"$work/vmlinux" 2>/dev/null || true
+    if [ "$(head -c 4 "$work/vmlinux" | od -An -tx1 | tr -d ' \n')" = 7f454c46 ]; then
+      return 0
+    fi
+  done
+  return 1
+}
+rm -f "$cache/vmlinux"
+if extract_vmlinux; then
+  install -m 0644 "$work/vmlinux" "$cache/vmlinux"
+else
+  log "note: could not extract an ELF vmlinux from $(basename "$vmlinuz"); booting the bzImage (slower)"
+fi
 install -m 0644 "$vmlinuz" "$cache/vmlinuz"
 mv "$work/initramfs.cpio.gz" "$cache/initramfs.cpio.gz"
 echo "$kver" >"$cache/kernel-release"

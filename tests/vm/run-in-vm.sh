@@ -66,6 +66,9 @@ qemu="$(command -v qemu-system-x86_64 || true)"
 [ -n "$qemu" ] || fail_prep "qemu-system-x86_64 not found: run tests/setup.sh (installs qemu-system-x86)"
 [ -f "$cache/vmlinuz" ] && [ -f "$cache/initramfs.cpio.gz" ] ||
   fail_prep "no VM kernel in $cache: run tests/setup.sh (or tests/vm/fetch-kernel.sh)"
+# The ELF vmlinux (PVH boot) when fetch-kernel.sh could extract it: boots faster than bzImage.
+kernel="$cache/vmlinuz"
+[ -f "$cache/vmlinux" ] && kernel="$cache/vmlinux"
 [ -x /usr/sbin/ip ] || [ -x /sbin/ip ] || fail_prep "iproute2's ip not found: run tests/setup.sh"
 
 cwd="$(pwd -P)"
@@ -166,7 +169,7 @@ fsdev_common="security_model=none,multidevs=remap"
 args=(
   -accel tcg -cpu Nehalem -smp "$smp" -m "$mem_mib"
   -nographic -no-reboot -nodefaults -monitor none
-  -kernel "$cache/vmlinuz" -initrd "$cache/initramfs.cpio.gz"
+  -kernel "$kernel" -initrd "$cache/initramfs.cpio.gz"
   -append "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off"
   -chardev "file,id=con,path=$ctl/console.log"
   -chardev "file,id=out,path=$ctl/stdout.fifo"
@@ -204,7 +207,17 @@ qemu_pid=$!
 
 timed_out=0
 deadline=$(($(date +%s) + timeout_s))
+booted_ns=""
+done_ns=""
 while kill -0 "$qemu_pid" 2>/dev/null; do
+  if [ "$verbose" = 1 ]; then
+    if [ -z "$booted_ns" ] && grep -q "HITCHBENCH_VM_START" "$ctl/console.log" 2>/dev/null; then
+      booted_ns="$(date +%s%N)"
+    fi
+    if [ -z "$done_ns" ] && grep -q "HITCHBENCH_VM_EXIT" "$ctl/console.log" 2>/dev/null; then
+      done_ns="$(date +%s%N)"
+    fi
+  fi
   if [ "$(date +%s)" -ge "$deadline" ]; then
     timed_out=1
     kill -9 "$qemu_pid" 2>/dev/null || true
@@ -228,6 +241,10 @@ show_console() {
 }
 if [ "$verbose" = 1 ]; then
   say "VM ran $(((end_ns - start_ns) / 1000000)) ms (qemu exit $qemu_rc)"
+  if [ -n "$booted_ns" ]; then
+    say "  boot to command: $(((booted_ns - start_ns) / 1000000)) ms"
+    [ -n "$done_ns" ] && say "  command: $(((done_ns - booted_ns) / 1000000)) ms, power-off: $(((end_ns - done_ns) / 1000000)) ms"
+  fi
   show_console
 fi
 
@@ -242,7 +259,7 @@ if [ -f "$ctl/status" ]; then
   rc="$(tr -dc '0-9' <"$ctl/status")"
 fi
 if [ -z "$rc" ] && [ -f "$console" ]; then
-  rc="$(sed -n "s/^HITCHBENCH_VM_EXIT $nonce \([0-9]\{1,3\}\).*/\1/p" "$console" | tail -1)"
+  rc="$(sed -n "s/.*HITCHBENCH_VM_EXIT $nonce \([0-9]\{1,3\}\).*/\1/p" "$console" | tail -1)"
 fi
 if [ -z "$rc" ]; then
   say "error: the VM stopped without reporting the command's exit status (qemu exit $qemu_rc)"

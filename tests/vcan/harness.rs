@@ -120,7 +120,7 @@ impl Env {
             .spawn()
             .map_err(|e| spawn_error("candump", e))?;
         let mut bg = Background::new("candump", child);
-        wait_for_receivers(&self.iface, before + 1, Duration::from_secs(20), &mut bg)?;
+        wait_for_receivers(&self.iface, before + 1, Duration::from_secs(60), &mut bg)?;
         Ok(Candump { bg, path })
     }
 

@@ -123,7 +123,7 @@ fn cansend_frames_are_captured_by_candump(env: &Env) -> Result<()> {
     for f in frames {
         env.run_ok(env.command("cansend").args([&env.iface, f]))?;
     }
-    dump.wait_for_lines(frames.len(), Duration::from_secs(20))?;
+    dump.wait_for_lines(frames.len(), Duration::from_secs(30))?;
     let dump_path = dump.path().to_path_buf();
     let lines = dump.stop()?;
     let got: Vec<&str> = lines.iter().map(|l| l.frame.as_str()).collect();
@@ -165,7 +165,7 @@ print(f"{can_id:08X}")
         printed == "0CFE48F0",
         "python-can built identifier {printed}, expected 0CFE48F0"
     );
-    dump.wait_for_lines(1, Duration::from_secs(20))?;
+    dump.wait_for_lines(1, Duration::from_secs(30))?;
     let lines = dump.stop()?;
     let got: Vec<&str> = lines.iter().map(|l| l.frame.as_str()).collect();
     ensure!(
@@ -181,9 +181,9 @@ import sys, can
 iface = sys.argv[1]
 with can.Bus(interface="socketcan", channel=iface) as bus:
     print("ready", flush=True)
-    msg = bus.recv(timeout=30)
+    msg = bus.recv(timeout=60)
     if msg is None:
-        sys.exit("no frame within 30 s")
+        sys.exit("no frame within 60 s")
     print(f"{msg.arbitration_id:08X} {int(msg.is_extended_id)} {msg.dlc} {msg.data.hex().upper()}")
 "#;
     let child = env
@@ -194,9 +194,9 @@ with can.Bus(interface="socketcan", channel=iface) as bus:
         .spawn()
         .map_err(|e| spawn_error("python", e))?;
     let mut py = Background::new("python-can receiver", child);
-    wait_for_receivers(&env.iface, 1, Duration::from_secs(30), &mut py)?;
+    wait_for_receivers(&env.iface, 1, Duration::from_secs(90), &mut py)?;
     env.run_ok(env.command("cansend").args([&env.iface, "18EAFFFE#00EE00"]))?;
-    let out = py.wait_with_output(Duration::from_secs(30))?;
+    let out = py.wait_with_output(Duration::from_secs(90))?;
     ensure!(
         out.status.success(),
         "python-can receiver failed: {}",

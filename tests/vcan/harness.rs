@@ -735,10 +735,11 @@ fn run_in_vm(case: Case, why_not_native: &str) -> Result<()> {
             "{summary}: VM TIMEOUT after {vm_timeout_s} s (HITCHBENCH_VCAN_VM_TIMEOUT_S)\n{transcript}"
         ),
         Some(125) => bail!(
-            "{summary}: the test VM could not run. Fix: run `bash tests/setup.sh` (installs \
+            "vcan harness: {} needs the test VM ({why_not_native}), but the VM could not run. Fix: run `bash tests/setup.sh` (installs \
              qemu-system-x86, busybox-static, cpio, iproute2, can-utils and fetches the VM kernel \
              into tests/vm/cache), or run natively on a kernel with CAN (`sudo modprobe vcan`).\n\
-             {transcript}"
+             {transcript}",
+            case.name
         ),
         _ => {
             let kept = work.keep();

@@ -96,5 +96,12 @@ fn field(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, plough, tire, field);
+/// Reference: one libm exp and one tan, to read the figures above against this machine's
+/// speed (and its load: the shared build machine runs other jobs).
+fn reference(c: &mut Criterion) {
+    c.bench_function("reference_exp", |b| b.iter(|| black_box(-0.75f64).exp()));
+    c.bench_function("reference_tan", |b| b.iter(|| black_box(0.7f64).tan()));
+}
+
+criterion_group!(benches, plough, tire, field, reference);
 criterion_main!(benches);

@@ -194,10 +194,10 @@ fn rising_peak(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> (f64, f64
 
 /// Slip at which the `basis` ratio equals `demand`, on the rising branch s in [0, s_peak].
 ///
-/// Newton's method started from s0 = -ln(1 - (demand - ratio(0)) / A) / c, A = a(1 - e^(-b Bn)),
-/// the root of the curve without its linear MRR term: that s0 lies left of the root and the curve
-/// is concave, so the iteration rises monotonically to the root (no overshoot past the peak);
-/// typically 2-4 iterations. A demand above the peak ratio is
+/// Halley's method started from s0 = -ln(1 - (demand - ratio(0)) / A) / c, A = a(1 - e^(-b Bn)),
+/// the root of the curve without its linear MRR term (s0 lies left of the root); every iterate is
+/// kept in [0, s_peak] and the concave branch brings any overshoot back; typically 2-3
+/// iterations (5 within 0.1 % of the peak). A demand above the peak ratio is
 /// [`SlipSolution::TractionLimited`] (never clamped, never NaN). A demand below ratio(0) (the
 /// load pushes) gives negative slip from the point-symmetric extension (module docs), and
 /// `TractionLimited` with the negative peak beyond its trough. A non-finite demand, or Bn not
@@ -254,13 +254,22 @@ fn solve_rising(c: &BrixiusConstants, bn: f64, demand: f64, basis: TractionBasis
         let e = (-c.c * s).exp();
         let f = big_a * (1.0 - e) - k * s + r0 - demand;
         let df = big_a * c.c * e - k;
+        let d2f = -big_a * c.c * c.c * e;
         if df.is_nan() || df <= 0.0 {
             break;
         }
-        let step = f / df;
+        // Halley's step (cubic convergence). On this concave, rising branch an iterate past the
+        // root is brought back from the right by the next step (the tangent lies above the
+        // curve), and the clamp keeps it in [0, s*].
+        let den = 2.0 * df * df - f * d2f;
+        let step = if den > 0.0 {
+            2.0 * f * df / den
+        } else {
+            f / df
+        };
         s = (s - step).clamp(0.0, s_peak);
-        // Newton converges quadratically: once the step is below 1e-9 the error is ~1e-18.
-        if step.abs() <= 1e-9 {
+        // Once the step is below 1e-8 the slip is exact to ~1e-16.
+        if step.abs() <= 1e-8 {
             break;
         }
     }

@@ -152,44 +152,181 @@ pub fn tractive_efficiency(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
 /// Peak of NTR over slip in [0, 1]: (slip, NTR). From dNTR/ds = 0:
 /// s* = ln(a (1 - e^(-b Bn)) c sqrt(Bn) / e) / c, clamped to [0, 1].
 pub fn peak_ntr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
-    rising_peak(c, bn, TractionBasis::Net)
+    TractionCurve::single(c, bn, TractionBasis::Net).peak()
 }
 
 /// Peak of GTR over slip in [0, 1]: GTR rises monotonically, so (1, GTR(1)).
 pub fn peak_gtr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
-    rising_peak(c, bn, TractionBasis::Gross)
+    TractionCurve::single(c, bn, TractionBasis::Gross).peak()
 }
 
-/// A = a (1 - e^(-b Bn)), k = e / sqrt(Bn) (0 for GTR) and r0 = ratio(0): the rising branch
-/// is r(s) = r0 + A (1 - e^(-c s)) - k s.
-#[inline]
-fn branch(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> (f64, f64, f64) {
-    let big_a = c.a * (1.0 - (-c.b * bn).exp());
-    match basis {
-        TractionBasis::Net => (big_a, c.e / bn.sqrt(), -1.0 / bn),
-        TractionBasis::Gross => (big_a, 0.0, c.d),
-    }
+/// The rising branch of a Brixius ratio as r(s) = r0 + A (1 - e^(-c s)) - k s, for one axle or
+/// the load-weighted mean over several driven axles running at one common slip.
+///
+/// One axle: A = a (1 - e^(-b Bn)); NTR: k = e / sqrt(Bn), r0 = -1/Bn; GTR: k = 0, r0 = d.
+/// Several axles j with loads W_j at the same slip (front-wheel assist, lead ratio neglected):
+/// the pull is sum_j W_j ratio_j(s), so mu* = pull / sum_j W_j is the same form with
+/// load-weighted means of A, k and r0 (the d terms cancel in NTR). The curve is concave;
+/// its peak is at e^(-c s*) = k / (A c).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TractionCurve {
+    /// A = a (1 - e^(-b Bn)) (load-weighted mean for several axles).
+    pub big_a: f64,
+    /// Slope of the linear term k (e / sqrt(Bn) for NTR, 0 for GTR).
+    pub k: f64,
+    /// Ratio at zero slip r0 (-1/Bn for NTR, d for GTR).
+    pub r0: f64,
+    /// Brixius slip rate c.
+    pub c: f64,
 }
 
-/// Peak (slip, ratio) of the rising branch: e^(-c s*) = k / (A c), so
-/// r(s*) = r0 + A - k/c - k s* (no exp needed); s* clamped to [0, 1].
-#[inline]
-fn peak_of(c: &BrixiusConstants, (big_a, k, r0): (f64, f64, f64)) -> (f64, f64) {
-    let arg = big_a * c.c / k; // = A c sqrt(Bn) / e for NTR; +inf for GTR
-    if arg > 1.0 {
-        let s_star = arg.ln() / c.c;
-        if s_star < 1.0 {
-            (s_star, r0 + big_a - k / c.c - k * s_star)
-        } else {
-            (1.0, r0 + big_a * (1.0 - (-c.c).exp()) - k)
+impl TractionCurve {
+    /// The curve of one axle with mobility number `bn`.
+    pub fn single(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> TractionCurve {
+        let big_a = c.a * (1.0 - (-c.b * bn).exp());
+        let (k, r0) = match basis {
+            TractionBasis::Net => (c.e / bn.sqrt(), -1.0 / bn),
+            TractionBasis::Gross => (0.0, c.d),
+        };
+        TractionCurve {
+            big_a,
+            k,
+            r0,
+            c: c.c,
         }
-    } else {
-        (0.0, r0)
     }
-}
 
-fn rising_peak(c: &BrixiusConstants, bn: f64, basis: TractionBasis) -> (f64, f64) {
-    peak_of(c, branch(c, bn, basis))
+    /// Load-weighted curve of several driven axles `(bn, load_n)` at one common slip. Axles
+    /// with a non-positive load or Bn are skipped (they carry no traction); `None` when no
+    /// axle is left (no driven load: nothing can be pulled).
+    pub fn load_weighted(
+        c: &BrixiusConstants,
+        axles: &[(f64, f64)],
+        basis: TractionBasis,
+    ) -> Option<TractionCurve> {
+        let mut sum = TractionCurve {
+            big_a: 0.0,
+            k: 0.0,
+            r0: 0.0,
+            c: c.c,
+        };
+        let mut w_sum = 0.0;
+        for &(bn, w) in axles {
+            if !(w > 0.0 && w.is_finite() && bn > 0.0) {
+                continue;
+            }
+            let one = TractionCurve::single(c, bn, basis);
+            sum.big_a += w * one.big_a;
+            sum.k += w * one.k;
+            sum.r0 += w * one.r0;
+            w_sum += w;
+        }
+        if w_sum > 0.0 {
+            sum.big_a /= w_sum;
+            sum.k /= w_sum;
+            sum.r0 /= w_sum;
+            Some(sum)
+        } else {
+            None
+        }
+    }
+
+    /// r(s) on the rising branch for s >= 0; point-symmetric about s = 0 for s < 0
+    /// (module docs).
+    pub fn ratio(&self, slip: f64) -> f64 {
+        if slip < 0.0 {
+            return 2.0 * self.r0 - self.ratio(-slip);
+        }
+        self.r0 + self.big_a * (1.0 - (-self.c * slip).exp()) - self.k * slip
+    }
+
+    /// Peak (slip, ratio) over s in [0, 1]: e^(-c s*) = k / (A c), so
+    /// r(s*) = r0 + A - k/c - k s* (no exp needed); s* clamped to [0, 1].
+    pub fn peak(&self) -> (f64, f64) {
+        let arg = self.big_a * self.c / self.k; // +inf for GTR
+        if arg > 1.0 {
+            let s_star = arg.ln() / self.c;
+            if s_star < 1.0 {
+                (
+                    s_star,
+                    self.r0 + self.big_a - self.k / self.c - self.k * s_star,
+                )
+            } else {
+                (1.0, self.ratio(1.0))
+            }
+        } else {
+            (0.0, self.r0)
+        }
+    }
+
+    /// Slip at which r(s) = `demand`, on the rising branch; see [`invert_slip`] for the method
+    /// and for what a demand above the peak or below r(0) gives.
+    pub fn invert(&self, demand: f64) -> SlipSolution {
+        let ok = self.big_a.is_finite() && self.k.is_finite() && self.r0.is_finite();
+        if !(demand.is_finite() && ok && self.big_a > 0.0 && self.c > 0.0 && self.k >= 0.0) {
+            return SlipSolution::TractionLimited {
+                peak_slip: 0.0,
+                peak_ratio: 0.0,
+            };
+        }
+        let r0 = self.r0;
+        if demand >= r0 {
+            self.solve_rising(demand)
+        } else {
+            match self.solve_rising(2.0 * r0 - demand) {
+                SlipSolution::Slip(s) => SlipSolution::Slip(-s),
+                SlipSolution::TractionLimited {
+                    peak_slip,
+                    peak_ratio,
+                } => SlipSolution::TractionLimited {
+                    peak_slip: -peak_slip,
+                    peak_ratio: 2.0 * r0 - peak_ratio,
+                },
+            }
+        }
+    }
+
+    /// Halley on the rising branch for demand >= r0.
+    fn solve_rising(&self, demand: f64) -> SlipSolution {
+        let TractionCurve { big_a, k, r0, c } = *self;
+        let (s_peak, r_peak) = self.peak();
+        if demand > r_peak || r_peak.is_nan() {
+            return SlipSolution::TractionLimited {
+                peak_slip: s_peak,
+                peak_ratio: r_peak,
+            };
+        }
+        let frac = (demand - r0) / big_a;
+        let mut s = if frac < 1.0 {
+            (-(1.0 - frac).ln() / c).clamp(0.0, s_peak)
+        } else {
+            s_peak
+        };
+        for _ in 0..30 {
+            let e = (-c * s).exp();
+            let f = big_a * (1.0 - e) - k * s + r0 - demand;
+            let df = big_a * c * e - k;
+            let d2f = -big_a * c * c * e;
+            if df.is_nan() || df <= 0.0 {
+                break;
+            }
+            // Halley's step (cubic convergence). On this concave, rising branch an iterate past
+            // the root is brought back from the right by the next step (the tangent lies above
+            // the curve), and the clamp keeps it in [0, s*].
+            let den = 2.0 * df * df - f * d2f;
+            let step = if den > 0.0 {
+                2.0 * f * df / den
+            } else {
+                f / df
+            };
+            s = (s - step).clamp(0.0, s_peak);
+            // Once the step is below 1e-8 the slip is exact to ~1e-16.
+            if step.abs() <= 1e-8 {
+                break;
+            }
+        }
+        SlipSolution::Slip(s)
+    }
 }
 
 /// Slip at which the `basis` ratio equals `demand`, on the rising branch s in [0, s_peak].
@@ -214,66 +351,7 @@ pub fn invert_slip(
             peak_ratio: 0.0,
         };
     }
-    let r0 = match basis {
-        TractionBasis::Net => -1.0 / bn,
-        TractionBasis::Gross => c.d,
-    };
-    if demand >= r0 {
-        solve_rising(c, bn, demand, basis)
-    } else {
-        match solve_rising(c, bn, 2.0 * r0 - demand, basis) {
-            SlipSolution::Slip(s) => SlipSolution::Slip(-s),
-            SlipSolution::TractionLimited {
-                peak_slip,
-                peak_ratio,
-            } => SlipSolution::TractionLimited {
-                peak_slip: -peak_slip,
-                peak_ratio: 2.0 * r0 - peak_ratio,
-            },
-        }
-    }
-}
-
-/// Newton on the rising branch ([`branch`]) for demand >= ratio(0).
-fn solve_rising(c: &BrixiusConstants, bn: f64, demand: f64, basis: TractionBasis) -> SlipSolution {
-    let (big_a, k, r0) = branch(c, bn, basis);
-    let (s_peak, r_peak) = peak_of(c, (big_a, k, r0));
-    if demand > r_peak || r_peak.is_nan() {
-        return SlipSolution::TractionLimited {
-            peak_slip: s_peak,
-            peak_ratio: r_peak,
-        };
-    }
-    let frac = (demand - r0) / big_a;
-    let mut s = if frac < 1.0 {
-        (-(1.0 - frac).ln() / c.c).clamp(0.0, s_peak)
-    } else {
-        s_peak
-    };
-    for _ in 0..30 {
-        let e = (-c.c * s).exp();
-        let f = big_a * (1.0 - e) - k * s + r0 - demand;
-        let df = big_a * c.c * e - k;
-        let d2f = -big_a * c.c * c.c * e;
-        if df.is_nan() || df <= 0.0 {
-            break;
-        }
-        // Halley's step (cubic convergence). On this concave, rising branch an iterate past the
-        // root is brought back from the right by the next step (the tangent lies above the
-        // curve), and the clamp keeps it in [0, s*].
-        let den = 2.0 * df * df - f * d2f;
-        let step = if den > 0.0 {
-            2.0 * f * df / den
-        } else {
-            f / df
-        };
-        s = (s - step).clamp(0.0, s_peak);
-        // Once the step is below 1e-8 the slip is exact to ~1e-16.
-        if step.abs() <= 1e-8 {
-            break;
-        }
-    }
-    SlipSolution::Slip(s)
+    TractionCurve::single(c, bn, basis).invert(demand)
 }
 
 /// Rolling radius on a hard surface r = 2.5 R SLR / (1.5 R + SLR) with R = d/2 [m]

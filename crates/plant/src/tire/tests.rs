@@ -156,3 +156,43 @@ proptest! {
         prop_assert!(limited);
     }
 }
+
+/// Two driven axles at one common slip: the load-weighted curve's solution makes
+/// sum_j W_j NTR_j(s) equal the pull; one axle (or identical axles) equals invert_slip.
+#[test]
+fn load_weighted_common_slip() {
+    let c = k();
+    let one = TractionCurve::load_weighted(&c, &[(30.0, 50_000.0)], TractionBasis::Net).unwrap();
+    assert_eq!(
+        one.invert(0.4),
+        invert_slip(&c, 30.0, 0.4, TractionBasis::Net)
+    );
+    let twin = TractionCurve::load_weighted(
+        &c,
+        &[(30.0, 25_000.0), (30.0, 25_000.0)],
+        TractionBasis::Net,
+    )
+    .unwrap();
+    let (SlipSolution::Slip(a), SlipSolution::Slip(b)) = (twin.invert(0.4), one.invert(0.4)) else {
+        panic!()
+    };
+    assert!((a - b).abs() < 1e-14);
+    let axles = [(18.0, 30_000.0), (40.0, 60_000.0)];
+    let pull = 30_000.0;
+    let curve = TractionCurve::load_weighted(&c, &axles, TractionBasis::Net).unwrap();
+    let SlipSolution::Slip(s) = curve.invert(pull / 90_000.0) else {
+        panic!()
+    };
+    let delivered: f64 = axles.iter().map(|(bn, w)| w * ntr(&c, *bn, s)).sum();
+    assert!((delivered - pull).abs() < 1e-6, "{delivered}");
+    assert!(
+        TractionCurve::load_weighted(&c, &[(30.0, 0.0), (0.0, 5.0)], TractionBasis::Net).is_none()
+    );
+    // Gross basis: the weighted GTR.
+    let g = TractionCurve::load_weighted(&c, &axles, TractionBasis::Gross).unwrap();
+    let SlipSolution::Slip(s) = g.invert(0.5) else {
+        panic!()
+    };
+    let delivered: f64 = axles.iter().map(|(bn, w)| w * gtr(&c, *bn, s)).sum();
+    assert!((delivered - 0.5 * 90_000.0).abs() < 1e-6);
+}

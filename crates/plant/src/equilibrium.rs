@@ -19,9 +19,9 @@ pub enum DrivenRollingResistance {
     /// Left to Brixius' MRR: mu* excludes it and is inverted as NTR (default).
     #[default]
     FromBrixius,
-    /// Already known as a force [N] added to the pull: mu* includes it and is inverted as GTR.
+    /// Already known as a force \[N\] added to the pull: mu* includes it and is inverted as GTR.
     Included {
-        /// Rolling resistance of the driven axles [N].
+        /// Rolling resistance of the driven axles \[N\].
         force_n: f64,
     },
 }
@@ -30,12 +30,12 @@ pub enum DrivenRollingResistance {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PullDemand {
-    /// Sum of the plough bodies' horizontal forces [N] (positive opposes travel).
+    /// Sum of the plough bodies' horizontal forces \[N\] (positive opposes travel).
     pub plough_horizontal_n: f64,
-    /// Rolling resistance of the non-driven axles (and a gauge wheel) [N].
+    /// Rolling resistance of the non-driven axles (and a gauge wheel) \[N\].
     #[serde(default)]
     pub non_driven_rolling_resistance_n: f64,
-    /// Any further drawbar demand [N] (e.g. a trailed load, a grade component).
+    /// Any further drawbar demand \[N\] (e.g. a trailed load, a grade component).
     #[serde(default)]
     pub drawbar_n: f64,
     /// Driven axles' rolling resistance: by Brixius or included here.
@@ -44,7 +44,7 @@ pub struct PullDemand {
 }
 
 impl PullDemand {
-    /// The pull the driven wheels must deliver [N] (the basis follows
+    /// The pull the driven wheels must deliver \[N\] (the basis follows
     /// [`PullDemand::driven_rolling_resistance`]).
     pub fn pull_n(&self) -> f64 {
         let driven = match self.driven_rolling_resistance {
@@ -72,23 +72,23 @@ pub enum TractionDemand {
         mu_star: f64,
         /// Which Brixius ratio mu* is.
         basis: TractionBasis,
-        /// The pull [N].
+        /// The pull \[N\].
         pull_n: f64,
-        /// Sum of the driven axles' normal forces [N].
+        /// Sum of the driven axles' normal forces \[N\].
         driven_normal_n: f64,
     },
     /// The driven axles carry no load (sum <= 0 or not finite): no traction is possible. A
     /// reported outcome, not a division by zero.
     NoDrivenLoad {
-        /// The pull [N] that cannot be delivered.
+        /// The pull \[N\] that cannot be delivered.
         pull_n: f64,
-        /// The offending normal-load sum [N].
+        /// The offending normal-load sum \[N\].
         driven_normal_n: f64,
     },
 }
 
 /// mu* = (sum plough H + optional rolling resistance + drawbar) / sum_j F_N(j) over the driven
-/// axles' normal forces `driven_normal_loads_n` [N] (Langer 2017 force equilibrium).
+/// axles' normal forces `driven_normal_loads_n` \[N\] (Langer 2017 force equilibrium).
 pub fn traction_demand(demand: &PullDemand, driven_normal_loads_n: &[f64]) -> TractionDemand {
     let pull_n = demand.pull_n();
     let driven_normal_n: f64 = driven_normal_loads_n.iter().sum();

@@ -45,26 +45,26 @@ use toml::Spanned;
 pub struct FieldSample {
     /// Soil parameters.
     pub soil: Soil,
-    /// Surface height above the datum [m] (positive up).
+    /// Surface height above the datum \[m\] (positive up).
     pub surface_height_m: f64,
 }
 
 /// A parameter of the field profile (a CSV column / TOML `parameter`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Parameter {
-    /// Cone index [kPa], range 50-10 000 (mud ~100-400, firm 1200-1799, very hard < 10 000).
+    /// Cone index \[kPa\], range 50-10 000 (mud ~100-400, firm 1200-1799, very hard < 10 000).
     ConeIndexKpa,
-    /// Bulk unit weight [N/m^3], range 5 000-25 000 (peat to compacted gravelly soil).
+    /// Bulk unit weight \[N/m^3\], range 5 000-25 000 (peat to compacted gravelly soil).
     BulkUnitWeightNM3,
-    /// Cohesion [Pa], range 0-200 000 (sand 0, stiff clay ~100 kPa+).
+    /// Cohesion \[Pa\], range 0-200 000 (sand 0, stiff clay ~100 kPa+).
     CohesionPa,
-    /// Internal friction angle [deg], range 0-50 (saturated clay 0, dense sand ~45).
+    /// Internal friction angle \[deg\], range 0-50 (saturated clay 0, dense sand ~45).
     FrictionAngleDeg,
-    /// Soil-metal friction angle [deg], range 0-45.
+    /// Soil-metal friction angle \[deg\], range 0-45.
     SoilMetalFrictionDeg,
-    /// Soil-metal adhesion [Pa], range 0-100 000.
+    /// Soil-metal adhesion \[Pa\], range 0-100 000.
     AdhesionPa,
-    /// Surface height [m], range -5 to 5 (relative to the datum).
+    /// Surface height \[m\], range -5 to 5 (relative to the datum).
     SurfaceHeightM,
 }
 
@@ -96,7 +96,7 @@ impl Parameter {
         }
     }
 
-    /// The documented physical range [min, max] in the parameter's unit.
+    /// The documented physical range \[min, max\] in the parameter's unit.
     pub fn range(self) -> (f64, f64) {
         match self {
             Parameter::ConeIndexKpa => (50.0, 10_000.0),
@@ -130,7 +130,7 @@ impl Parameter {
     }
 }
 
-/// Range of the `distance_m` column [m].
+/// Range of the `distance_m` column \[m\].
 pub const DISTANCE_RANGE_M: (f64, f64) = (0.0, 1.0e6);
 
 /// The rule a field file broke.
@@ -185,9 +185,9 @@ pub enum FieldRule {
     /// `distance_m` does not increase strictly from row to row.
     #[error("distance not strictly increasing: {value} m after {previous} m")]
     DistanceNotIncreasing {
-        /// Distance of the previous row [m].
+        /// Distance of the previous row \[m\].
         previous: f64,
-        /// Distance of this row [m].
+        /// Distance of this row \[m\].
         value: f64,
     },
     /// A row has a different number of fields from the header.
@@ -255,7 +255,7 @@ pub enum VariationKind {
     },
     /// `value` from `at_m` on (the value underneath before).
     Step {
-        /// Distance of the step [m].
+        /// Distance of the step \[m\].
         at_m: f64,
         /// Value from there on.
         value: f64,
@@ -263,9 +263,9 @@ pub enum VariationKind {
     /// Linear from `from_value` (None: the value underneath) at `from_m` to `to_value` at
     /// `to_m`, `to_value` beyond.
     Ramp {
-        /// Start [m].
+        /// Start \[m\].
         from_m: f64,
-        /// End [m] (> start).
+        /// End \[m\] (> start).
         to_m: f64,
         /// Start value (None: the value underneath).
         from_value: Option<f64>,
@@ -274,11 +274,11 @@ pub enum VariationKind {
     },
     /// Added undulation amplitude sin(2 pi d / wavelength + phase).
     Sine {
-        /// Wavelength [m] (> 0).
+        /// Wavelength \[m\] (> 0).
         wavelength_m: f64,
         /// Amplitude in the parameter's unit.
         amplitude: f64,
-        /// Phase [rad].
+        /// Phase \[rad\].
         phase_rad: f64,
     },
     /// Patches (from_m, to_m, value), non-overlapping, ascending; smoothstep edges of width
@@ -286,7 +286,7 @@ pub enum VariationKind {
     Patches {
         /// (from_m, to_m, value) triples.
         patches: Vec<(f64, f64, f64)>,
-        /// Edge width [m] (0 = sharp).
+        /// Edge width \[m\] (0 = sharp).
         edge_m: f64,
     },
 }
@@ -507,7 +507,7 @@ impl FieldProfile {
         }
     }
 
-    /// Field length [m]: the end of the field (sampling beyond it holds the end value).
+    /// Field length \[m\]: the end of the field (sampling beyond it holds the end value).
     pub fn length_m(&self) -> f64 {
         self.length_m
     }
@@ -522,7 +522,7 @@ impl FieldProfile {
         &self.origin
     }
 
-    /// The soil and surface at travelled distance `distance_m` [m] (clamped to [0, length];
+    /// The soil and surface at travelled distance `distance_m` \[m\] (clamped to \[0, length\];
     /// NaN is taken as 0). Values stay within [`Parameter::range`].
     pub fn sample(&self, distance_m: f64) -> FieldSample {
         let d = if distance_m.is_nan() {
@@ -580,7 +580,7 @@ impl FieldProfile {
         v
     }
 
-    /// Segment index i (distance[i] <= d < distance[i+1], or the last row) and the fraction.
+    /// Segment index i (distance\[i\] <= d < distance\[i+1\], or the last row) and the fraction.
     #[inline]
     fn segment(&self, t: &Table, d: f64) -> (usize, f64) {
         let xs = &t.distance_m;

@@ -9,7 +9,7 @@
 //!
 //! Lift and lower are separate, asymmetric systems (Processes 2025, 13(11):3608): lifting is
 //! pumped, lowering drains under the implement's weight. Operator manuals: "usually 3 s to
-//! raise, 1 s to lower"; a full drop should take >= 2 s (plant-model.md, hitch speed [S]).
+//! raise, 1 s to lower"; a full drop should take >= 2 s (plant-model.md, hitch speed \[S\]).
 //! In measured mode ([`HitchActuator::set_measured`]) the plant takes the position the ECU
 //! reports and the model is bypassed.
 
@@ -19,15 +19,15 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HitchActuatorParams {
-    /// Lift rate limit [1/s] (fractions of full stroke per second). Default 1/3: 3 s full lift
-    /// ("usually 3 s to raise", operator manual [S]).
+    /// Lift rate limit \[1/s\] (fractions of full stroke per second). Default 1/3: 3 s full lift
+    /// ("usually 3 s to raise", operator manual \[S\]).
     pub lift_rate_per_s: f64,
-    /// Lower rate limit [1/s]. Default 1/2: 2 s full drop ("a full drop should take >= 2 s",
-    /// operator manual [S]).
+    /// Lower rate limit \[1/s\]. Default 1/2: 2 s full drop ("a full drop should take >= 2 s",
+    /// operator manual \[S\]).
     pub lower_rate_per_s: f64,
-    /// Deadband [fraction of stroke]. Default 0.01 (ECU deadband 1-2 %, [T]).
+    /// Deadband \[fraction of stroke\]. Default 0.01 (ECU deadband 1-2 %, \[T\]).
     pub deadband_fraction: f64,
-    /// First-order lag time constant tau [s]. Default 0.1 s (valve and cylinder response, [T]).
+    /// First-order lag time constant tau \[s\]. Default 0.1 s (valve and cylinder response, \[T\]).
     pub lag_time_constant_s: f64,
 }
 
@@ -50,7 +50,7 @@ pub struct HitchActuator {
 }
 
 impl HitchActuator {
-    /// A new actuator at `initial_position_fraction` (clamped to [0, 1]; 0 when not finite).
+    /// A new actuator at `initial_position_fraction` (clamped to \[0, 1\]; 0 when not finite).
     pub fn new(params: HitchActuatorParams, initial_position_fraction: f64) -> Self {
         Self {
             params,
@@ -63,7 +63,7 @@ impl HitchActuator {
         &self.params
     }
 
-    /// The current position [fraction of stroke].
+    /// The current position \[fraction of stroke\].
     pub fn position_fraction(&self) -> f64 {
         self.position_fraction
     }
@@ -94,7 +94,7 @@ impl HitchActuator {
 
     /// Measured (bypass) mode: the ECU reports the actual position; the actuator takes it as
     /// its state (so a later [`HitchActuator::step`] continues bumplessly) and returns it,
-    /// clamped to [0, 1] (a non-finite value keeps the current position).
+    /// clamped to \[0, 1\] (a non-finite value keeps the current position).
     pub fn set_measured(&mut self, measured_fraction: f64) -> f64 {
         self.position_fraction = clamp01(measured_fraction, self.position_fraction);
         self.position_fraction

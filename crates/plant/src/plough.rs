@@ -55,13 +55,13 @@ impl SoilTexture {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BodyGeometry {
-    /// Cutting width w [m] (the furrow width).
+    /// Cutting width w \[m\] (the furrow width).
     pub width_m: f64,
-    /// Rake angle alpha [rad]. Used clamped to [1 deg, 89 deg].
+    /// Rake angle alpha \[rad\]. Used clamped to \[1 deg, 89 deg\].
     pub rake_angle_rad: f64,
-    /// Surcharge q on the failure wedge [Pa].
+    /// Surcharge q on the failure wedge \[Pa\].
     pub surcharge_pa: f64,
-    /// Share of the body's total draught taken by landside and heel friction, f in [0, 0.9]
+    /// Share of the body's total draught taken by landside and heel friction, f in \[0, 0.9\]
     /// (dimensionless). The earthmoving equation covers share and mouldboard only; the total
     /// is H_total = H_wedge / (1 - f). Godwin et al. (2007) measured landside/heel friction at
     /// 15-30 % of the draught. 0 gives the plain equation.
@@ -74,13 +74,13 @@ impl BodyGeometry {
     /// landside/heel friction 20 % of the draught.
     ///
     /// - Width 0.40 m: the 5-body plough; furrow widths 33/38/44/50 cm
-    ///   (plant-model.md "Ploughs" [S]).
-    /// - Effective rake 40 deg [T]: a mouldboard body is not a flat blade; its share enters at
+    ///   (plant-model.md "Ploughs" \[S\]).
+    /// - Effective rake 40 deg \[T\]: a mouldboard body is not a flat blade; its share enters at
     ///   ~20-30 deg and the mouldboard surface steepens to 60 deg and more where the furrow
     ///   slice leaves it. One flat wedge standing for the whole surface takes a mean angle
     ///   between the two; 40 deg (with [`Soil::loam`]) puts the draught at 0.94 x D497 medium
     ///   at 25 cm, 7 km/h. Configurable.
-    /// - Landside 0.20: the middle of Godwin et al.'s (2007) 15-30 % [S: abstract].
+    /// - Landside 0.20: the middle of Godwin et al.'s (2007) 15-30 % \[S: abstract\].
     pub fn mouldboard_default() -> BodyGeometry {
         BodyGeometry {
             width_m: 0.40,
@@ -101,11 +101,11 @@ impl Default for BodyGeometry {
 /// Force on one body, in the direction convention of the paper's Fig. 5.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BodyForce {
-    /// Horizontal (draught) force H [N], positive opposing forward travel.
+    /// Horizontal (draught) force H \[N\], positive opposing forward travel.
     pub horizontal_n: f64,
-    /// Vertical force V [N], positive pulling the body down into the soil.
+    /// Vertical force V \[N\], positive pulling the body down into the soil.
     pub vertical_n: f64,
-    /// Failure-plane angle beta that minimised F [rad] (0 for D497 or no contact).
+    /// Failure-plane angle beta that minimised F \[rad\] (0 for D497 or no contact).
     pub failure_angle_rad: f64,
 }
 
@@ -154,23 +154,23 @@ struct Wedge {
     /// cos(alpha + delta), sin(alpha + delta).
     cad: f64,
     sad: f64,
-    /// gamma d / 2 + q [Pa] (N_gamma and N_q share cot a + cot b).
+    /// gamma d / 2 + q \[Pa\] (N_gamma and N_q share cot a + cot b).
     p: f64,
-    /// c [Pa].
+    /// c \[Pa\].
     c: f64,
-    /// c_a [Pa].
+    /// c_a \[Pa\].
     ca: f64,
-    /// gamma v^2 / g [Pa].
+    /// gamma v^2 / g \[Pa\].
     k: f64,
-    /// d w [m^2].
+    /// d w \[m^2\].
     dw: f64,
-    /// alpha + delta + phi [rad].
+    /// alpha + delta + phi \[rad\].
     alpha_delta_phi: f64,
 }
 
-/// Smallest failure angle searched [rad] (1 deg).
+/// Smallest failure angle searched \[rad\] (1 deg).
 const BETA_MIN_RAD: f64 = 0.017_453_292_519_943_295;
-/// Margin kept from the upper admissibility limit of beta [rad] (0.5 deg).
+/// Margin kept from the upper admissibility limit of beta \[rad\] (0.5 deg).
 const BETA_MARGIN_RAD: f64 = 0.008_726_646_259_971_648;
 /// cot(1 deg): the largest x = cot(beta) searched.
 const X_MAX: f64 = 57.289_961_630_759_42;
@@ -201,7 +201,7 @@ impl Wedge {
         }
     }
 
-    /// Admissible beta interval [beta_lo, beta_hi]: den > 0 needs beta + phi < pi - (alpha +
+    /// Admissible beta interval \[beta_lo, beta_hi\]: den > 0 needs beta + phi < pi - (alpha +
     /// delta); tan(beta) in N_a needs beta < pi/2; a margin of 0.5 deg is kept.
     fn beta_interval(&self) -> (f64, f64) {
         let beta_hi = (std::f64::consts::FRAC_PI_2
@@ -236,7 +236,7 @@ impl Wedge {
         (n, dn, d, dd)
     }
 
-    /// F(x) [N], the earthmoving force on the wedge.
+    /// F(x) \[N\], the earthmoving force on the wedge.
     #[inline]
     fn force(&self, x: f64) -> f64 {
         let (n, _, d, _) = self.parts(x);
@@ -362,7 +362,7 @@ pub fn mckyes_body_force(
     w.body_force(1.0 / beta.tan(), beta, body)
 }
 
-/// [`mckyes_body_force`] warm-started from a failure-angle guess [rad] (e.g. the previous
+/// [`mckyes_body_force`] warm-started from a failure-angle guess \[rad\] (e.g. the previous
 /// step's [`BodyForce::failure_angle_rad`]): a secant iteration on the analytic dF/dbeta, a few
 /// evaluations when the guess is close; falls back to the cold golden-section search when the
 /// guess is outside the admissible interval (0 included) or the iteration does not converge.
@@ -392,17 +392,17 @@ pub fn mckyes_body_force_warm(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct D497Coefficients {
-    /// A [N / (m cm)].
+    /// A \[N / (m cm)\].
     pub a: f64,
-    /// B [N / (m cm km/h)].
+    /// B \[N / (m cm km/h)\].
     pub b: f64,
-    /// C [N / (m cm (km/h)^2)].
+    /// C \[N / (m cm (km/h)^2)\].
     pub c: f64,
 }
 
 impl D497Coefficients {
     /// Mouldboard plough: A 652, B 0, C 5.1 (ASABE D497, via MathWorks Tractor-Simscape
-    /// `implement.ssc` [S]).
+    /// `implement.ssc` \[S\]).
     pub const MOULDBOARD: D497Coefficients = D497Coefficients {
         a: 652.0,
         b: 0.0,
@@ -417,8 +417,8 @@ impl Default for D497Coefficients {
     }
 }
 
-/// ASABE D497 draft [N] with explicit coefficients: D = F_i (A + B S + C S^2) W T,
-/// S speed [km/h], W width [m], T depth [cm]. Zero for non-positive or non-finite depth/width.
+/// ASABE D497 draft \[N\] with explicit coefficients: D = F_i (A + B S + C S^2) W T,
+/// S speed \[km/h\], W width \[m\], T depth \[cm\]. Zero for non-positive or non-finite depth/width.
 pub fn asabe_d497_draft_with_n(
     coefficients: &D497Coefficients,
     texture: SoilTexture,
@@ -442,7 +442,7 @@ pub fn asabe_d497_draft_with_n(
     d.max(0.0)
 }
 
-/// ASABE D497 mouldboard-plough draft [N] (A 652, B 0, C 5.1; see
+/// ASABE D497 mouldboard-plough draft \[N\] (A 652, B 0, C 5.1; see
 /// [`asabe_d497_draft_with_n`]). `width_m` is the whole plough's working width.
 pub fn asabe_d497_draft_n(texture: SoilTexture, speed_mps: f64, width_m: f64, depth_m: f64) -> f64 {
     asabe_d497_draft_with_n(

@@ -3,21 +3,21 @@
 //! sigma = (omega r - s_g) / (omega r), so s_g = (1 - sigma) omega r (plant-model.md section 5).
 //! Neither ISOBUS speed message carries slip: it is derived from wheel- and ground-based speed.
 
-/// Wheel speed [m/s] below which [`slip_from_speeds`] returns `None` (slip is undefined at
+/// Wheel speed \[m/s\] below which [`slip_from_speeds`] returns `None` (slip is undefined at
 /// standstill).
 pub const MIN_WHEEL_SPEED_MPS: f64 = 0.05;
 
-/// Ground speed s_g = (1 - slip) omega r [m/s] (Langer 2017, slip formulation).
+/// Ground speed s_g = (1 - slip) omega r \[m/s\] (Langer 2017, slip formulation).
 pub fn ground_speed_mps(slip: f64, wheel_angular_speed_rad_s: f64, rolling_radius_m: f64) -> f64 {
     (1.0 - slip) * wheel_angular_speed_rad_s * rolling_radius_m
 }
 
-/// Wheel circumferential speed omega r [m/s].
+/// Wheel circumferential speed omega r \[m/s\].
 pub fn wheel_speed_mps(wheel_angular_speed_rad_s: f64, rolling_radius_m: f64) -> f64 {
     wheel_angular_speed_rad_s * rolling_radius_m
 }
 
-/// Slip sigma = (v_wheel - v_ground) / v_wheel from the two speeds [m/s]; `None` when
+/// Slip sigma = (v_wheel - v_ground) / v_wheel from the two speeds \[m/s\]; `None` when
 /// |v_wheel| < [`MIN_WHEEL_SPEED_MPS`] or an input is not finite. Negative slip means the
 /// ground runs faster than the wheel (skid, braking).
 pub fn slip_from_speeds(wheel_speed_mps: f64, ground_speed_mps: f64) -> Option<f64> {

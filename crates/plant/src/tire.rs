@@ -69,9 +69,9 @@ pub enum SlipSolution {
     },
 }
 
-/// Brixius mobility number Bn = (CI b d / W) (1 + 5 delta/h) / (1 + 3 b/d) with CI [kPa], b
-/// section width [m], d overall diameter [m], W load [kN] (converted from `load_n` inside),
-/// delta tire deflection [m], h section height [m] (Brixius 1987; ASABE D497).
+/// Brixius mobility number Bn = (CI b d / W) (1 + 5 delta/h) / (1 + 3 b/d) with CI \[kPa\], b
+/// section width \[m\], d overall diameter \[m\], W load \[kN\] (converted from `load_n` inside),
+/// delta tire deflection \[m\], h section height \[m\] (Brixius 1987; ASABE D497).
 ///
 /// Limits instead of NaN: `load_n <= 0` gives +inf (an unloaded wheel; the ratios stay finite),
 /// a non-positive or non-finite cone index or geometry gives 0.
@@ -149,13 +149,13 @@ pub fn tractive_efficiency(c: &BrixiusConstants, bn: f64, slip: f64) -> f64 {
     if g > 0.0 && te.is_finite() { te } else { 0.0 }
 }
 
-/// Peak of NTR over slip in [0, 1]: (slip, NTR). From dNTR/ds = 0:
-/// s* = ln(a (1 - e^(-b Bn)) c sqrt(Bn) / e) / c, clamped to [0, 1].
+/// Peak of NTR over slip in \[0, 1\]: (slip, NTR). From dNTR/ds = 0:
+/// s* = ln(a (1 - e^(-b Bn)) c sqrt(Bn) / e) / c, clamped to \[0, 1\].
 pub fn peak_ntr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
     TractionCurve::single(c, bn, TractionBasis::Net).peak()
 }
 
-/// Peak of GTR over slip in [0, 1]: GTR rises monotonically, so (1, GTR(1)).
+/// Peak of GTR over slip in \[0, 1\]: GTR rises monotonically, so (1, GTR(1)).
 pub fn peak_gtr(c: &BrixiusConstants, bn: f64) -> (f64, f64) {
     TractionCurve::single(c, bn, TractionBasis::Gross).peak()
 }
@@ -240,8 +240,8 @@ impl TractionCurve {
         self.r0 + self.big_a * (1.0 - (-self.c * slip).exp()) - self.k * slip
     }
 
-    /// Peak (slip, ratio) over s in [0, 1]: e^(-c s*) = k / (A c), so
-    /// r(s*) = r0 + A - k/c - k s* (no exp needed); s* clamped to [0, 1].
+    /// Peak (slip, ratio) over s in \[0, 1\]: e^(-c s*) = k / (A c), so
+    /// r(s*) = r0 + A - k/c - k s* (no exp needed); s* clamped to \[0, 1\].
     pub fn peak(&self) -> (f64, f64) {
         let arg = self.big_a * self.c / self.k; // +inf for GTR
         if arg > 1.0 {
@@ -329,11 +329,11 @@ impl TractionCurve {
     }
 }
 
-/// Slip at which the `basis` ratio equals `demand`, on the rising branch s in [0, s_peak].
+/// Slip at which the `basis` ratio equals `demand`, on the rising branch s in \[0, s_peak\].
 ///
 /// Halley's method started from s0 = -ln(1 - (demand - ratio(0)) / A) / c, A = a(1 - e^(-b Bn)),
 /// the root of the curve without its linear MRR term (s0 lies left of the root); every iterate is
-/// kept in [0, s_peak] and the concave branch brings any overshoot back; typically 2-3
+/// kept in \[0, s_peak\] and the concave branch brings any overshoot back; typically 2-3
 /// iterations (5 within 0.1 % of the peak). A demand above the peak ratio is
 /// [`SlipSolution::TractionLimited`] (never clamped, never NaN). A demand below ratio(0) (the
 /// load pushes) gives negative slip from the point-symmetric extension (module docs), and
@@ -354,7 +354,7 @@ pub fn invert_slip(
     TractionCurve::single(c, bn, basis).invert(demand)
 }
 
-/// Rolling radius on a hard surface r = 2.5 R SLR / (1.5 R + SLR) with R = d/2 [m]
+/// Rolling radius on a hard surface r = 2.5 R SLR / (1.5 R + SLR) with R = d/2 \[m\]
 /// (ASABE D497 / Brixius). 0 for non-positive or non-finite input.
 pub fn rolling_radius_m(overall_diameter_m: f64, static_loaded_radius_m: f64) -> f64 {
     let r = 0.5 * overall_diameter_m;

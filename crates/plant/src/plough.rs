@@ -222,15 +222,16 @@ impl Wedge {
     /// Numerator N(x), denominator D(x) and their derivatives.
     #[inline]
     fn parts(&self, x: f64) -> (f64, f64, f64, f64) {
-        let s = 1.0 + x * self.tp;
-        let y = (x - self.tp) / s; // cot(beta + phi)
-        let dy = (1.0 + self.tp * self.tp) / (s * s);
+        let inv_s = 1.0 / (1.0 + x * self.tp);
+        let y = (x - self.tp) * inv_s; // cot(beta + phi)
+        let dy = (1.0 + self.tp * self.tp) * inv_s * inv_s;
         let u = x + self.ka;
+        let inv_u = 1.0 / u;
         let xy1 = 1.0 + x * y;
         let dxy1 = y + x * dy;
-        let n = self.p * u + self.c * xy1 + self.ca * (1.0 - self.ka * y) + self.k * xy1 / u;
-        let dn =
-            self.p + self.c * dxy1 - self.ca * self.ka * dy + self.k * (dxy1 * u - xy1) / (u * u);
+        let n = self.p * u + self.c * xy1 + self.ca * (1.0 - self.ka * y) + self.k * xy1 * inv_u;
+        let dn = self.p + self.c * dxy1 - self.ca * self.ka * dy
+            + self.k * (dxy1 * u - xy1) * inv_u * inv_u;
         let d = self.cad + self.sad * y;
         let dd = self.sad * dy;
         (n, dn, d, dd)

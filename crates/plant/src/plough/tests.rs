@@ -233,5 +233,8 @@ fn default_plough_tracks_d497_medium() {
             hi = hi.max(r);
         }
     }
+    println!(
+        "default plough 25 cm 7 km/h: {h:.0} N; McKyes/D497 over 15-30 cm x 4-10 km/h: {lo:.3}..{hi:.3}"
+    );
     assert!(lo >= 0.6 && hi <= 1.4, "ratio range {lo:.3}..{hi:.3}");
 }

@@ -1,7 +1,12 @@
 //! Physics-block micro-benchmarks: McKyes warm/cold, slip inversion, field sampling.
 //! Run: `cargo bench -p hitchbench-plant --bench physics -- --quick`.
+//!
+//! Measured in *thread CPU time* (Linux `CLOCK_THREAD_CPUTIME_ID`), not wall time: the shared
+//! build machine runs other jobs, and CPU time leaves out the time this thread waits for a core.
+//! `reference_exp` / `reference_tan` give this machine's speed for one libm call.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::measurement::{Measurement, ValueFormatter};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use hitchbench_plant::field::FieldProfile;
 use hitchbench_plant::plough::{BodyGeometry, mckyes_body_force, mckyes_body_force_warm};
 use hitchbench_plant::soil::Soil;
@@ -9,7 +14,94 @@ use hitchbench_plant::tire::{BrixiusConstants, TractionBasis, invert_slip};
 use std::hint::black_box;
 use std::path::Path;
 
-fn plough(c: &mut Criterion) {
+/// Thread CPU time [ns] as a criterion measurement.
+struct ThreadCpuTime;
+
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+unsafe extern "C" {
+    /// POSIX clock_gettime from the C library std already links.
+    fn clock_gettime(clock_id: i32, tp: *mut Timespec) -> i32;
+}
+
+/// Linux CLOCK_THREAD_CPUTIME_ID.
+const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+
+fn thread_cpu_ns() -> u64 {
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec with the C layout (64-bit Linux).
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, i: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(i)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &NsFormatter
+    }
+}
+
+struct NsFormatter;
+
+impl ValueFormatter for NsFormatter {
+    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
+        let (div, unit) = if typical < 1e3 {
+            (1.0, "ns (cpu)")
+        } else if typical < 1e6 {
+            (1e3, "us (cpu)")
+        } else {
+            (1e6, "ms (cpu)")
+        };
+        values.iter_mut().for_each(|v| *v /= div);
+        unit
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        throughput: &Throughput,
+        values: &mut [f64],
+    ) -> &'static str {
+        let n = match throughput {
+            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => {
+                *n as f64
+            }
+            _ => 1.0,
+        };
+        values.iter_mut().for_each(|v| *v = n * 1e9 / *v);
+        "elem/s (cpu)"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+type C = Criterion<ThreadCpuTime>;
+
+fn plough(c: &mut C) {
     let soil = Soil::loam();
     let body = BodyGeometry::mouldboard_default();
     let v = 7.0 / 3.6;
@@ -49,7 +141,7 @@ fn plough(c: &mut Criterion) {
     });
 }
 
-fn tire(c: &mut Criterion) {
+fn tire(c: &mut C) {
     let k = BrixiusConstants::default();
     c.bench_function("invert_slip_net", |b| {
         b.iter(|| {
@@ -73,7 +165,7 @@ fn tire(c: &mut Criterion) {
     });
 }
 
-fn field(c: &mut Criterion) {
+fn field(c: &mut C) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/fields");
     for name in [
         "dry-to-wet.toml",
@@ -98,10 +190,14 @@ fn field(c: &mut Criterion) {
 
 /// Reference: one libm exp and one tan, to read the figures above against this machine's
 /// speed (and its load: the shared build machine runs other jobs).
-fn reference(c: &mut Criterion) {
+fn reference(c: &mut C) {
     c.bench_function("reference_exp", |b| b.iter(|| black_box(-0.75f64).exp()));
     c.bench_function("reference_tan", |b| b.iter(|| black_box(0.7f64).tan()));
 }
 
-criterion_group!(benches, plough, tire, field, reference);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = plough, tire, field, reference
+}
 criterion_main!(benches);

@@ -8,8 +8,8 @@
 //! With x = cot(beta), t = tan(phi) and the identity cot(beta + phi) = (x - t) / (1 + x t), every
 //! N factor is a rational function of x, so the objective F(x) costs no trigonometry. The cold
 //! minimiser ([`mckyes_body_force`]) is a golden-section search on beta over the open interval
-//! where the wedge is statically admissible; the warm one ([`mckyes_body_force_warm`]) runs a
-//! secant iteration on the analytic dF/dx from the guess and falls back to the cold search when
+//! where the wedge is statically admissible; the warm one ([`mckyes_body_force_warm`]) runs
+//! Newton's method on the analytic dF/dx (with its analytic derivative) from the guess and falls back to the cold search when
 //! the iteration leaves the interval or does not converge.
 
 use crate::G_MPS2;
@@ -244,13 +244,6 @@ impl Wedge {
         self.dw * n / d
     }
 
-    /// Sign-carrying stationarity function h(x) = N' D - N D' (dF/dx times D^2 / dw).
-    #[inline]
-    fn slope(&self, x: f64) -> f64 {
-        let (n, dn, d, dd) = self.parts(x);
-        dn * d - n * dd
-    }
-
     /// Golden-section search on beta (robust, ~45 evaluations).
     fn minimise_cold(&self) -> f64 {
         const INV_PHI: f64 = 0.618_033_988_749_894_8;
@@ -277,35 +270,50 @@ impl Wedge {
         0.5 * (a + b)
     }
 
-    /// Secant iteration on h(x) = 0 from x0; None when it leaves the interval or stalls.
+    /// h(x) and its analytic derivative h'(x) = N'' D - N D'' (the N' D' terms cancel), with
+    /// y'' = -2 t y' / (1 + x t), g = 1 + x y, g'' = 2 y' + x y'' and
+    /// (g' u - g) / u^2 differentiating to g''/u - 2 (g' u - g) / u^3 (u = x + cot alpha).
+    #[inline]
+    fn slope_and_derivative(&self, x: f64) -> (f64, f64) {
+        let inv_s = 1.0 / (1.0 + x * self.tp);
+        let y = (x - self.tp) * inv_s;
+        let dy = (1.0 + self.tp * self.tp) * inv_s * inv_s;
+        let d2y = -2.0 * self.tp * dy * inv_s;
+        let u = x + self.ka;
+        let inv_u = 1.0 / u;
+        let g = 1.0 + x * y;
+        let dg = y + x * dy;
+        let d2g = 2.0 * dy + x * d2y;
+        let q = dg * u - g;
+        let n = self.p * u + self.c * g + self.ca * (1.0 - self.ka * y) + self.k * g * inv_u;
+        let dn = self.p + self.c * dg - self.ca * self.ka * dy + self.k * q * inv_u * inv_u;
+        let d2n = self.c * d2g - self.ca * self.ka * d2y
+            + self.k * (d2g * inv_u - 2.0 * q * inv_u * inv_u * inv_u);
+        let d = self.cad + self.sad * y;
+        let dd = self.sad * dy;
+        let d2d = self.sad * d2y;
+        (dn * d - n * dd, d2n * d - n * d2d)
+    }
+
+    /// Newton iteration on h(x) = 0 from x0 with the analytic h'; None when an iterate leaves
+    /// the admissible region, h' <= 0 (not a minimum's neighbourhood) or it does not converge.
     fn minimise_warm(&self, x0: f64) -> Option<f64> {
-        if !self.admissible(x0) {
-            return None;
-        }
-        let mut x_prev = x0;
-        let mut h_prev = self.slope(x_prev);
-        let mut x = x0 * (1.0 + 1e-4) + 1e-6;
+        let mut x = x0;
         for _ in 0..12 {
-            let h = self.slope(x);
-            let dh = h - h_prev;
-            if dh == 0.0 || !dh.is_finite() {
-                return if h == 0.0 { Some(x) } else { None };
-            }
-            let step = h * (x - x_prev) / dh;
-            // A minimum needs h rising through zero (dF/dx from - to +).
-            if (x - x_prev) * dh < 0.0 {
-                return None;
-            }
-            x_prev = x;
-            h_prev = h;
-            x -= step;
             if !self.admissible(x) {
                 return None;
             }
+            let (h, dh) = self.slope_and_derivative(x);
+            // A minimum needs h rising through zero (dF/dx from - to +).
+            if !(dh > 0.0 && dh.is_finite()) {
+                return None;
+            }
+            let step = h / dh;
+            x -= step;
             // F is flat at its minimum (error ~ F'' dx^2): a step below 1e-8 leaves F exact to
-            // ~1e-15 relative, and the secant's next error is far smaller still.
+            // ~1e-15 relative, and Newton's next error is ~1e-16.
             if step.abs() <= 1e-8 * (1.0 + x.abs()) {
-                return Some(x);
+                return self.admissible(x).then_some(x);
             }
         }
         None
@@ -364,7 +372,7 @@ pub fn mckyes_body_force(
 }
 
 /// [`mckyes_body_force`] warm-started from a failure-angle guess \[rad\] (e.g. the previous
-/// step's [`BodyForce::failure_angle_rad`]): a secant iteration on the analytic dF/dbeta, a few
+/// step's [`BodyForce::failure_angle_rad`]): Newton's method on the analytic dF/dbeta, a few
 /// evaluations when the guess is close; falls back to the cold golden-section search when the
 /// guess is outside the admissible interval (0 included) or the iteration does not converge.
 /// Agrees with the cold result to ~1e-9 in beta.

@@ -238,3 +238,29 @@ fn default_plough_tracks_d497_medium() {
     );
     assert!(lo >= 0.6 && hi <= 1.4, "ratio range {lo:.3}..{hi:.3}");
 }
+
+/// The analytic h'(x) used by the warm Newton iteration equals a central finite difference of
+/// h(x), and h is dF/dx up to the positive factor D^2 / (d w).
+#[test]
+fn warm_newton_derivatives_match_finite_differences() {
+    for soil in [Soil::loam(), check_soil()] {
+        for v in [0.0, 2.5] {
+            let w = Wedge::new(&soil, &BodyGeometry::default(), 0.2, v);
+            for x in [0.3, 0.8, 1.2, 2.0, 5.0] {
+                let e = 1e-6 * x;
+                let (h, dh) = w.slope_and_derivative(x);
+                let fd =
+                    (w.slope_and_derivative(x + e).0 - w.slope_and_derivative(x - e).0) / (2.0 * e);
+                assert!(((dh - fd) / fd).abs() < 1e-6, "x {x}: {dh} vs {fd}");
+                let (n, dn, d0, dd) = w.parts(x);
+                assert!((h - (dn * d0 - n * dd)).abs() <= 1e-9 * h.abs().max(1.0));
+                let df = (w.force(x + e) - w.force(x - e)) / (2.0 * e);
+                let (_, _, d, _) = w.parts(x);
+                assert!(
+                    ((h * w.dw / (d * d) - df) / df.abs().max(1e-9)).abs() < 1e-5,
+                    "x {x}"
+                );
+            }
+        }
+    }
+}

@@ -121,7 +121,11 @@ pub struct RecordingReader {
     path: PathBuf,
     pub(crate) schemas: BTreeMap<u16, SchemaInfo>,
     channels: BTreeMap<u16, ChannelInfo>,
-    messages: Vec<RecordedMessage>,
+    /// The file itself: messages are decoded from it on demand, so memory stays at the
+    /// compressed size plus what a caller asks for.
+    bytes: Vec<u8>,
+    total_messages: u64,
+    time_range_ns: Option<(u64, u64)>,
     metadata: Vec<(String, BTreeMap<String, String>)>,
     attachments: Vec<AttachmentInfo>,
     damage: Option<Damage>,
@@ -157,7 +161,9 @@ impl RecordingReader {
             path: path.to_path_buf(),
             schemas: BTreeMap::new(),
             channels: BTreeMap::new(),
-            messages: Vec::new(),
+            bytes: Vec::new(),
+            total_messages: 0,
+            time_range_ns: None,
             metadata: Vec::new(),
             attachments: Vec::new(),
             damage: None,
@@ -182,7 +188,7 @@ impl RecordingReader {
         }
         // The linear pass reads the contents; the top-level walk finds structural damage the
         // pass may step over (an unknown opcode is skipped by MCAP readers, by design).
-        let damage = match me.linear_pass(bytes, mode) {
+        let damage = match linear_pass(bytes, mode, &mut |r| me.take_record(r)) {
             Ok(end) => scan_top_level(bytes)
                 .1
                 .or_else(|| (!end.saw_footer).then(|| missing_footer(bytes))),
@@ -197,52 +203,8 @@ impl RecordingReader {
         if mode == ReadMode::Strict {
             me.check_statistics(bytes).map_err(damaged)?;
         }
+        me.bytes = bytes.to_vec();
         Ok(me)
-    }
-
-    fn linear_pass(&mut self, bytes: &[u8], mode: ReadMode) -> Result<PassEnd, Damage> {
-        let options = LinearReaderOptions::default()
-            .with_skip_end_magic(mode == ReadMode::Tolerant)
-            // Check a chunk's CRC before yielding any of its records, so a corrupt chunk gives
-            // nothing rather than garbage; bound what one record may make us buffer.
-            .with_prevalidate_chunk_crcs(true)
-            .with_record_length_limit(RECORD_LENGTH_LIMIT)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true);
-        let mut reader = LinearReader::new_with_options(options);
-        let mut pos = 0usize;
-        let mut saw_footer = false;
-        while let Some(event) = reader.next_event() {
-            let event = match event {
-                Ok(e) => e,
-                Err(e) => return Err(locate(bytes, pos, &e)),
-            };
-            match event {
-                LinearReadEvent::ReadRequest(n) => {
-                    let rest = bytes.get(pos..).unwrap_or_default();
-                    let take = n.min(rest.len());
-                    let buf = reader.insert(take);
-                    let take = take.min(buf.len());
-                    if let (Some(dst), Some(src)) = (buf.get_mut(..take), rest.get(..take)) {
-                        dst.copy_from_slice(src);
-                    }
-                    reader.notify_read(take);
-                    pos += take;
-                }
-                LinearReadEvent::Record { opcode, data } => {
-                    let record = match mcap::parse_record(opcode, data) {
-                        Ok(r) => r,
-                        Err(e) => return Err(locate(bytes, pos, &e)),
-                    };
-                    if matches!(record, Record::Footer(_)) {
-                        saw_footer = true;
-                    }
-                    self.take_record(record)
-                        .map_err(|detail| locate_detail(bytes, pos, detail))?;
-                }
-            }
-        }
-        Ok(PassEnd { saw_footer })
     }
 
     fn take_record(&mut self, record: Record<'_>) -> Result<(), String> {
@@ -286,7 +248,7 @@ impl RecordingReader {
                     },
                 );
             }
-            Record::Message { header, data } => {
+            Record::Message { header, .. } => {
                 let Some(ch) = self.channels.get_mut(&header.channel_id) else {
                     return Err(format!(
                         "message {} refers to channel {} which is not defined before it",
@@ -294,17 +256,11 @@ impl RecordingReader {
                     ));
                 };
                 ch.message_count += 1;
-                let topic = match self.messages.last() {
-                    Some(m) if m.channel_id == header.channel_id => Arc::clone(&m.topic),
-                    _ => Arc::from(ch.topic.as_str()),
-                };
-                self.messages.push(RecordedMessage {
-                    channel_id: header.channel_id,
-                    topic,
-                    sequence: header.sequence,
-                    log_time_ns: header.log_time,
-                    publish_time_ns: header.publish_time,
-                    data: data.into_owned(),
+                self.total_messages += 1;
+                let t = header.log_time;
+                self.time_range_ns = Some(match self.time_range_ns {
+                    None => (t, t),
+                    Some((a, b)) => (a.min(t), b.max(t)),
                 });
             }
             Record::Attachment { header, data, .. } => {
@@ -347,7 +303,7 @@ impl RecordingReader {
                 detail: "none found".into(),
             });
         };
-        let counted = self.messages.len() as u64;
+        let counted = self.total_messages;
         if stats.message_count != counted {
             return Err(Damage {
                 offset: self.file_len,
@@ -404,14 +360,12 @@ impl RecordingReader {
 
     /// All messages read.
     pub fn total_messages(&self) -> u64 {
-        self.messages.len() as u64
+        self.total_messages
     }
 
     /// Earliest and latest log time, ns (None without messages).
     pub fn time_range_ns(&self) -> Option<(u64, u64)> {
-        let min = self.messages.iter().map(|m| m.log_time_ns).min()?;
-        let max = self.messages.iter().map(|m| m.log_time_ns).max()?;
-        Some((min, max))
+        self.time_range_ns
     }
 
     /// Latest minus earliest log time, seconds (0 without messages).
@@ -446,18 +400,48 @@ impl RecordingReader {
             .and_then(|a| std::str::from_utf8(&a.data).ok())
     }
 
-    /// All messages in file order.
-    pub fn messages_in_file_order(&self) -> &[RecordedMessage] {
-        &self.messages
+    /// Calls `f` for every readable message of `topics` (all if empty) in file order, without
+    /// holding more than one in memory. Stops where the damage is (already reported by
+    /// [`Self::damage`]).
+    pub fn for_each_message(&self, topics: &[&str], mut f: impl FnMut(RecordedMessage)) {
+        let wanted: BTreeMap<u16, Arc<str>> = self
+            .channels
+            .values()
+            .filter(|c| topics.is_empty() || topics.contains(&c.topic.as_str()))
+            .map(|c| (c.id, Arc::from(c.topic.as_str())))
+            .collect();
+        if wanted.is_empty() {
+            return;
+        }
+        // The same bytes read the same way: this pass ends where the first one did.
+        let _ = linear_pass(&self.bytes, ReadMode::Tolerant, &mut |r| {
+            if let Record::Message { header, data } = r {
+                if let Some(topic) = wanted.get(&header.channel_id) {
+                    f(RecordedMessage {
+                        channel_id: header.channel_id,
+                        topic: Arc::clone(topic),
+                        sequence: header.sequence,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data: data.into_owned(),
+                    });
+                }
+            }
+            Ok(())
+        });
+    }
+
+    /// All readable messages in file order.
+    pub fn messages_in_file_order(&self) -> Vec<RecordedMessage> {
+        let mut out = Vec::new();
+        self.for_each_message(&[], |m| out.push(m));
+        out
     }
 
     /// Messages of `topics` (all if empty) in log-time order; ties keep file order.
-    pub fn messages(&self, topics: &[&str]) -> Vec<&RecordedMessage> {
-        let mut out: Vec<&RecordedMessage> = self
-            .messages
-            .iter()
-            .filter(|m| topics.is_empty() || topics.contains(&&*m.topic))
-            .collect();
+    pub fn messages(&self, topics: &[&str]) -> Vec<RecordedMessage> {
+        let mut out = Vec::new();
+        self.for_each_message(topics, |m| out.push(m));
         out.sort_by_key(|m| m.log_time_ns);
         out
     }
@@ -475,7 +459,7 @@ impl RecordingReader {
             topics.push(TOPIC_CAN_TX);
         }
         self.messages(&topics)
-            .into_iter()
+            .iter()
             .map(|m| self.decode_can(m))
             .collect()
     }
@@ -531,6 +515,55 @@ impl RecordingReader {
 /// Largest record (or decompressed chunk) the reader accepts: far above the recorder's 1 MiB
 /// chunks, far below what a corrupt length field could make it allocate.
 const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+
+/// One pass of `mcap::sans_io::LinearReader` over `bytes`, handing every record to `on_record`.
+fn linear_pass(
+    bytes: &[u8],
+    mode: ReadMode,
+    on_record: &mut dyn FnMut(Record<'_>) -> Result<(), String>,
+) -> Result<PassEnd, Damage> {
+    let options = LinearReaderOptions::default()
+        .with_skip_end_magic(mode == ReadMode::Tolerant)
+        // Check a chunk's CRC before yielding any of its records, so a corrupt chunk gives
+        // nothing rather than garbage; bound what one record may make us buffer.
+        .with_prevalidate_chunk_crcs(true)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true);
+    let mut reader = LinearReader::new_with_options(options);
+    let mut pos = 0usize;
+    let mut saw_footer = false;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => return Err(locate(bytes, pos, &e)),
+        };
+        match event {
+            LinearReadEvent::ReadRequest(n) => {
+                let rest = bytes.get(pos..).unwrap_or_default();
+                let take = n.min(rest.len());
+                let buf = reader.insert(take);
+                let take = take.min(buf.len());
+                if let (Some(dst), Some(src)) = (buf.get_mut(..take), rest.get(..take)) {
+                    dst.copy_from_slice(src);
+                }
+                reader.notify_read(take);
+                pos += take;
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                let record = match mcap::parse_record(opcode, data) {
+                    Ok(r) => r,
+                    Err(e) => return Err(locate(bytes, pos, &e)),
+                };
+                if matches!(record, Record::Footer(_)) {
+                    saw_footer = true;
+                }
+                on_record(record).map_err(|detail| locate_detail(bytes, pos, detail))?;
+            }
+        }
+    }
+    Ok(PassEnd { saw_footer })
+}
 
 struct PassEnd {
     saw_footer: bool,

@@ -96,8 +96,12 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         channels += 1;
     }
     let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
-    for m in input.messages_in_file_order() {
-        w.write_to_known_channel(
+    let mut write_err = None;
+    input.for_each_message(&[], |m| {
+        if write_err.is_some() {
+            return;
+        }
+        let res = w.write_to_known_channel(
             &MessageHeader {
                 channel_id: m.channel_id,
                 sequence: m.sequence,
@@ -105,9 +109,14 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
                 publish_time: m.publish_time_ns,
             },
             &m.data,
-        )
-        .map_err(out_err)?;
-        *per_topic.entry(m.topic.to_string()).or_default() += 1;
+        );
+        match res {
+            Ok(()) => *per_topic.entry(m.topic.to_string()).or_default() += 1,
+            Err(e) => write_err = Some(e),
+        }
+    });
+    if let Some(e) = write_err {
+        return Err(out_err(e));
     }
     w.finish().map_err(out_err)?;
     w.into_inner().into_inner().map_err(|e| RecordError::Io {
@@ -123,7 +132,7 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         })?
         .len();
     Ok(RecoverStats {
-        messages: input.total_messages(),
+        messages: per_topic.values().sum(),
         messages_per_topic: per_topic,
         schemas,
         channels,

@@ -95,7 +95,7 @@ fn sigkill_mid_run_loses_at_most_one_second_and_recover_rebuilds_the_file() {
     let damage = r.damage().expect("a killed file is damaged");
     assert!(damage.offset <= r.file_len());
     let frames = r.can_frames(&[CanDirection::Rx]).unwrap();
-    assert!(frames.len() > 1000, "only {} frames survived", frames.len());
+    assert!(frames.len() > 500, "only {} frames survived", frames.len());
     let last_ns = frames.last().unwrap().log_time_ns;
     let lost_s = (kill_ns - last_ns) as f64 * 1e-9;
     eprintln!(

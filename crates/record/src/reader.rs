@@ -415,17 +415,17 @@ impl RecordingReader {
         }
         // The same bytes read the same way: this pass ends where the first one did.
         let _ = linear_pass(&self.bytes, ReadMode::Tolerant, &mut |r| {
-            if let Record::Message { header, data } = r {
-                if let Some(topic) = wanted.get(&header.channel_id) {
-                    f(RecordedMessage {
-                        channel_id: header.channel_id,
-                        topic: Arc::clone(topic),
-                        sequence: header.sequence,
-                        log_time_ns: header.log_time,
-                        publish_time_ns: header.publish_time,
-                        data: data.into_owned(),
-                    });
-                }
+            if let Record::Message { header, data } = r
+                && let Some(topic) = wanted.get(&header.channel_id)
+            {
+                f(RecordedMessage {
+                    channel_id: header.channel_id,
+                    topic: Arc::clone(topic),
+                    sequence: header.sequence,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data: data.into_owned(),
+                });
             }
             Ok(())
         });

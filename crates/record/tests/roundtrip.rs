@@ -291,3 +291,65 @@ fn registration_errors_are_clear() {
     assert!(e.to_string().contains("/can/decoded/M"), "{e}");
     rec.finish().unwrap();
 }
+
+#[test]
+fn bad_can_payloads_are_reported_with_topic_sequence_and_time() {
+    let mut w = RecordingWriter::new(
+        Cursor::new(Vec::new()),
+        Path::new("bad.mcap"),
+        &WriterOptions::default(),
+        &run_info(),
+    )
+    .unwrap();
+    // A JSON channel that only looks like /can/rx to a careless reader is not enough: write
+    // broken frames through the generic path onto a channel we then decode as CAN.
+    let ch = w
+        .add_json_channel("/x", "x", &serde_json::json!({"type": "object"}))
+        .unwrap();
+    w.write_json(ch, 5, b"{}").unwrap();
+    let iface = w.add_can_interface("vcan0");
+    w.write_can(CanDirection::Rx, iface, 7, &sample_frame(0))
+        .unwrap();
+    let bytes = w.finish(0).unwrap().0.into_inner();
+    let r = RecordingReader::from_bytes(Path::new("bad.mcap"), &bytes, ReadMode::Strict).unwrap();
+    let x = &r.messages(&["/x"])[0];
+    let e = r.decode_can(x).unwrap_err().to_string();
+    assert!(
+        e.contains("bad.mcap") && e.contains("/x") && e.contains("5 ns"),
+        "{e}"
+    );
+    // A frame whose JSON is edited to an impossible id is refused, naming the field.
+    let mut m = r.messages(&["/can/rx"])[0].clone();
+    let text = String::from_utf8(m.data.clone()).unwrap();
+    m.data = text
+        .replace("\"extended\":true", "\"extended\":false")
+        .into_bytes();
+    let e = r.decode_can(&m).unwrap_err().to_string();
+    assert!(e.contains("11-bit"), "{e}");
+    m.data = text.replace("\"data\":\"", "\"data\":\"!!").into_bytes();
+    let e = r.decode_can(&m).unwrap_err().to_string();
+    assert!(e.contains("base64"), "{e}");
+}
+
+#[test]
+fn recover_of_a_complete_file_keeps_everything_and_reports_no_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ok.mcap");
+    let (stats, _) = record_sample(&path, 50);
+    let out = dir.path().join("ok2.mcap");
+    let st = hitchbench_record::recover(&path, &out).unwrap();
+    assert!(st.damage.is_none());
+    assert_eq!(st.messages, stats.messages_total);
+    assert_eq!(
+        st.messages_per_topic.get("/can/rx"),
+        stats.messages_per_topic.get("/can/rx")
+    );
+    let a = RecordingReader::open(&path).unwrap();
+    let b = RecordingReader::open(&out).unwrap();
+    assert_eq!(a.messages_in_file_order(), b.messages_in_file_order());
+    assert_eq!(a.attachments(), b.attachments());
+    assert_eq!(a.metadata(), b.metadata());
+    let ca: Vec<_> = a.channels().cloned().collect();
+    let cb: Vec<_> = b.channels().cloned().collect();
+    assert_eq!(ca, cb);
+}

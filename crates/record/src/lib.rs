@@ -6,7 +6,7 @@
 //!   never blocks the caller: when the queue is full the record is dropped and counted; drops are
 //!   reported in `/run/events`, the final metadata and the returned [`RecordingStats`]. The writer
 //!   ends the current chunk at least every [`RecorderOptions::flush_interval`] of wall time and on
-//!   [`Recorder::flush`], so a killed process loses at most the last interval.
+//!   [`RecordHandle::flush`], so a killed process loses at most the last interval.
 //! - [`RecordingReader`]: strict or tolerant reading (channels, counts, duration, metadata,
 //!   attachments, messages in log-time order, CAN frames), with damage reports that name the file,
 //!   the byte offset and what was expected.

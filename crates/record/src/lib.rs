@@ -63,6 +63,7 @@ pub use records::{
 };
 pub use recover::{RecoverStats, recover};
 pub use writer::{
-    CanInterfaceId, ChannelId, DecodedChannel, RecordingStats, RecordingWriter, RunInfo,
+    CONFIG_ATTACHMENT_NAME, CanInterfaceId, ChannelId, DecodedChannel, METADATA_FIELD_FILES,
+    METADATA_RECORDING, METADATA_RUN, METADATA_USER, RecordingStats, RecordingWriter, RunInfo,
     WriterOptions,
 };

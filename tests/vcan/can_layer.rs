@@ -278,7 +278,20 @@ fn receive_flood_no_socket_drops(env: &Env) -> Result<()> {
     let rt = rt()?;
     rt.block_on(async {
         let bus = SocketCanBus::open(&env.iface, &SocketCanOptions { rcvbuf_bytes: 8 << 20, ..Default::default() })?;
-        let dump = env.candump(&[], "flood.log")?;
+        // candump with a 16 MiB receive buffer (-r, SO_RCVBUFFORCE as root) so the reference
+        // capture itself does not drop; -d would report its drops.
+        let log_path = env.work_dir.join("flood.log");
+        let log = std::fs::File::create(&log_path)?;
+        let before = crate::harness::can_receivers(&env.iface);
+        let child = env
+            .command("candump")
+            .args(["-L", "-r", "16777216", &env.iface])
+            .stdout(log)
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| spawn_error("candump", e))?;
+        let mut dump = Background::new("candump", child);
+        wait_for_receivers(&env.iface, before + 1, Duration::from_secs(20), &mut dump)?;
         let t0 = std::time::Instant::now();
         let cangen = env
             .command("cangen")
@@ -300,7 +313,8 @@ fn receive_flood_no_socket_drops(env: &Env) -> Result<()> {
         let secs = t0.elapsed().as_secs_f64() - 3.0;
         let gen_status = generator.wait_timeout(Duration::from_secs(30))?;
         ensure!(gen_status.success(), "cangen failed: {gen_status}");
-        let captured = dump.stop()?.len() as u64;
+        dump.interrupt_and_wait(Duration::from_secs(10))?;
+        let captured = std::fs::read_to_string(&log_path)?.lines().filter(|l| l.contains('#')).count() as u64;
         let st = bus.stats();
         println!(
             "flood: cangen sent {N}, candump captured {captured}, hitchbench received {got} ({:.1} % of candump), \
@@ -312,6 +326,9 @@ fn receive_flood_no_socket_drops(env: &Env) -> Result<()> {
         );
         ensure!(st.socket_drops == 0, "{} frames dropped at hitchbench's socket", st.socket_drops);
         ensure!(got as f64 >= 0.99 * captured as f64, "received {got} < 99 % of candump's {captured}");
+        // candump (printing each frame) is the slower reader under TCG; hold hitchbench to the
+        // generator's count too.
+        ensure!(got as f64 >= 0.99 * N as f64, "received {got} < 99 % of the {N} frames cangen sent");
         Ok(())
     })
 }

@@ -107,6 +107,9 @@ pub struct SignalDef {
     pub range: Option<(f64, f64)>,
     /// Missing-value rule.
     pub missing: MissingRule,
+    inv_factor: f64,
+    raw_lo: f64,
+    raw_hi: f64,
     shift: u32,
     mask: u64,
     min_len: u8,
@@ -176,9 +179,12 @@ impl SignalDef {
                 return Err(EncodeErrorKind::OutOfRange { min, max });
             }
         }
-        let r = ((value - self.offset) / self.factor).round();
-        let (lo, hi) = self.raw_limits();
-        if r < lo || r > hi {
+        let x = (value - self.offset) * self.inv_factor;
+        // Round half away from zero without `f64::round` (a libm call on baseline x86-64).
+        let r = x + 0.5f64.copysign(x);
+        let (lo, hi) = (self.raw_lo, self.raw_hi);
+        // x in (lo - 0.5, hi + 0.5) rounds into [lo, hi]; the casts below truncate toward zero.
+        if !(x > lo - 0.5 && x < hi + 0.5) {
             return Err(EncodeErrorKind::RawOverflow {
                 min: lo * self.factor + self.offset,
                 max: hi * self.factor + self.offset,
@@ -783,7 +789,7 @@ pub fn compile_signal(
         _ => u64::MAX,
     };
     let (min, max) = (num(&s.min), num(&s.max));
-    Ok(SignalDef {
+    let mut def = SignalDef {
         name: s.name.clone(),
         unit: s.unit.clone(),
         comment,
@@ -799,9 +805,14 @@ pub fn compile_signal(
             Some((min, max))
         },
         missing,
+        inv_factor: 1.0 / s.factor,
+        raw_lo: 0.0,
+        raw_hi: 0.0,
         shift,
         mask,
         min_len: min_len as u8,
         missing_from,
-    })
+    };
+    (def.raw_lo, def.raw_hi) = def.raw_limits();
+    Ok(def)
 }

@@ -48,6 +48,10 @@ pub fn cases() -> Vec<Case> {
             name: "can_layer::send_flood_loses_nothing",
             run: send_flood_loses_nothing,
         },
+        Case {
+            name: "can_layer::can_monitor_table_and_sigint",
+            run: can_monitor_table_and_sigint,
+        },
     ]
 }
 
@@ -380,4 +384,39 @@ fn send_flood_loses_nothing(env: &Env) -> Result<()> {
         ensure!(st.socket_drops == 0, "receiver dropped {}", st.socket_drops);
         Ok(())
     })
+}
+
+/// `can monitor --table` shows the latest value per signal and exits cleanly on SIGINT.
+fn can_monitor_table_and_sigint(env: &Env) -> Result<()> {
+    let before = crate::harness::can_receivers(&env.iface);
+    let out_path = env.work_dir.join("table.txt");
+    let child = env
+        .command(&env.hitchbench)
+        .args(["can", "monitor", "--iface", &env.iface, "--table"])
+        .stdout(std::fs::File::create(&out_path)?)
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| spawn_error("hitchbench can monitor --table", e))?;
+    let mut bg = Background::new("hitchbench can monitor --table", child);
+    wait_for_receivers(&env.iface, before + 1, Duration::from_secs(20), &mut bg)?;
+    env.run_ok(
+        env.command("cansend")
+            .args([&env.iface, "0CFE45F0#50479BC486FFFFFF"]),
+    )?;
+    env.run_ok(env.command("cansend").args([&env.iface, RHS]))?;
+    std::thread::sleep(Duration::from_millis(500));
+    let status = bg.interrupt_and_wait(Duration::from_secs(10))?;
+    ensure!(status.success(), "monitor exited with {status} on SIGINT");
+    let text = std::fs::read_to_string(&out_path)?;
+    let last = text.rsplit("\x1b[2J\x1b[H").next().unwrap_or_default();
+    let row = last
+        .lines()
+        .find(|l| l.starts_with("RearHitchStatus.RearHitchPosition (SA F0)"))
+        .with_context(|| format!("no hitch position row in {last:?}"))?;
+    ensure!(row.contains("40 %"), "latest value not shown: {row:?}");
+    ensure!(
+        last.contains("RearHitchStatus.RearHitchExitReasonCode (SA F0)") && last.contains("n/a"),
+        "{last}"
+    );
+    Ok(())
 }

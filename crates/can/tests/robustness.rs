@@ -48,3 +48,26 @@ proptest! {
         let _ = Database::from_str(&s, "fuzz.dbc");
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(5_000))]
+    /// Encoding arbitrary numbers never panics; whatever encodes decodes back within half a
+    /// scaling step (the quantisation).
+    #[test]
+    fn encode_arbitrary_values_roundtrips_or_errors(msg in 0usize..9, vals in proptest::collection::vec(proptest::option::of(any::<f64>()), 0..10), scale in proptest::sample::select(vec![1e-3, 1.0, 1e3, 1e6])) {
+        let db = db();
+        let m = &db.messages()[msg % db.messages().len()];
+        let vals: Vec<Option<f64>> = vals.iter().map(|v| v.map(|x| if x.is_finite() { (x % 1e7) / scale } else { x })).collect();
+        if let Ok(f) = m.encode(&vals, None) {
+            for ((s, got), want) in m.decode(&f).zip(vals.iter().chain(std::iter::repeat(&None))) {
+                match (got.value(), want) {
+                    (Some(g), Some(w)) => prop_assert!((g - w).abs() <= s.factor.abs() * 0.5 + 1e-9 * w.abs(), "{}: {g} vs {w}", s.name),
+                    (None, None) => {}
+                    // Opted out of the missing rule: a missing value is sent as all ones, a number.
+                    (Some(_), None) if s.missing == hitchbench_can::MissingRule::None => {}
+                    (g, w) => prop_assert!(false, "{}: decoded {g:?}, encoded {w:?}", s.name),
+                }
+            }
+        }
+    }
+}

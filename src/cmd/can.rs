@@ -153,9 +153,12 @@ async fn monitor(
     let mut seen = 0u64;
     let mut last_draw = std::time::Instant::now();
     let stdout = std::io::stdout();
+    // One SIGINT listener for the whole run, so a Ctrl-C between two frames is not missed.
+    let sigint = tokio::signal::ctrl_c();
+    tokio::pin!(sigint);
     loop {
         let ev = tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
+            _ = &mut sigint => break,
             ev = bus.recv() => ev?,
         };
         let mut out = stdout.lock();

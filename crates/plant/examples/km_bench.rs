@@ -1,7 +1,9 @@
 //! Drives 1 km of ploughing at 100 Hz through `Plant::step` with a fixed hitch and prints the
 //! wall time and the real-time factor. Target: under 0.2 s (over 2500x real time).
 //!
-//! Run: `cargo run --release -p hitchbench-plant --example km_bench`
+//! Run: `cargo run --release -p hitchbench-plant --example km_bench [-- --undulating]`
+//! (`--undulating`: bench-configs/fields/undulating.toml, 10 m x 0.10 m sine, repeated to
+//! 1 km: every step then solves a new pose, no memoised plough force applies).
 
 use hitchbench_plant::config::PlantConfig;
 use hitchbench_plant::field::FieldProfile;
@@ -13,7 +15,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         include_str!("../../../bench-configs/default.toml"),
         "default.toml",
     )?;
-    let field = FieldProfile::uniform(cfg.soil, 0.0, 2000.0);
+    let undulating = std::env::args().any(|a| a == "--undulating");
+    let field = if undulating {
+        let text = include_str!("../../../bench-configs/fields/undulating.toml")
+            .replace("length_m = 200.0", "length_m = 2000.0");
+        FieldProfile::from_toml_str(&text, "undulating.toml", std::path::Path::new("."))?
+    } else {
+        FieldProfile::uniform(cfg.soil, 0.0, 2000.0)
+    };
     let mut plant = Plant::new(cfg, field)?;
     let op = plant.steady_state(OperatingHitch::MeanDepth(0.25), 7.0 / 3.6)?;
     let inputs = PlantInputs {
@@ -33,9 +42,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let wall_s = start.elapsed().as_secs_f64();
     let sim_s = steps as f64 * dt_s;
     println!(
-        "1 km at 100 Hz: {steps} steps, simulated {sim_s:.1} s, wall {wall_s:.4} s, \
+        "1 km at 100 Hz ({}): {steps} steps, simulated {sim_s:.1} s, wall {wall_s:.4} s, \
          {:.0}x real time, {:.3} us/step, {not_converged} not converged; \
          final draft {:.1} kN, slip {:.3}, mean depth {:.3} m",
+        if undulating { "undulating" } else { "uniform" },
         sim_s / wall_s,
         wall_s / steps as f64 * 1e6,
         last.draft_n / 1e3,

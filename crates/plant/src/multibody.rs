@@ -50,6 +50,8 @@ pub type Coords = SVector<f64, NQ>;
 /// Constraint Jacobian Phi_q.
 pub type Jacobian = SMatrix<f64, NQ, NQ>;
 const NJ: usize = 7;
+/// A chord step (old LU) must cut the residual at least this much, else the LU is refreshed.
+const CHORD_RATIO: f64 = 0.02;
 const NL: usize = 15;
 
 /// Axle index: front.
@@ -599,7 +601,9 @@ impl Multibody {
             let q_new = *q - dq;
             let phi_new = self.residual(&q_new, loads);
             let norm_new = phi_new.amax();
-            if !fresh && norm_new.partial_cmp(&(0.25 * norm)) != Some(std::cmp::Ordering::Less) {
+            if !fresh
+                && norm_new.partial_cmp(&(CHORD_RATIO * norm)) != Some(std::cmp::Ordering::Less)
+            {
                 // The old factorisation no longer contracts well: refactor at the current q.
                 self.lu = None;
                 if norm_new.partial_cmp(&norm) != Some(std::cmp::Ordering::Less) {

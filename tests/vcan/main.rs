@@ -2,9 +2,10 @@
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
 mod can_layer;
+mod ecu;
 mod harness;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), can_layer::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases(), ecu::cases()]);
 }

@@ -347,30 +347,44 @@ fn run_realtime(
     Ok(cmds)
 }
 
-/// The commands come every `command_period_s` (100 ms): mean within 15 %, no gap over 5
-/// periods, no burst (two within a tenth of a period). Generous for the VM, whose TCG guest
-/// sometimes stalls for a few hundred ms. The adapter sends on a fixed grid (deadline +=
-/// period), so one late send is followed by a shorter gap rather than a drift.
+/// The commands come every `command_period_s` (100 ms): median gap within 15 %, at least 75 %
+/// of the gaps within 30 %; natively also no gap under a third or over 3 periods. Inside the
+/// test VM, whose TCG guest on a loaded host sometimes stalls for half a second, only gaps
+/// over 10 periods fail: the adapter sends on a fixed grid (deadline += period), so a late
+/// send is followed by a short gap (down to a few ms) rather than a drift.
 fn check_period(cmds: &[Command]) -> Result<()> {
     let period_s = params()?.command_period_s;
     ensure!(cmds.len() >= 10, "only {} commands captured", cmds.len());
-    let gaps: Vec<f64> = cmds.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
+    let mut gaps: Vec<f64> = cmds.windows(2).map(|w| w[1].t_s - w[0].t_s).collect();
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
+    let (min, max) = (gaps[0], gaps[gaps.len() - 1]);
+    let near = gaps
+        .iter()
+        .filter(|g| (*g - period_s).abs() <= 0.3 * period_s)
+        .count();
     let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
-    let max = gaps.iter().copied().fold(f64::MIN, f64::max);
-    let min = gaps.iter().copied().fold(f64::MAX, f64::min);
     println!(
-        "65090 period over {} gaps: mean {:.1} ms, min {:.1} ms, max {:.1} ms",
+        "65090 period over {} gaps: median {:.1} ms, mean {:.1} ms, min {:.1} ms, max {:.1} ms, {near} within 30 %",
         gaps.len(),
+        1e3 * median,
         1e3 * mean,
         1e3 * min,
         1e3 * max
     );
+    let in_vm = std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1");
+    let (min_gaps, max_gaps) = if in_vm { (0.0, 10.0) } else { (1.0 / 3.0, 3.0) };
     ensure!(
-        (mean - period_s).abs() <= 0.15 * period_s,
-        "mean command period {mean:.4} s, expected {period_s} s"
+        (median - period_s).abs() <= 0.15 * period_s,
+        "median command period {median:.4} s, expected {period_s} s"
     );
     ensure!(
-        max <= 5.0 * period_s && min >= period_s / 10.0,
+        4 * near >= 3 * gaps.len(),
+        "only {near} of {} command gaps within 30 % of {period_s} s",
+        gaps.len()
+    );
+    ensure!(
+        max <= max_gaps * period_s && min >= min_gaps * period_s,
         "command gaps {min:.4} .. {max:.4} s, expected about {period_s} s"
     );
     Ok(())

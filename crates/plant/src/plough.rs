@@ -8,8 +8,8 @@
 //! With x = cot(beta), t = tan(phi) and the identity cot(beta + phi) = (x - t) / (1 + x t), every
 //! N factor is a rational function of x, so the objective F(x) costs no trigonometry. The cold
 //! minimiser ([`mckyes_body_force`]) is a golden-section search on beta over the open interval
-//! where the wedge is statically admissible; the warm one ([`mckyes_body_force_warm`]) runs a
-//! secant iteration on the analytic dF/dx from the guess and falls back to the cold search when
+//! where the wedge is statically admissible; the warm one ([`mckyes_body_force_warm`]) runs
+//! Newton's method on the analytic dF/dx (with its analytic derivative) from the guess and falls back to the cold search when
 //! the iteration leaves the interval or does not converge.
 
 use crate::G_MPS2;
@@ -55,13 +55,13 @@ impl SoilTexture {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BodyGeometry {
-    /// Cutting width w [m] (the furrow width).
+    /// Cutting width w \[m\] (the furrow width).
     pub width_m: f64,
-    /// Rake angle alpha [rad]. Used clamped to [1 deg, 89 deg].
+    /// Rake angle alpha \[rad\]. Used clamped to \[1 deg, 89 deg\].
     pub rake_angle_rad: f64,
-    /// Surcharge q on the failure wedge [Pa].
+    /// Surcharge q on the failure wedge \[Pa\].
     pub surcharge_pa: f64,
-    /// Share of the body's total draught taken by landside and heel friction, f in [0, 0.9]
+    /// Share of the body's total draught taken by landside and heel friction, f in \[0, 0.9\]
     /// (dimensionless). The earthmoving equation covers share and mouldboard only; the total
     /// is H_total = H_wedge / (1 - f). Godwin et al. (2007) measured landside/heel friction at
     /// 15-30 % of the draught. 0 gives the plain equation.
@@ -74,13 +74,13 @@ impl BodyGeometry {
     /// landside/heel friction 20 % of the draught.
     ///
     /// - Width 0.40 m: the 5-body plough; furrow widths 33/38/44/50 cm
-    ///   (plant-model.md "Ploughs" [S]).
-    /// - Effective rake 40 deg [T]: a mouldboard body is not a flat blade; its share enters at
+    ///   (plant-model.md "Ploughs" \[S\]).
+    /// - Effective rake 40 deg \[T\]: a mouldboard body is not a flat blade; its share enters at
     ///   ~20-30 deg and the mouldboard surface steepens to 60 deg and more where the furrow
     ///   slice leaves it. One flat wedge standing for the whole surface takes a mean angle
     ///   between the two; 40 deg (with [`Soil::loam`]) puts the draught at 0.94 x D497 medium
     ///   at 25 cm, 7 km/h. Configurable.
-    /// - Landside 0.20: the middle of Godwin et al.'s (2007) 15-30 % [S: abstract].
+    /// - Landside 0.20: the middle of Godwin et al.'s (2007) 15-30 % \[S: abstract\].
     pub fn mouldboard_default() -> BodyGeometry {
         BodyGeometry {
             width_m: 0.40,
@@ -101,11 +101,11 @@ impl Default for BodyGeometry {
 /// Force on one body, in the direction convention of the paper's Fig. 5.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BodyForce {
-    /// Horizontal (draught) force H [N], positive opposing forward travel.
+    /// Horizontal (draught) force H \[N\], positive opposing forward travel.
     pub horizontal_n: f64,
-    /// Vertical force V [N], positive pulling the body down into the soil.
+    /// Vertical force V \[N\], positive pulling the body down into the soil.
     pub vertical_n: f64,
-    /// Failure-plane angle beta that minimised F [rad] (0 for D497 or no contact).
+    /// Failure-plane angle beta that minimised F \[rad\] (0 for D497 or no contact).
     pub failure_angle_rad: f64,
 }
 
@@ -154,23 +154,23 @@ struct Wedge {
     /// cos(alpha + delta), sin(alpha + delta).
     cad: f64,
     sad: f64,
-    /// gamma d / 2 + q [Pa] (N_gamma and N_q share cot a + cot b).
+    /// gamma d / 2 + q \[Pa\] (N_gamma and N_q share cot a + cot b).
     p: f64,
-    /// c [Pa].
+    /// c \[Pa\].
     c: f64,
-    /// c_a [Pa].
+    /// c_a \[Pa\].
     ca: f64,
-    /// gamma v^2 / g [Pa].
+    /// gamma v^2 / g \[Pa\].
     k: f64,
-    /// d w [m^2].
+    /// d w \[m^2\].
     dw: f64,
-    /// alpha + delta + phi [rad].
+    /// alpha + delta + phi \[rad\].
     alpha_delta_phi: f64,
 }
 
-/// Smallest failure angle searched [rad] (1 deg).
+/// Smallest failure angle searched \[rad\] (1 deg).
 const BETA_MIN_RAD: f64 = 0.017_453_292_519_943_295;
-/// Margin kept from the upper admissibility limit of beta [rad] (0.5 deg).
+/// Margin kept from the upper admissibility limit of beta \[rad\] (0.5 deg).
 const BETA_MARGIN_RAD: f64 = 0.008_726_646_259_971_648;
 /// cot(1 deg): the largest x = cot(beta) searched.
 const X_MAX: f64 = 57.289_961_630_759_42;
@@ -201,7 +201,7 @@ impl Wedge {
         }
     }
 
-    /// Admissible beta interval [beta_lo, beta_hi]: den > 0 needs beta + phi < pi - (alpha +
+    /// Admissible beta interval \[beta_lo, beta_hi\]: den > 0 needs beta + phi < pi - (alpha +
     /// delta); tan(beta) in N_a needs beta < pi/2; a margin of 0.5 deg is kept.
     fn beta_interval(&self) -> (f64, f64) {
         let beta_hi = (std::f64::consts::FRAC_PI_2
@@ -222,32 +222,26 @@ impl Wedge {
     /// Numerator N(x), denominator D(x) and their derivatives.
     #[inline]
     fn parts(&self, x: f64) -> (f64, f64, f64, f64) {
-        let s = 1.0 + x * self.tp;
-        let y = (x - self.tp) / s; // cot(beta + phi)
-        let dy = (1.0 + self.tp * self.tp) / (s * s);
+        let inv_s = 1.0 / (1.0 + x * self.tp);
+        let y = (x - self.tp) * inv_s; // cot(beta + phi)
+        let dy = (1.0 + self.tp * self.tp) * inv_s * inv_s;
         let u = x + self.ka;
+        let inv_u = 1.0 / u;
         let xy1 = 1.0 + x * y;
         let dxy1 = y + x * dy;
-        let n = self.p * u + self.c * xy1 + self.ca * (1.0 - self.ka * y) + self.k * xy1 / u;
-        let dn =
-            self.p + self.c * dxy1 - self.ca * self.ka * dy + self.k * (dxy1 * u - xy1) / (u * u);
+        let n = self.p * u + self.c * xy1 + self.ca * (1.0 - self.ka * y) + self.k * xy1 * inv_u;
+        let dn = self.p + self.c * dxy1 - self.ca * self.ka * dy
+            + self.k * (dxy1 * u - xy1) * inv_u * inv_u;
         let d = self.cad + self.sad * y;
         let dd = self.sad * dy;
         (n, dn, d, dd)
     }
 
-    /// F(x) [N], the earthmoving force on the wedge.
+    /// F(x) \[N\], the earthmoving force on the wedge.
     #[inline]
     fn force(&self, x: f64) -> f64 {
         let (n, _, d, _) = self.parts(x);
         self.dw * n / d
-    }
-
-    /// Sign-carrying stationarity function h(x) = N' D - N D' (dF/dx times D^2 / dw).
-    #[inline]
-    fn slope(&self, x: f64) -> f64 {
-        let (n, dn, d, dd) = self.parts(x);
-        dn * d - n * dd
     }
 
     /// Golden-section search on beta (robust, ~45 evaluations).
@@ -276,35 +270,50 @@ impl Wedge {
         0.5 * (a + b)
     }
 
-    /// Secant iteration on h(x) = 0 from x0; None when it leaves the interval or stalls.
+    /// h(x) and its analytic derivative h'(x) = N'' D - N D'' (the N' D' terms cancel), with
+    /// y'' = -2 t y' / (1 + x t), g = 1 + x y, g'' = 2 y' + x y'' and
+    /// (g' u - g) / u^2 differentiating to g''/u - 2 (g' u - g) / u^3 (u = x + cot alpha).
+    #[inline]
+    fn slope_and_derivative(&self, x: f64) -> (f64, f64) {
+        let inv_s = 1.0 / (1.0 + x * self.tp);
+        let y = (x - self.tp) * inv_s;
+        let dy = (1.0 + self.tp * self.tp) * inv_s * inv_s;
+        let d2y = -2.0 * self.tp * dy * inv_s;
+        let u = x + self.ka;
+        let inv_u = 1.0 / u;
+        let g = 1.0 + x * y;
+        let dg = y + x * dy;
+        let d2g = 2.0 * dy + x * d2y;
+        let q = dg * u - g;
+        let n = self.p * u + self.c * g + self.ca * (1.0 - self.ka * y) + self.k * g * inv_u;
+        let dn = self.p + self.c * dg - self.ca * self.ka * dy + self.k * q * inv_u * inv_u;
+        let d2n = self.c * d2g - self.ca * self.ka * d2y
+            + self.k * (d2g * inv_u - 2.0 * q * inv_u * inv_u * inv_u);
+        let d = self.cad + self.sad * y;
+        let dd = self.sad * dy;
+        let d2d = self.sad * d2y;
+        (dn * d - n * dd, d2n * d - n * d2d)
+    }
+
+    /// Newton iteration on h(x) = 0 from x0 with the analytic h'; None when an iterate leaves
+    /// the admissible region, h' <= 0 (not a minimum's neighbourhood) or it does not converge.
     fn minimise_warm(&self, x0: f64) -> Option<f64> {
-        if !self.admissible(x0) {
-            return None;
-        }
-        let mut x_prev = x0;
-        let mut h_prev = self.slope(x_prev);
-        let mut x = x0 * (1.0 + 1e-4) + 1e-6;
+        let mut x = x0;
         for _ in 0..12 {
-            let h = self.slope(x);
-            let dh = h - h_prev;
-            if dh == 0.0 || !dh.is_finite() {
-                return if h == 0.0 { Some(x) } else { None };
-            }
-            let step = h * (x - x_prev) / dh;
-            // A minimum needs h rising through zero (dF/dx from - to +).
-            if (x - x_prev) * dh < 0.0 {
-                return None;
-            }
-            x_prev = x;
-            h_prev = h;
-            x -= step;
             if !self.admissible(x) {
                 return None;
             }
+            let (h, dh) = self.slope_and_derivative(x);
+            // A minimum needs h rising through zero (dF/dx from - to +).
+            if !(dh > 0.0 && dh.is_finite()) {
+                return None;
+            }
+            let step = h / dh;
+            x -= step;
             // F is flat at its minimum (error ~ F'' dx^2): a step below 1e-8 leaves F exact to
-            // ~1e-15 relative, and the secant's next error is far smaller still.
+            // ~1e-15 relative, and Newton's next error is ~1e-16.
             if step.abs() <= 1e-8 * (1.0 + x.abs()) {
-                return Some(x);
+                return self.admissible(x).then_some(x);
             }
         }
         None
@@ -362,8 +371,8 @@ pub fn mckyes_body_force(
     w.body_force(1.0 / beta.tan(), beta, body)
 }
 
-/// [`mckyes_body_force`] warm-started from a failure-angle guess [rad] (e.g. the previous
-/// step's [`BodyForce::failure_angle_rad`]): a secant iteration on the analytic dF/dbeta, a few
+/// [`mckyes_body_force`] warm-started from a failure-angle guess \[rad\] (e.g. the previous
+/// step's [`BodyForce::failure_angle_rad`]): Newton's method on the analytic dF/dbeta, a few
 /// evaluations when the guess is close; falls back to the cold golden-section search when the
 /// guess is outside the admissible interval (0 included) or the iteration does not converge.
 /// Agrees with the cold result to ~1e-9 in beta.
@@ -392,17 +401,17 @@ pub fn mckyes_body_force_warm(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct D497Coefficients {
-    /// A [N / (m cm)].
+    /// A \[N / (m cm)\].
     pub a: f64,
-    /// B [N / (m cm km/h)].
+    /// B \[N / (m cm km/h)\].
     pub b: f64,
-    /// C [N / (m cm (km/h)^2)].
+    /// C \[N / (m cm (km/h)^2)\].
     pub c: f64,
 }
 
 impl D497Coefficients {
     /// Mouldboard plough: A 652, B 0, C 5.1 (ASABE D497, via MathWorks Tractor-Simscape
-    /// `implement.ssc` [S]).
+    /// `implement.ssc` \[S\]).
     pub const MOULDBOARD: D497Coefficients = D497Coefficients {
         a: 652.0,
         b: 0.0,
@@ -417,8 +426,8 @@ impl Default for D497Coefficients {
     }
 }
 
-/// ASABE D497 draft [N] with explicit coefficients: D = F_i (A + B S + C S^2) W T,
-/// S speed [km/h], W width [m], T depth [cm]. Zero for non-positive or non-finite depth/width.
+/// ASABE D497 draft \[N\] with explicit coefficients: D = F_i (A + B S + C S^2) W T,
+/// S speed \[km/h\], W width \[m\], T depth \[cm\]. Zero for non-positive or non-finite depth/width.
 pub fn asabe_d497_draft_with_n(
     coefficients: &D497Coefficients,
     texture: SoilTexture,
@@ -442,7 +451,7 @@ pub fn asabe_d497_draft_with_n(
     d.max(0.0)
 }
 
-/// ASABE D497 mouldboard-plough draft [N] (A 652, B 0, C 5.1; see
+/// ASABE D497 mouldboard-plough draft \[N\] (A 652, B 0, C 5.1; see
 /// [`asabe_d497_draft_with_n`]). `width_m` is the whole plough's working width.
 pub fn asabe_d497_draft_n(texture: SoilTexture, speed_mps: f64, width_m: f64, depth_m: f64) -> f64 {
     asabe_d497_draft_with_n(

@@ -150,13 +150,18 @@ impl HitchController {
         let wheel = Usable::of(inputs.wheel_speed_mps, timeout_s);
         let ground = Usable::of(inputs.ground_speed_mps, timeout_s);
 
-        // 1. Bumpless start from the first usable position.
+        // 1. Bumpless start from the first usable position. The command starts there and
+        // slews from the next step on: the `dt` of this step covers time before any position
+        // was known, and slewing over it would move the command faster than the rate limits
+        // from the moment it started (seen when an adapter's step comes late).
+        let mut slew_dt = dt;
         if self.command.is_none()
             && let Some(pos) = position.value()
         {
             let pos = pos.clamp(0.0, 1.0);
             self.command = Some(pos);
             self.held_target = pos;
+            slew_dt = 0.0;
         }
 
         // 2. Filters run on whatever is usable, also while holding.
@@ -310,7 +315,8 @@ impl HitchController {
             }
             Phase::Transport | Phase::InWork => p.lower_rate_per_s,
         };
-        command += (self.held_target - command).clamp(-lower_rate * dt, p.lift_rate_per_s * dt);
+        command +=
+            (self.held_target - command).clamp(-lower_rate * slew_dt, p.lift_rate_per_s * slew_dt);
         if (self.held_target - command).abs() <= 1e-12 {
             command = self.held_target;
         }

@@ -620,7 +620,11 @@ fn not_available_and_never_received_inputs() {
     i2.hitch_position = Measurement::fresh(0.45);
     let o = ctl.step(&i2, DT);
     assert_eq!(o.exit_reason, ExitReason::Clear);
-    assert!(o.hitch_position_command.unwrap() < 0.45);
+    assert_eq!(o.hitch_position_command, Some(0.45));
+    let o = ctl.step(&i2, DT);
+    let p = EcuParams::default();
+    let rate = p.lower_rate_per_s.min(p.lowering_into_work_rate_per_s);
+    assert!((o.hitch_position_command.unwrap() - (0.45 - rate * DT)).abs() < 1e-12);
 
     // Slip control on and the radar stops: hold, and say which input.
     let mut rig = Rig::new(slip_params(), slip_op(), 0.3);
@@ -695,4 +699,23 @@ fn outputs_serialise_for_the_recording() {
         out.hitch_position_command
     );
     assert_eq!(ControllerState::SlipLift.as_str(), "slip_lift");
+}
+
+/// The step that first receives a hitch position starts the command there and does not slew
+/// over its `dt` (which covers time before any position was known): a late first step (0.5 s,
+/// as when an adapter's timer fires late) must not jump the command by rate * 0.5 s.
+#[test]
+fn first_position_starts_the_command_without_slewing_over_the_late_dt() {
+    let p = EcuParams::default();
+    let mut ctl = HitchController::new(p);
+    let i = ControllerInputs {
+        hitch_position: Measurement::fresh(1.0),
+        operator: op(ControlMode::Position, 0.3),
+        ..ControllerInputs::default()
+    };
+    let o = ctl.step(&i, 0.5);
+    assert_eq!(o.hitch_position_command, Some(1.0));
+    let o = ctl.step(&i, 0.1);
+    let rate = p.lower_rate_per_s.min(p.lowering_into_work_rate_per_s);
+    assert!((o.hitch_position_command.unwrap() - (1.0 - rate * 0.1)).abs() < 1e-12);
 }

@@ -347,11 +347,11 @@ fn run_realtime(
     Ok(cmds)
 }
 
-/// The commands come every `command_period_s` (100 ms): median gap within 15 %, at least 75 %
-/// of the gaps within 30 %; natively also no gap under a third or over 3 periods. Inside the
-/// test VM, whose TCG guest on a loaded host sometimes stalls for half a second, only gaps
-/// over 10 periods fail: the adapter sends on a fixed grid (deadline += period), so a late
-/// send is followed by a short gap (down to a few ms) rather than a drift.
+/// The commands come every `command_period_s` (100 ms): median gap within 15 %; natively at
+/// least 75 % of the gaps within 30 % and no gap under a third or over 3 periods. Inside the
+/// test VM, whose TCG guest on a loaded host sometimes stalls for half a second, half of the
+/// gaps within 30 % and no gap over 10 periods: the adapter sends on a fixed grid (deadline
+/// += period), so a late send is followed by a short gap (down to a few ms), not a drift.
 fn check_period(cmds: &[Command]) -> Result<()> {
     let period_s = params()?.command_period_s;
     ensure!(cmds.len() >= 10, "only {} commands captured", cmds.len());
@@ -373,13 +373,17 @@ fn check_period(cmds: &[Command]) -> Result<()> {
         1e3 * max
     );
     let in_vm = std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1");
-    let (min_gaps, max_gaps) = if in_vm { (0.0, 10.0) } else { (1.0 / 3.0, 3.0) };
+    let (min_gaps, max_gaps, near_share) = if in_vm {
+        (0.0, 10.0, 0.5)
+    } else {
+        (1.0 / 3.0, 3.0, 0.75)
+    };
     ensure!(
         (median - period_s).abs() <= 0.15 * period_s,
         "median command period {median:.4} s, expected {period_s} s"
     );
     ensure!(
-        4 * near >= 3 * gaps.len(),
+        near as f64 >= near_share * gaps.len() as f64,
         "only {near} of {} command gaps within 30 % of {period_s} s",
         gaps.len()
     );
@@ -413,9 +417,12 @@ fn valid_from_first(cmds: &[Command]) -> Result<Vec<(f64, f64)>> {
 }
 
 /// From `start` the commands move monotonically to `target` never faster than `rate_per_s`
-/// (per captured interval, with one bit of quantisation and 50 ms of timing slack), arrive
-/// no sooner than the rate allows, and then stay at the target.
+/// (per captured interval, with one bit of quantisation and a timing slack for the send
+/// latency: 50 ms natively, 150 ms in the VM), arrive no sooner than the rate allows (the
+/// strict check, over the whole slew), and then stay at the target.
 fn check_slew(valid: &[(f64, f64)], start: f64, target: f64, rate_per_s: f64) -> Result<()> {
+    let in_vm = std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1");
+    let slack_s = if in_vm { 0.15 } else { 0.05 };
     let (t0, c0) = valid[0];
     ensure!(
         (c0 - start).abs() <= rate_per_s * 0.1 + 2.0 * POSITION_BIT,
@@ -430,7 +437,7 @@ fn check_slew(valid: &[(f64, f64)], start: f64, target: f64, rate_per_s: f64) ->
             "command moved away from the target: {a} -> {b}"
         );
         ensure!(
-            step <= rate_per_s * (tb - ta + 0.05) + POSITION_BIT,
+            step <= rate_per_s * (tb - ta + slack_s) + POSITION_BIT,
             "command moved {step} in {:.3} s: faster than {rate_per_s}/s",
             tb - ta
         );

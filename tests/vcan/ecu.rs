@@ -416,13 +416,14 @@ fn valid_from_first(cmds: &[Command]) -> Result<Vec<(f64, f64)>> {
         .collect()
 }
 
-/// From `start` the commands move monotonically to `target` never faster than `rate_per_s`
-/// (per captured interval, with one bit of quantisation and a timing slack for the send
-/// latency: 50 ms natively, 150 ms in the VM), arrive no sooner than the rate allows (the
-/// strict check, over the whole slew), and then stay at the target.
+/// From `start` the commands move monotonically to `target`, arrive no sooner than
+/// `rate_per_s` allows (over the whole slew) and then stay at the target. Natively also per
+/// captured interval: never faster than the rate, with one bit of quantisation and 50 ms of
+/// send latency. Inside the VM that per-interval check is skipped: a guest stall delivers a
+/// frame hundreds of ms late, so capture times do not tell when its value was computed.
 fn check_slew(valid: &[(f64, f64)], start: f64, target: f64, rate_per_s: f64) -> Result<()> {
     let in_vm = std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1");
-    let slack_s = if in_vm { 0.15 } else { 0.05 };
+    let slack_s = if in_vm { f64::INFINITY } else { 0.05 };
     let (t0, c0) = valid[0];
     ensure!(
         (c0 - start).abs() <= rate_per_s * 0.1 + 2.0 * POSITION_BIT,

@@ -415,6 +415,10 @@ impl Plant {
                 self.state.outputs
             }
             Err(_) => {
+                // Keep the last good pose and forces, but the tractor keeps moving at its last
+                // ground speed: a point of the field where the solve fails is passed, not
+                // retried forever.
+                self.state.outputs.distance_m = distance;
                 let mut out = self.state.outputs;
                 out.flags.solver_not_converged = true;
                 self.mb.reset_factorisation();

@@ -339,6 +339,43 @@ fn non_convergence_keeps_the_last_good_state() {
 }
 
 #[test]
+fn a_non_converged_step_still_moves_the_tractor_on() {
+    // Regression: a failed solve used to keep the distance too, so every later step retried
+    // the same point of the field and the run never got past it.
+    let mut cfg = default_config();
+    cfg.solver.max_newton_iterations = 1;
+    cfg.solver.max_coupling_iterations = 2;
+    let mut plant = uniform_plant(cfg);
+    let omega = 2.0 / plant.rolling_radius_m();
+    let raised = PlantInputs {
+        hitch: HitchInput::Measured(1.0),
+        wheel_angular_speed_rad_s: omega,
+    };
+    let mut moving = plant.step(&raised, 0.01);
+    for _ in 0..20 {
+        moving = plant.step(&raised, 0.01);
+    }
+    assert!(!moving.flags.solver_not_converged);
+    assert!(moving.ground_speed_mps > 1.0, "{}", moving.ground_speed_mps);
+    let failed = plant.step(
+        &PlantInputs {
+            hitch: HitchInput::Measured(0.0),
+            wheel_angular_speed_rad_s: omega,
+        },
+        0.01,
+    );
+    assert!(failed.flags.solver_not_converged);
+    let expected = moving.distance_m + moving.ground_speed_mps * 0.01;
+    assert!(
+        (failed.distance_m - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        failed.distance_m
+    );
+    let next = plant.step(&raised, 0.01);
+    assert!(next.distance_m > failed.distance_m);
+}
+
+#[test]
 fn config_errors_name_the_key_and_the_range() {
     let bad = DEFAULT_TOML.replace(
         "vertical_stiffness_n_per_m = 760000.0",

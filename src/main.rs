@@ -21,6 +21,10 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// A virtual field test: plant + bus + emulated ECU, recorded to MCAP (the main command).
+    Run(cmd::run::Args),
+    /// The plant service alone on a CAN interface, for a real or external ECU.
+    Plant(cmd::plant::Args),
     /// Steady state of the plant at one operating point.
     OperatingPoint(cmd::operating_point::Args),
     /// CAN tools (monitor).
@@ -51,6 +55,8 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Run(args) => cmd::run::run(args),
+        Command::Plant(args) => cmd::plant::run(args),
         Command::OperatingPoint(args) => cmd::operating_point::run(args),
         Command::Can(c) => cmd::can::run(c),
         Command::Ecu(args) => cmd::ecu::run(args),

@@ -1,4 +1,22 @@
 //! hitchbench-service: configuration, the run loop and its clocks, orchestration of plant, bus,
-//! emulated ECU and recorder. See ARCHITECTURE.md.
+//! emulated ECU and recorder. See `ARCHITECTURE-service.md`.
+//!
+//! * [`config`]: the run configuration (TOML, composed of plant, field, ECU, map and run
+//!   sections; embedded defaults).
+//! * [`node`]: the sans-IO [`node::PlantNode`] (sensor frames on the grid, lockstep tick, ECU
+//!   timeout).
+//! * [`run`]: one run on the in-process pump, a SocketCAN interface, or the real-time loop.
+//! * [`clock`]: absolute-deadline schedule, lateness statistics, real-time thread set-up.
+//! * [`recording`], [`summary`]: what a run records and reports.
 
 pub mod clock;
+pub mod config;
+pub mod node;
+pub mod recording;
+pub mod run;
+pub mod summary;
+
+pub use config::{ConfigError, Overrides, RunConfig, RunSettings};
+pub use node::{NodeEvent, NodeSettings, PlantNode};
+pub use run::{ClockMode, RunOptions, RunReport, ServiceError, run};
+pub use summary::RunSummary;

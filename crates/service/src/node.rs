@@ -1,0 +1,561 @@
+//! [`PlantNode`]: the sans-IO plant service (quinn-proto style, like the ECU's `EcuNode`).
+//!
+//! The node owns the [`Plant`] and the signal map and knows nothing about buses, clocks or
+//! threads. Time enters as the step index `k` of a fixed grid (`t_k = k * step_s`) and as the
+//! arrival time handed to [`PlantNode::on_frame`]. Per step the driver calls
+//! [`PlantNode::step`], which
+//! 1. checks the ECU timeout (no ECU frame for `ecu_timeout_periods` ECU command periods:
+//!    flag `ecu_timeout`, hold the last input; frames that come back clear it: `ecu_resumed`),
+//! 2. steps the plant with the held hitch command,
+//! 3. returns the sensor frames due on the grid (each message of direction `plant_to_ecu` with
+//!    a period `p` is due when `k` enters a new slot of `round(p / step_s)` steps), then, in
+//!    lockstep, the `HbLockstepTick` frame (sequence `k`, simulated time `t_k`).
+//!
+//! The driver sends those frames, then feeds every received frame to
+//! [`PlantNode::on_frame`]. In lockstep the ECU answers each tick with exactly one hitch
+//! command frame (`hitch_position_command`), its acknowledgement of the step.
+
+use hitchbench_can::map::{MappedMessage, MapError};
+use hitchbench_can::{Direction, Frame, MappedCodec};
+use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
+
+/// Bench name of the ECU's hitch command (fraction of stroke).
+pub const SIGNAL_COMMAND: &str = "hitch_position_command";
+/// Bench name of the lockstep tick sequence.
+pub const SIGNAL_TICK: &str = "lockstep_tick";
+/// Bench name of the lockstep tick time [s].
+pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
+
+/// Node settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NodeSettings {
+    /// Plant step period [s].
+    pub step_s: f64,
+    /// Driven-wheel circumferential speed [m/s].
+    pub wheel_speed_mps: f64,
+    /// Hitch command held until the first ECU frame [fraction].
+    pub initial_hitch_command: f64,
+    /// ECU timeout [ECU command periods].
+    pub ecu_timeout_periods: f64,
+    /// Send the lockstep tick after each step's sensor frames.
+    pub lockstep: bool,
+}
+
+/// A node that cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The map has no ECU-to-plant message carrying `hitch_position_command`.
+    #[error(
+        "signal map has no `{SIGNAL_COMMAND}` signal in an ecu_to_plant message: the plant needs the ECU's hitch command"
+    )]
+    NoCommand,
+    /// Lockstep needs the tick message.
+    #[error(
+        "signal map has no plant_to_ecu message carrying `{SIGNAL_TICK}`: virtual lockstep needs the tick (HbLockstepTick in bench-configs/can/isobus-map.toml)"
+    )]
+    NoTick,
+    /// Encoding failed (a bug in the value limits, reported rather than panicking).
+    #[error(transparent)]
+    Map(#[from] MapError),
+}
+
+/// Something the node wants recorded in `/run/events`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NodeEvent {
+    /// No ECU frame for longer than the timeout: the input is held.
+    EcuTimeout {
+        /// Simulated time [s].
+        t_s: f64,
+        /// Time since the last ECU frame (or the start) [s].
+        silent_s: f64,
+    },
+    /// ECU frames are back.
+    EcuResumed {
+        /// Time of the frame [s].
+        t_s: f64,
+        /// How long the timeout lasted [s].
+        after_s: f64,
+    },
+}
+
+/// What one step produced.
+#[derive(Debug, Clone)]
+pub struct StepOutput {
+    /// Step index.
+    pub index: u64,
+    /// Simulated time of the step [s].
+    pub t_s: f64,
+    /// Plant outputs.
+    pub outputs: PlantOutputs,
+    /// Hitch command used for the step [fraction].
+    pub hitch_command: f64,
+    /// Whether the ECU is timed out during this step.
+    pub ecu_timeout: bool,
+    /// Frames to send, in order (sensor frames, then the tick).
+    pub frames: Vec<Frame>,
+    /// Events raised by this step.
+    pub events: Vec<NodeEvent>,
+}
+
+/// Per-message transmit state on the step grid.
+#[derive(Debug, Clone)]
+struct TxSlot {
+    mapped: usize,
+    period_steps: u64,
+    last_slot: Option<u64>,
+}
+
+/// Value limits of a mapped plant-to-ECU signal in SI units (to saturate like a sensor).
+#[derive(Debug, Clone)]
+struct Limit {
+    name: String,
+    lo: f64,
+    hi: f64,
+}
+
+/// Counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NodeCounters {
+    /// Steps run.
+    pub steps: u64,
+    /// Frames produced.
+    pub frames_tx: u64,
+    /// ECU command frames consumed.
+    pub ecu_frames: u64,
+    /// Received frames that were not ECU commands.
+    pub frames_ignored: u64,
+    /// Timeouts entered.
+    pub ecu_timeouts: u64,
+}
+
+/// The sans-IO plant node (module docs).
+#[derive(Debug, Clone)]
+pub struct PlantNode {
+    plant: Plant,
+    codec: MappedCodec,
+    settings: NodeSettings,
+    tx: Vec<TxSlot>,
+    tick: Option<usize>,
+    limits: Vec<Limit>,
+    ecu_timeout_s: f64,
+    command: f64,
+    last_ecu_t_s: f64,
+    timed_out_since_s: Option<f64>,
+    last_index: Option<u64>,
+    wheel_distance_m: f64,
+    pending_events: Vec<NodeEvent>,
+    counters: NodeCounters,
+}
+
+impl PlantNode {
+    /// A node around `plant` with `codec`. The ECU timeout is `ecu_timeout_periods` times the
+    /// period of the command message in the map (the step period when the map gives 0).
+    pub fn new(plant: Plant, codec: MappedCodec, settings: NodeSettings) -> Result<Self, NodeError> {
+        let cmd = codec
+            .messages()
+            .iter()
+            .find(|m| {
+                m.direction == Direction::EcuToPlant
+                    && m.signals.iter().any(|s| s.name == SIGNAL_COMMAND)
+            })
+            .ok_or(NodeError::NoCommand)?;
+        let cmd_period_s = if cmd.period_s > 0.0 {
+            cmd.period_s
+        } else {
+            settings.step_s
+        };
+        let step_s = settings.step_s;
+        let mut tx = Vec::new();
+        let mut tick = None;
+        for (i, m) in codec.messages().iter().enumerate() {
+            if m.direction != Direction::PlantToEcu {
+                continue;
+            }
+            if m.signals.iter().any(|s| s.name == SIGNAL_TICK) {
+                tick = Some(i);
+                continue;
+            }
+            if m.period_s > 0.0 {
+                let period_steps = ((m.period_s / step_s).round() as u64).max(1);
+                tx.push(TxSlot {
+                    mapped: i,
+                    period_steps,
+                    last_slot: None,
+                });
+            }
+        }
+        if settings.lockstep && tick.is_none() {
+            return Err(NodeError::NoTick);
+        }
+        let limits = signal_limits(&codec);
+        Ok(PlantNode {
+            plant,
+            codec,
+            settings,
+            tx,
+            tick,
+            limits,
+            ecu_timeout_s: settings.ecu_timeout_periods * cmd_period_s,
+            command: settings.initial_hitch_command,
+            last_ecu_t_s: 0.0,
+            timed_out_since_s: None,
+            last_index: None,
+            wheel_distance_m: 0.0,
+            pending_events: Vec::new(),
+            counters: NodeCounters::default(),
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &NodeSettings {
+        &self.settings
+    }
+    /// The plant.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+    /// The codec.
+    pub fn codec(&self) -> &MappedCodec {
+        &self.codec
+    }
+    /// Counters.
+    pub fn counters(&self) -> NodeCounters {
+        self.counters
+    }
+    /// ECU timeout [s].
+    pub fn ecu_timeout_s(&self) -> f64 {
+        self.ecu_timeout_s
+    }
+    /// Whether the ECU is timed out now.
+    pub fn is_ecu_timed_out(&self) -> bool {
+        self.timed_out_since_s.is_some()
+    }
+    /// The hitch command held now.
+    pub fn hitch_command(&self) -> f64 {
+        self.command
+    }
+    /// Time of grid step `index` [s].
+    pub fn time_of(&self, index: u64) -> f64 {
+        index as f64 * self.settings.step_s
+    }
+
+    /// A received frame at `t_s` (the current step's time in lockstep). ECU command frames
+    /// update the held input and clear a timeout; others are counted and ignored. Returns
+    /// whether it was an ECU frame (in lockstep: the answer to the tick).
+    pub fn on_frame(&mut self, frame: &Frame, t_s: f64) -> bool {
+        let mut command = None;
+        let mut has_command = false;
+        let Some(m) = self.codec.decode_incoming_with(frame, |name, v| {
+            if name == SIGNAL_COMMAND {
+                has_command = true;
+                command = v;
+            }
+        }) else {
+            self.counters.frames_ignored += 1;
+            return false;
+        };
+        if m.direction != Direction::EcuToPlant || !has_command {
+            self.counters.frames_ignored += 1;
+            return false;
+        }
+        self.counters.ecu_frames += 1;
+        // A frame saying "not available" shows the ECU is alive but gives no new command.
+        if let Some(c) = command.filter(|c| c.is_finite()) {
+            self.command = c.clamp(0.0, 1.0);
+        }
+        self.last_ecu_t_s = t_s;
+        if let Some(since) = self.timed_out_since_s.take() {
+            self.pending_events.push(NodeEvent::EcuResumed {
+                t_s,
+                after_s: (t_s - since).max(0.0),
+            });
+        }
+        true
+    }
+
+    /// Runs grid step `index` (module docs). Indices must increase; a gap (skipped real-time
+    /// deadlines) makes one longer step.
+    pub fn step(&mut self, index: u64) -> Result<StepOutput, NodeError> {
+        let t_s = self.time_of(index);
+        let dt_s = match self.last_index {
+            Some(last) if index > last => (index - last) as f64 * self.settings.step_s,
+            Some(_) => 0.0,
+            None => 0.0,
+        };
+        self.last_index = Some(index);
+        let mut events = std::mem::take(&mut self.pending_events);
+        let silent_s = t_s - self.last_ecu_t_s;
+        if self.timed_out_since_s.is_none() && silent_s > self.ecu_timeout_s + 1e-9 {
+            self.timed_out_since_s = Some(t_s);
+            self.counters.ecu_timeouts += 1;
+            events.push(NodeEvent::EcuTimeout { t_s, silent_s });
+        }
+        let r = self.plant.rolling_radius_m();
+        let inputs = PlantInputs {
+            hitch: HitchInput::Command(self.command),
+            wheel_angular_speed_rad_s: self.settings.wheel_speed_mps / r,
+        };
+        let outputs = self.plant.step(&inputs, dt_s);
+        self.wheel_distance_m += outputs.wheel_speed_mps * dt_s;
+        let values = self.sensor_values(&outputs);
+        let lookup = |name: &str| values.iter().find(|(n, _)| *n == name).and_then(|(_, v)| *v);
+        let mut frames = Vec::with_capacity(self.tx.len() + 1);
+        for slot in &mut self.tx {
+            let s = index / slot.period_steps;
+            if slot.last_slot == Some(s) {
+                continue;
+            }
+            slot.last_slot = Some(s);
+            if let Some(m) = self.codec.messages().get(slot.mapped) {
+                frames.push(encode_clamped(&self.codec, m, &self.limits, &lookup)?);
+            }
+        }
+        if self.settings.lockstep
+            && let Some(m) = self.tick.and_then(|i| self.codec.messages().get(i))
+        {
+            let seq = (index % (1u64 << 32)) as f64;
+            let time = t_s.rem_euclid(4_294_967.295);
+            let tick_values = [(SIGNAL_TICK, seq), (SIGNAL_TICK_TIME, time)];
+            frames.push(self.codec.encode_message(m, &tick_values)?);
+        }
+        self.counters.steps += 1;
+        self.counters.frames_tx += frames.len() as u64;
+        Ok(StepOutput {
+            index,
+            t_s,
+            outputs,
+            hitch_command: self.command,
+            ecu_timeout: self.timed_out_since_s.is_some(),
+            frames,
+            events,
+        })
+    }
+
+    /// Bench values of the plant-to-ECU signals from the plant outputs (names of
+    /// `bench-configs/can/isobus-map.toml`; a name the plant has no value for is sent as
+    /// "not available").
+    fn sensor_values(&self, o: &PlantOutputs) -> [(&'static str, Option<f64>); 21] {
+        let b = |x: bool| Some(if x { 1.0 } else { 0.0 });
+        let at_stop = o.hitch_position_fraction <= 1e-6 || o.hitch_position_fraction >= 1.0 - 1e-6;
+        [
+            ("hitch_position", Some(o.hitch_position_fraction)),
+            ("hitch_in_work", b(!o.flags.raised)),
+            ("hitch_lower_link_force", None),
+            ("draft_n", Some(o.draft_n)),
+            ("wheel_speed_mps", Some(o.wheel_speed_mps)),
+            ("wheel_distance_m", Some(self.wheel_distance_m)),
+            ("wheel_direction", Some(1.0)),
+            ("ground_speed_mps", Some(o.ground_speed_mps)),
+            ("ground_distance_m", Some(o.distance_m)),
+            ("ground_direction", Some(1.0)),
+            ("selected_speed_mps", Some(o.ground_speed_mps)),
+            ("selected_speed_source", Some(1.0)),
+            ("engine_speed_rpm", None),
+            ("draft_left_n", Some(o.draft_left_n)),
+            ("draft_right_n", Some(o.draft_right_n)),
+            ("wheel_slip", Some(o.slip)),
+            ("traction_coefficient", Some(o.mu_star)),
+            ("implement_in_soil", b(!o.flags.raised)),
+            ("hitch_at_end_stop", b(at_stop)),
+            ("wheel_spin", b(o.flags.traction_limited)),
+            ("plant_fault", b(o.flags.solver_not_converged)),
+        ]
+    }
+}
+
+/// Encodes `m` with every value saturated into its signal's encodable range.
+fn encode_clamped(
+    codec: &MappedCodec,
+    m: &MappedMessage,
+    limits: &[Limit],
+    lookup: &impl Fn(&str) -> Option<f64>,
+) -> Result<Frame, MapError> {
+    let source = |name: &str| {
+        let v = lookup(name)?;
+        if !v.is_finite() {
+            return None;
+        }
+        Some(match limits.iter().find(|l| l.name == name) {
+            Some(l) => v.clamp(l.lo, l.hi),
+            None => v,
+        })
+    };
+    codec.encode_message(m, &source)
+}
+
+/// SI limits of every mapped signal: the DBC range (or the raw range), converted with the
+/// map's `si = dbc * scale + si_offset`, shrunk by one raw step so rounding stays inside.
+fn signal_limits(codec: &MappedCodec) -> Vec<Limit> {
+    let mut out = Vec::new();
+    for m in codec.messages() {
+        let Some(def) = codec.database().message(m.message_index) else {
+            continue;
+        };
+        for s in &m.signals {
+            let Some(d) = def.signals.get(s.signal_index) else {
+                continue;
+            };
+            let (rlo, rhi) = d.raw_limits();
+            let (mut lo, mut hi) = (rlo * d.factor + d.offset, rhi * d.factor + d.offset);
+            if lo > hi {
+                std::mem::swap(&mut lo, &mut hi);
+            }
+            if let Some((a, b)) = d.range {
+                lo = lo.max(a);
+                hi = hi.min(b);
+            }
+            let step = d.factor.abs();
+            let (lo, hi) = (lo + step, hi - step);
+            let (mut a, mut b) = (lo * s.scale + s.si_offset, hi * s.scale + s.si_offset);
+            if a > b {
+                std::mem::swap(&mut a, &mut b);
+            }
+            out.push(Limit {
+                name: s.name.clone(),
+                lo: a,
+                hi: b,
+            });
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hitchbench_plant::config::PlantConfig;
+    use hitchbench_plant::field::FieldProfile;
+
+    fn node(lockstep: bool) -> PlantNode {
+        let cfg = PlantConfig::from_toml_str(crate::config::DEFAULT_PLANT_TOML, "default.toml")
+            .expect("default plant");
+        let field = FieldProfile::uniform(cfg.soil, 0.0, 100.0);
+        let plant = Plant::new(cfg, field).expect("plant");
+        PlantNode::new(
+            plant,
+            MappedCodec::isobus(),
+            NodeSettings {
+                step_s: 0.01,
+                wheel_speed_mps: 2.0,
+                initial_hitch_command: 1.0,
+                ecu_timeout_periods: 3.0,
+                lockstep,
+            },
+        )
+        .expect("node")
+    }
+
+    fn command_frame(c: &MappedCodec, v: Option<f64>) -> Frame {
+        let m = c.message("HitchPtoCommands").expect("mapped");
+        match v {
+            Some(v) => c.encode_message(m, &[(SIGNAL_COMMAND, v)]).expect("encode"),
+            None => c.encode_message(m, &[] as &[(&str, f64)]).expect("encode"),
+        }
+    }
+
+    #[test]
+    fn sensor_frames_follow_the_map_periods_and_the_tick_closes_each_step() {
+        let mut n = node(true);
+        let mut counts = std::collections::BTreeMap::<String, usize>::new();
+        for k in 0..100 {
+            let out = n.step(k).expect("step");
+            let last = out.frames.last().expect("tick");
+            let (m, _) = n.codec().decode_incoming(last).expect("decodes");
+            assert_eq!(m.name, "HbLockstepTick");
+            for f in &out.frames {
+                let (m, _) = n.codec().decode_incoming(f).expect("decodes");
+                *counts.entry(m.name.clone()).or_default() += 1;
+            }
+        }
+        // 1 s at 100 Hz: 0.1 s messages 10 times, EEC1 (0.02 s) 50 times, the tick 100 times.
+        assert_eq!(counts["RearHitchStatus"], 10);
+        assert_eq!(counts["EEC1"], 50);
+        assert_eq!(counts["HbLockstepTick"], 100);
+        assert_eq!(counts.get("HitchPtoCommands"), None);
+    }
+
+    #[test]
+    fn tick_carries_sequence_and_time() {
+        let mut n = node(true);
+        let out = n.step(250).expect("step");
+        let (_, vals) = n.codec().decode_incoming(out.frames.last().expect("tick")).expect("decode");
+        let get = |k: &str| vals.iter().find(|(n, _)| *n == k).and_then(|(_, v)| *v);
+        assert_eq!(get(SIGNAL_TICK), Some(250.0));
+        assert!((get(SIGNAL_TICK_TIME).expect("time") - 2.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ecu_timeout_after_the_configured_periods_holds_the_input_and_resumes() {
+        let mut n = node(true);
+        let codec = n.codec().clone();
+        // 3 periods of 0.1 s = 0.3 s.
+        assert!((n.ecu_timeout_s() - 0.3).abs() < 1e-12);
+        // The ECU answers steps 0..=9 with 0.3.
+        for k in 0..10 {
+            let out = n.step(k).expect("step");
+            assert!(!out.ecu_timeout);
+            assert!(n.on_frame(&command_frame(&codec, Some(0.3)), out.t_s));
+        }
+        assert!((n.hitch_command() - 0.3).abs() < 0.005);
+        // Silence from t = 0.09 s: at 0.39 s the silence is 0.30 s (not over), at 0.40 s over.
+        let mut timeout_at = None;
+        for k in 10..60 {
+            let out = n.step(k).expect("step");
+            if let Some(NodeEvent::EcuTimeout { t_s, silent_s }) = out.events.first() {
+                timeout_at = Some((*t_s, *silent_s));
+            }
+            // The held input stays the last command.
+            assert!((out.hitch_command - 0.3).abs() < 0.005);
+        }
+        let (t, silent) = timeout_at.expect("timed out");
+        assert!((t - 0.40).abs() < 1e-9, "timeout at {t}");
+        assert!((silent - 0.31).abs() < 1e-9);
+        assert!(n.is_ecu_timed_out());
+        assert_eq!(n.counters().ecu_timeouts, 1);
+        // A frame comes back at 0.6 s: resumed, reported with the next step, new input used.
+        assert!(n.on_frame(&command_frame(&codec, Some(0.5)), 0.6));
+        assert!(!n.is_ecu_timed_out());
+        let out = n.step(60).expect("step");
+        assert!(matches!(
+            out.events.as_slice(),
+            [NodeEvent::EcuResumed { t_s, after_s }] if (*t_s - 0.6).abs() < 1e-9 && (*after_s - 0.2).abs() < 1e-9
+        ));
+        assert!((out.hitch_command - 0.5).abs() < 0.005);
+    }
+
+    #[test]
+    fn a_not_available_command_keeps_the_ecu_alive_without_changing_the_input() {
+        let mut n = node(true);
+        let codec = n.codec().clone();
+        for k in 0..100 {
+            let out = n.step(k).expect("step");
+            assert!(out.events.is_empty(), "step {k}: {:?}", out.events);
+            assert!(n.on_frame(&command_frame(&codec, None), out.t_s));
+        }
+        assert_eq!(n.hitch_command(), 1.0);
+    }
+
+    #[test]
+    fn no_ecu_at_all_times_out_once() {
+        let mut n = node(false);
+        let mut events = 0;
+        for k in 0..200 {
+            let out = n.step(k).expect("step");
+            events += out.events.len();
+            assert!(out.frames.iter().all(|f| {
+                n.codec().decode_incoming(f).is_some_and(|(m, _)| m.name != "HbLockstepTick")
+            }));
+        }
+        assert_eq!(events, 1);
+        assert_eq!(n.counters().ecu_timeouts, 1);
+    }
+
+    #[test]
+    fn frames_of_other_messages_are_ignored() {
+        let mut n = node(true);
+        let out = n.step(0).expect("step");
+        let sensor = out.frames.first().expect("a sensor frame").to_owned();
+        assert!(!n.on_frame(&sensor, 0.0));
+        assert_eq!(n.counters().frames_ignored, 1);
+    }
+}

@@ -1,0 +1,465 @@
+//! What a run writes to its MCAP recording, through `hitchbench-record`.
+//!
+//! Channels: `/can/tx` and `/can/rx` (raw frames as the plant sends and receives them),
+//! `/can/decoded/<Message>` for every mapped message (SI values), `/plant/state` every step,
+//! `/ecu/state` every ECU step when the ECU is emulated in this process, `/run/events`,
+//! `/run/timing`. In virtual time every record waits for queue space (nothing is dropped, the
+//! run just waits); in real time records are queued without blocking and drops are counted.
+
+use hitchbench_can::{Frame, MappedCodec};
+use hitchbench_ecu::ControllerOutputs;
+use hitchbench_plant::plant::PlantOutputs;
+use hitchbench_record::records::TOPIC_ECU_STATE;
+use hitchbench_record::records::TOPIC_PLANT_STATE;
+use hitchbench_record::{
+    CanDirection, CanFrameRecord, CanInterfaceId, ChannelId, DecodedChannel, LoopTiming, Record,
+    RecordError, RecordHandle, RunEvent, SignalSpec,
+};
+use serde::Serialize;
+use serde_json::json;
+
+/// Field values under the rear axle, for `/plant/state`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FieldState {
+    /// Cone index [kPa].
+    pub cone_index_kpa: f64,
+    /// Bulk unit weight [N/m^3].
+    pub bulk_unit_weight_n_m3: f64,
+    /// Cohesion [Pa].
+    pub cohesion_pa: f64,
+    /// Internal friction angle [deg].
+    pub friction_angle_deg: f64,
+    /// Soil-metal friction angle [deg].
+    pub soil_metal_friction_deg: f64,
+    /// Adhesion [Pa].
+    pub adhesion_pa: f64,
+    /// Surface height [m].
+    pub surface_height_m: f64,
+}
+
+/// Status flags, for `/plant/state`.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FlagsState {
+    /// No share tip in the soil.
+    pub raised: bool,
+    /// Wheel spin.
+    pub traction_limited: bool,
+    /// The static solve did not converge.
+    pub solver_not_converged: bool,
+    /// Past the end of the field.
+    pub end_of_field: bool,
+    /// No ECU frame for the configured periods: the input is held.
+    pub ecu_timeout: bool,
+}
+
+/// One `/plant/state` record. Contains no wall-clock value, so virtual-time runs give
+/// byte-identical payloads.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlantState {
+    /// Step index.
+    pub step: u64,
+    /// Simulated time [s].
+    pub t_s: f64,
+    /// Distance travelled by the rear axle [m].
+    pub distance_m: f64,
+    /// Hitch command used [fraction].
+    pub hitch_command: f64,
+    /// Hitch position [fraction].
+    pub hitch_position: f64,
+    /// Lift-arm angle [rad].
+    pub lift_arm_angle_rad: f64,
+    /// Absolute coordinates [x, y, phi] of tractor, lower link, top link, lift arm, lift rod,
+    /// plough [m, m, rad].
+    pub pose: [f64; 18],
+    /// Draught [N].
+    pub draft_n: f64,
+    /// Left pin share [N].
+    pub draft_left_n: f64,
+    /// Right pin share [N].
+    pub draft_right_n: f64,
+    /// Lower links, vertical [N].
+    pub lower_link_vertical_n: f64,
+    /// Top link, horizontal [N].
+    pub top_link_horizontal_n: f64,
+    /// Lift-arm torque [N m].
+    pub lift_arm_torque_nm: f64,
+    /// Plough horizontal force [N].
+    pub plough_horizontal_n: f64,
+    /// Plough vertical force [N].
+    pub plough_vertical_n: f64,
+    /// Working depth per body [m].
+    pub depths_m: Vec<f64>,
+    /// Mean working depth [m].
+    pub mean_depth_m: f64,
+    /// Wheel speed omega r [m/s].
+    pub wheel_speed_mps: f64,
+    /// Ground speed [m/s].
+    pub ground_speed_mps: f64,
+    /// Slip.
+    pub slip: f64,
+    /// mu*.
+    pub mu_star: f64,
+    /// Axle loads front, rear [N].
+    pub axle_loads_n: [f64; 2],
+    /// Mobility numbers front, rear.
+    pub mobility_numbers: [f64; 2],
+    /// Field under the rear axle.
+    pub field: FieldState,
+    /// Flags.
+    pub flags: FlagsState,
+}
+
+impl PlantState {
+    /// From one step's outputs.
+    pub fn new(step: u64, t_s: f64, hitch_command: f64, ecu_timeout: bool, o: &PlantOutputs) -> Self {
+        let s = &o.field.soil;
+        PlantState {
+            step,
+            t_s,
+            distance_m: o.distance_m,
+            hitch_command,
+            hitch_position: o.hitch_position_fraction,
+            lift_arm_angle_rad: o.lift_arm_angle_rad,
+            pose: o.pose.coordinates,
+            draft_n: o.draft_n,
+            draft_left_n: o.draft_left_n,
+            draft_right_n: o.draft_right_n,
+            lower_link_vertical_n: o.lower_link_vertical_n,
+            top_link_horizontal_n: o.top_link_horizontal_n,
+            lift_arm_torque_nm: o.lift_arm_torque_nm,
+            plough_horizontal_n: o.plough_horizontal_n,
+            plough_vertical_n: o.plough_vertical_n,
+            depths_m: o.depths().to_vec(),
+            mean_depth_m: o.mean_depth_m,
+            wheel_speed_mps: o.wheel_speed_mps,
+            ground_speed_mps: o.ground_speed_mps,
+            slip: o.slip,
+            mu_star: o.mu_star,
+            axle_loads_n: o.axle_loads_n,
+            mobility_numbers: o.mobility_numbers,
+            field: FieldState {
+                cone_index_kpa: s.cone_index_kpa,
+                bulk_unit_weight_n_m3: s.bulk_unit_weight_n_m3,
+                cohesion_pa: s.cohesion_pa,
+                friction_angle_deg: s.friction_angle_deg,
+                soil_metal_friction_deg: s.soil_metal_friction_deg,
+                adhesion_pa: s.adhesion_pa,
+                surface_height_m: o.field.surface_height_m,
+            },
+            flags: FlagsState {
+                raised: o.flags.raised,
+                traction_limited: o.flags.traction_limited,
+                solver_not_converged: o.flags.solver_not_converged,
+                end_of_field: o.flags.end_of_field,
+                ecu_timeout,
+            },
+        }
+    }
+}
+
+/// JSON schema of `/plant/state`.
+pub fn plant_state_schema() -> serde_json::Value {
+    let num = json!({"type": "number"});
+    let nums = |n: usize| json!({"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n});
+    let field_props: serde_json::Map<String, serde_json::Value> = [
+        "cone_index_kpa",
+        "bulk_unit_weight_n_m3",
+        "cohesion_pa",
+        "friction_angle_deg",
+        "soil_metal_friction_deg",
+        "adhesion_pa",
+        "surface_height_m",
+    ]
+    .iter()
+    .map(|k| (k.to_string(), num.clone()))
+    .collect();
+    let flags: serde_json::Map<String, serde_json::Value> = [
+        "raised",
+        "traction_limited",
+        "solver_not_converged",
+        "end_of_field",
+        "ecu_timeout",
+    ]
+    .iter()
+    .map(|k| (k.to_string(), json!({"type": "boolean"})))
+    .collect();
+    let mut props = serde_json::Map::new();
+    props.insert("step".into(), json!({"type": "integer", "minimum": 0}));
+    for k in [
+        "t_s",
+        "distance_m",
+        "hitch_command",
+        "hitch_position",
+        "lift_arm_angle_rad",
+        "draft_n",
+        "draft_left_n",
+        "draft_right_n",
+        "lower_link_vertical_n",
+        "top_link_horizontal_n",
+        "lift_arm_torque_nm",
+        "plough_horizontal_n",
+        "plough_vertical_n",
+        "mean_depth_m",
+        "wheel_speed_mps",
+        "ground_speed_mps",
+        "slip",
+        "mu_star",
+    ] {
+        props.insert(k.into(), num.clone());
+    }
+    props.insert("pose".into(), nums(18));
+    props.insert(
+        "depths_m".into(),
+        json!({"type": "array", "items": {"type": "number"}}),
+    );
+    props.insert("axle_loads_n".into(), nums(2));
+    props.insert("mobility_numbers".into(), nums(2));
+    let field_required: Vec<&String> = field_props.keys().collect();
+    let flags_required: Vec<&String> = flags.keys().collect();
+    props.insert(
+        "field".into(),
+        json!({"type": "object", "properties": field_props.clone(), "required": field_required, "additionalProperties": false}),
+    );
+    props.insert(
+        "flags".into(),
+        json!({"type": "object", "properties": flags.clone(), "required": flags_required, "additionalProperties": false}),
+    );
+    let required: Vec<String> = props.keys().cloned().collect();
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "hitchbench.PlantState",
+        "description": "plant state after one step, SI units",
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": false
+    })
+}
+
+/// One `/ecu/state` record.
+#[derive(Debug, Clone, Serialize)]
+pub struct EcuState {
+    /// Simulated (lockstep) or monotonic (real time) time of the step [s].
+    pub t_s: f64,
+    /// Rear hitch position command [fraction], null before the first hitch position.
+    pub hitch_position_command: Option<f64>,
+    /// Controller state.
+    pub state: &'static str,
+    /// Exit/reason code (SPN 5819 numbering).
+    pub exit_code: u8,
+    /// Required inputs missing or stale (hitch position, draft, wheel speed, ground speed).
+    pub missing_inputs: [bool; 4],
+    /// Target position after the deadband.
+    pub target_position: Option<f64>,
+    /// Filtered draft [N].
+    pub draft_filtered_n: Option<f64>,
+    /// Draft reference [N].
+    pub draft_reference_n: Option<f64>,
+    /// Learned reference [N].
+    pub learned_reference_n: Option<f64>,
+    /// Relative draft error.
+    pub draft_error_rel: Option<f64>,
+    /// Draft integral [fraction].
+    pub draft_integral: f64,
+    /// Slip.
+    pub slip: Option<f64>,
+    /// Filtered slip.
+    pub slip_filtered: Option<f64>,
+    /// Slip lift [fraction].
+    pub slip_lift: f64,
+    /// Slip control engaged.
+    pub slip_engaged: bool,
+}
+
+impl EcuState {
+    /// From the controller's outputs.
+    pub fn new(t_s: f64, o: &ControllerOutputs) -> Self {
+        let d = &o.diagnostics;
+        let m = &o.missing_inputs;
+        let fin = |v: Option<f64>| v.filter(|x| x.is_finite());
+        EcuState {
+            t_s,
+            hitch_position_command: fin(o.hitch_position_command),
+            state: o.state.as_str(),
+            exit_code: o.exit_reason.code(),
+            missing_inputs: [m.hitch_position, m.draft, m.wheel_speed, m.ground_speed],
+            target_position: fin(d.target_position),
+            draft_filtered_n: fin(d.draft_filtered_n),
+            draft_reference_n: fin(d.draft_reference_n),
+            learned_reference_n: fin(d.learned_reference_n),
+            draft_error_rel: fin(d.draft_error_rel),
+            draft_integral: if d.draft_integral.is_finite() { d.draft_integral } else { 0.0 },
+            slip: fin(d.slip),
+            slip_filtered: fin(d.slip_filtered),
+            slip_lift: if d.slip_lift.is_finite() { d.slip_lift } else { 0.0 },
+            slip_engaged: d.slip_engaged,
+        }
+    }
+}
+
+/// JSON schema of `/ecu/state`.
+pub fn ecu_state_schema() -> serde_json::Value {
+    let opt = json!({"type": ["number", "null"]});
+    let mut props = serde_json::Map::new();
+    props.insert("t_s".into(), json!({"type": "number"}));
+    props.insert("state".into(), json!({"type": "string"}));
+    props.insert("exit_code".into(), json!({"type": "integer", "minimum": 0, "maximum": 63}));
+    props.insert(
+        "missing_inputs".into(),
+        json!({"type": "array", "items": {"type": "boolean"}, "minItems": 4, "maxItems": 4}),
+    );
+    for k in [
+        "hitch_position_command",
+        "target_position",
+        "draft_filtered_n",
+        "draft_reference_n",
+        "learned_reference_n",
+        "draft_error_rel",
+        "slip",
+        "slip_filtered",
+    ] {
+        props.insert(k.into(), opt.clone());
+    }
+    props.insert("draft_integral".into(), json!({"type": "number"}));
+    props.insert("slip_lift".into(), json!({"type": "number"}));
+    props.insert("slip_engaged".into(), json!({"type": "boolean"}));
+    let required: Vec<String> = props.keys().cloned().collect();
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "hitchbench.EcuState",
+        "description": "emulated hitch ECU state after one controller step",
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": false
+    })
+}
+
+/// The run's channels on a [`RecordHandle`].
+#[derive(Debug, Clone)]
+pub struct RunChannels {
+    handle: RecordHandle,
+    blocking: bool,
+    plant_state: ChannelId,
+    ecu_state: Option<ChannelId>,
+    iface: CanInterfaceId,
+    decoded: Vec<Option<(DecodedChannel, usize)>>,
+    codec: MappedCodec,
+}
+
+impl RunChannels {
+    /// Registers the channels. `blocking` = wait for queue space (virtual time).
+    pub fn register(
+        handle: RecordHandle,
+        codec: &MappedCodec,
+        iface: &str,
+        ecu_state: bool,
+        blocking: bool,
+    ) -> Result<Self, RecordError> {
+        let plant_state =
+            handle.add_json_channel(TOPIC_PLANT_STATE, "hitchbench.PlantState", plant_state_schema())?;
+        let ecu_state = if ecu_state {
+            Some(handle.add_json_channel(TOPIC_ECU_STATE, "hitchbench.EcuState", ecu_state_schema())?)
+        } else {
+            None
+        };
+        let iface = handle.add_can_interface(iface)?;
+        let mut decoded = Vec::new();
+        for m in codec.messages() {
+            let specs: Vec<SignalSpec> =
+                m.signals.iter().map(|s| SignalSpec::new(s.name.clone(), s.unit.clone())).collect();
+            if specs.is_empty() {
+                decoded.push(None);
+                continue;
+            }
+            let ch = handle.add_decoded_channel(&m.name, &specs)?;
+            decoded.push(Some((ch, specs.len())));
+        }
+        Ok(RunChannels {
+            handle,
+            blocking,
+            plant_state,
+            ecu_state,
+            iface,
+            decoded,
+            codec: codec.clone(),
+        })
+    }
+
+    /// The handle.
+    pub fn handle(&self) -> &RecordHandle {
+        &self.handle
+    }
+
+    fn put(&self, r: Record) {
+        if self.blocking {
+            self.handle.record_blocking(r);
+        } else {
+            self.handle.try_record(r);
+        }
+    }
+
+    /// A raw frame and its decoded values.
+    pub fn frame(&self, direction: CanDirection, log_time_ns: u64, frame: &Frame, kernel_ns: Option<u64>) {
+        if let Some(mut rec) = CanFrameRecord::new(frame.id(), frame.is_extended(), frame.data()) {
+            if let Some(k) = kernel_ns {
+                rec = rec.with_kernel_timestamp_ns(k);
+            }
+            self.put(Record::Can {
+                direction,
+                interface: self.iface,
+                log_time_ns,
+                frame: rec,
+            });
+        }
+        let mut values = [f64::NAN; 64];
+        let mut n = 0usize;
+        if let Some(m) = self.codec.decode_incoming_with(frame, |_, v| {
+            if let Some(slot) = values.get_mut(n) {
+                *slot = v.unwrap_or(f64::NAN);
+            }
+            n += 1;
+        }) {
+            let idx = self.codec.messages().iter().position(|x| x.name == m.name);
+            if let Some(Some((ch, len))) = idx.and_then(|i| self.decoded.get(i)) {
+                self.put(Record::Decoded {
+                    channel: *ch,
+                    log_time_ns,
+                    values: values.get(..(*len).min(n)).unwrap_or(&[]).to_vec(),
+                });
+            }
+        }
+    }
+
+    /// `/plant/state`.
+    pub fn plant_state(&self, log_time_ns: u64, s: &PlantState) {
+        if let Ok(payload) = serde_json::to_vec(s) {
+            self.put(Record::Json {
+                channel: self.plant_state,
+                log_time_ns,
+                payload,
+            });
+        }
+    }
+
+    /// `/ecu/state` (ignored when not registered).
+    pub fn ecu_state(&self, log_time_ns: u64, s: &EcuState) {
+        if let (Some(ch), Ok(payload)) = (self.ecu_state, serde_json::to_vec(s)) {
+            self.put(Record::Json {
+                channel: ch,
+                log_time_ns,
+                payload,
+            });
+        }
+    }
+
+    /// `/run/events`.
+    pub fn event(&self, log_time_ns: u64, event: RunEvent) {
+        self.put(Record::Event { log_time_ns, event });
+    }
+
+    /// `/run/timing`.
+    pub fn timing(&self, log_time_ns: u64, timing: LoopTiming) {
+        self.put(Record::Timing { log_time_ns, timing });
+    }
+}

@@ -1,0 +1,815 @@
+//! One run: plant node + bus + optional emulated ECU + recorder, on one of two clocks.
+//!
+//! * **Virtual lockstep** ([`ClockMode::Lockstep`]): the plant steps, sends its sensor frames
+//!   and the tick; the ECU steps once per tick and answers with one command frame. In process
+//!   ([`RunOptions::iface`] `None`) a single-threaded pump hands frames between the two sans-IO
+//!   nodes directly (deterministic, as fast as the machine allows); on a SocketCAN interface the
+//!   async driver [`lockstep_on_bus`] sends on the bus and waits a bounded wall time for the
+//!   answer (the ECU may be in this process, another process or missing).
+//! * **Real time** ([`ClockMode::Realtime`]): a dedicated thread steps the plant on absolute
+//!   deadlines (`clock_nanosleep(TIMER_ABSTIME)`, optional SCHED_FIFO / mlockall); bus I/O runs
+//!   on tokio (an rx task feeds the loop through a channel, a tx task sends what it queues).
+//!   Every cycle's lateness is measured; overruns become `/run/events` records, and
+//!   `/run/timing` gets the loop statistics every `timing_report_s` and at the end.
+//!
+//! SIGINT/SIGTERM set [`RunOptions::stop`]: the current step finishes, the recording is
+//! finalised, the run returns normally.
+
+use crate::clock::{
+    LatenessStats, RtGrant, RtOptions, Schedule, TimingSummary, apply_rt_options,
+    monotonic_now_ns, sleep_until_ns,
+};
+use crate::config::RunConfig;
+use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
+use crate::recording::{EcuState, PlantState, RunChannels};
+use crate::summary::{RunSummary, SummaryAcc};
+use hdrhistogram::Histogram;
+use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};
+use hitchbench_can::{AnyBus, Bus, BusError, BusEvent, Frame};
+use hitchbench_ecu::adapter::{AdapterError, ClockMode as EcuClock, EcuNode};
+use hitchbench_plant::plant::Plant;
+use hitchbench_record::{
+    CanDirection, EventKind, LoopTiming, RecordError, Recorder, RecorderOptions, RunEvent, RunInfo,
+};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Which clock drives the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClockMode {
+    /// Virtual time, one step per tick exchanged with the ECU.
+    Lockstep,
+    /// Wall-clock periodic loop.
+    Realtime,
+}
+
+impl ClockMode {
+    /// `lockstep` / `realtime`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ClockMode::Lockstep => "lockstep",
+            ClockMode::Realtime => "realtime",
+        }
+    }
+}
+
+/// Progress callback: (distance [m], simulated time [s]).
+pub type ProgressFn = Arc<dyn Fn(f64, f64) + Send + Sync>;
+
+/// How to run.
+#[derive(Clone)]
+pub struct RunOptions {
+    /// Clock.
+    pub clock: ClockMode,
+    /// SocketCAN interface; `None` = in-memory / in-process.
+    pub iface: Option<String>,
+    /// Allow transmission on a non-virtual interface.
+    pub allow_tx: bool,
+    /// Recording path.
+    pub out: PathBuf,
+    /// Real-time thread options.
+    pub rt: RtOptions,
+    /// hitchbench version.
+    pub version: String,
+    /// Git revision of the build.
+    pub git_revision: String,
+    /// Set by SIGINT/SIGTERM: finish the step and stop.
+    pub stop: Arc<AtomicBool>,
+    /// Called about every 0.1 s of wall time.
+    pub progress: Option<ProgressFn>,
+}
+
+impl std::fmt::Debug for RunOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOptions")
+            .field("clock", &self.clock)
+            .field("iface", &self.iface)
+            .field("out", &self.out)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Latency figures [s].
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub struct LatencySummary {
+    /// Samples.
+    pub count: u64,
+    /// Median.
+    pub p50_s: f64,
+    /// 99th percentile.
+    pub p99_s: f64,
+    /// Largest.
+    pub max_s: f64,
+}
+
+/// What a run returns.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// The summary.
+    #[serde(flatten)]
+    pub summary: RunSummary,
+    /// Real-time loop statistics (real time only).
+    pub timing: Option<TimingSummary>,
+    /// ECU frame arrival to the plant's next transmission (bus runs only).
+    pub ecu_to_plant_latency: Option<LatencySummary>,
+    /// Real-time privileges obtained.
+    pub rt_warnings: Vec<String>,
+}
+
+/// A run that could not be carried out.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// Building the plant failed.
+    #[error("building the plant: {0}")]
+    Plant(#[from] hitchbench_plant::plant::PlantError),
+    /// The plant node could not be built.
+    #[error(transparent)]
+    Node(#[from] NodeError),
+    /// The emulated ECU failed.
+    #[error("emulated ECU: {0}")]
+    Ecu(#[from] AdapterError),
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The recorder failed.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// The runtime or a thread could not be started.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// The plant transmits but the interface is listen-only.
+    #[error("the plant must transmit its sensor frames, but {iface} is listen-only: {reason}")]
+    ListenOnly {
+        /// Interface.
+        iface: String,
+        /// Why.
+        reason: String,
+    },
+    /// A thread panicked.
+    #[error("the {0} thread panicked")]
+    Panic(&'static str),
+}
+
+fn unix_ns(t: SystemTime) -> u64 {
+    t.duration_since(UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}
+
+/// Why a run ends after a step, if it does.
+fn end_reason(cfg: &RunConfig, out: &StepOutput) -> Option<String> {
+    if let Some(d) = cfg.run.distance_m
+        && out.outputs.distance_m >= d
+    {
+        return Some(format!("distance {d} m reached"));
+    }
+    if let Some(t) = cfg.run.duration_s
+        && out.t_s + 0.5 * cfg.run.step_s >= t
+    {
+        return Some(format!("duration {t} s reached"));
+    }
+    if out.outputs.flags.end_of_field {
+        return Some(format!(
+            "end of field ({} m)",
+            cfg.field.length_m()
+        ));
+    }
+    None
+}
+
+fn event_of(e: &NodeEvent) -> RunEvent {
+    match e {
+        NodeEvent::EcuTimeout { t_s, silent_s } => RunEvent::new(
+            EventKind::EcuTimeout,
+            format!(
+                "no ECU frame for {silent_s:.3} s at t = {t_s:.3} s: holding the last hitch command"
+            ),
+        ),
+        NodeEvent::EcuResumed { t_s, after_s } => RunEvent::new(
+            EventKind::EcuResumed,
+            format!("ECU frames back at t = {t_s:.3} s after {after_s:.3} s of timeout"),
+        ),
+    }
+}
+
+/// Shared pieces of a run's loop.
+struct Ctx<'a> {
+    cfg: &'a RunConfig,
+    ch: RunChannels,
+    wall_start_ns: u64,
+    lockstep: bool,
+    acc: SummaryAcc,
+    stop: Arc<AtomicBool>,
+    progress: Option<ProgressFn>,
+    last_progress: Instant,
+    latency: Histogram<u64>,
+    ecu_timeouts: u64,
+}
+
+impl Ctx<'_> {
+    /// Log time of simulated time `t_s` (lockstep) or now (real time).
+    fn log_ns(&self, t_s: f64) -> u64 {
+        if self.lockstep {
+            self.wall_start_ns + (t_s.max(0.0) * 1e9).round() as u64
+        } else {
+            unix_ns(SystemTime::now())
+        }
+    }
+
+    /// Records a step (state, events) and accounts it; returns the end reason if the run ends.
+    fn after_step(&mut self, out: &StepOutput) -> Option<String> {
+        let log = self.log_ns(out.t_s);
+        for e in &out.events {
+            self.ch.event(log, event_of(e));
+        }
+        self.ch.plant_state(
+            log,
+            &PlantState::new(out.index, out.t_s, out.hitch_command, out.ecu_timeout, &out.outputs),
+        );
+        self.acc.step(&out.outputs, if out.index == 0 { 0.0 } else { self.cfg.run.step_s });
+        if let Some(p) = &self.progress
+            && self.last_progress.elapsed() >= Duration::from_millis(100)
+        {
+            p(out.outputs.distance_m, out.t_s);
+            self.last_progress = Instant::now();
+        }
+        if self.stop.load(Ordering::Relaxed) {
+            return Some("stopped by signal".to_string());
+        }
+        end_reason(self.cfg, out)
+    }
+
+    fn latency_summary(&self) -> Option<LatencySummary> {
+        (!self.latency.is_empty()).then(|| LatencySummary {
+            count: self.latency.len(),
+            p50_s: self.latency.value_at_quantile(0.5) as f64 * 1e-9,
+            p99_s: self.latency.value_at_quantile(0.99) as f64 * 1e-9,
+            max_s: self.latency.max() as f64 * 1e-9,
+        })
+    }
+}
+
+/// Builds the plant node for `cfg`.
+pub fn build_node(cfg: &RunConfig, lockstep: bool) -> Result<PlantNode, ServiceError> {
+    let plant = Plant::new(cfg.plant.clone(), cfg.field.clone())?;
+    Ok(PlantNode::new(
+        plant,
+        cfg.codec.clone(),
+        NodeSettings {
+            step_s: cfg.run.step_s,
+            wheel_speed_mps: cfg.run.wheel_speed_mps,
+            initial_hitch_command: cfg.run.initial_hitch_command,
+            ecu_timeout_periods: cfg.run.ecu_timeout_periods,
+            lockstep,
+        },
+    )?)
+}
+
+/// Runs `cfg` as `opts` says, recording to `opts.out`. `emulate_ecu` = run the emulated ECU
+/// in this process (when `cfg.ecu` is set).
+pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError> {
+    let interface = opts.iface.clone().unwrap_or_else(|| "mem".to_string());
+    let lockstep = opts.clock == ClockMode::Lockstep;
+    let mut info = RunInfo {
+        version: opts.version.clone(),
+        git_revision: opts.git_revision.clone(),
+        interface: interface.clone(),
+        clock_mode: opts.clock.as_str().to_string(),
+        config_name: cfg.name.clone(),
+        config_toml: Some(cfg.resolved_toml()),
+        ..Default::default()
+    };
+    for (name, bytes) in cfg.field_files() {
+        info.add_field_file(name, &bytes);
+    }
+    info.extra.insert("ecu".into(), if cfg.ecu.is_some() { "emulated" } else { "external" }.into());
+    info.extra.insert("step_s".into(), cfg.run.step_s.to_string());
+    let recorder = Recorder::create(&opts.out, &RecorderOptions::default(), &info)?;
+    let attach_ns = unix_ns(SystemTime::now());
+    if !cfg.field_source.bytes.is_empty() {
+        recorder.attach("field", "text/plain", cfg.field_source.bytes.clone(), attach_ns)?;
+    }
+    recorder.attach("signal-map.toml", "application/toml", cfg.map_source.bytes.clone(), attach_ns)?;
+    let ch = RunChannels::register(recorder.handle(), &cfg.codec, &interface, cfg.ecu.is_some(), lockstep)?;
+    let wall_start = SystemTime::now();
+    let mut ctx = Ctx {
+        cfg,
+        ch,
+        wall_start_ns: unix_ns(wall_start),
+        lockstep,
+        acc: SummaryAcc::new(cfg.run.target_depth_m),
+        stop: opts.stop.clone(),
+        progress: opts.progress.clone(),
+        last_progress: Instant::now(),
+        latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
+            .map_err(|e| ServiceError::Io { what: "latency histogram", source: std::io::Error::other(e.to_string()) })?,
+        ecu_timeouts: 0,
+    };
+    ctx.ch.event(
+        ctx.log_ns(0.0),
+        RunEvent::new(
+            EventKind::Start,
+            format!(
+                "run {} on {interface}, {} clock, ECU {}",
+                cfg.name,
+                opts.clock.as_str(),
+                if cfg.ecu.is_some() { "emulated" } else { "external" }
+            ),
+        ),
+    );
+    let wall = Instant::now();
+    let mut node = build_node(cfg, lockstep)?;
+    let ecu = match &cfg.ecu {
+        Some(e) => Some(EcuNode::new(
+            *e,
+            cfg.codec.clone(),
+            if lockstep { EcuClock::Lockstep } else { EcuClock::RealTime },
+        )?),
+        None => None,
+    };
+    let result = match (opts.clock, &opts.iface) {
+        (ClockMode::Lockstep, None) => pump_in_process(&mut node, ecu, &mut ctx).map(|r| (r, None, Vec::new())),
+        (ClockMode::Lockstep, Some(iface)) => {
+            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx).map(|r| (r, None, Vec::new()))
+        }
+        (ClockMode::Realtime, iface) => realtime(node, ecu, &mut ctx, iface.as_deref(), opts),
+    };
+    let wall_s = wall.elapsed().as_secs_f64();
+    let (end, timing, rt_warnings) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            ctx.ch.event(ctx.log_ns(ctx.acc.sim_time_s()), RunEvent::new(EventKind::Fault, e.to_string()));
+            drop(ctx);
+            let _ = recorder.finish();
+            return Err(e);
+        }
+    };
+    let stop_log = ctx.log_ns(ctx.acc.sim_time_s());
+    ctx.ch.event(stop_log, RunEvent::new(EventKind::Stop, end.clone()));
+    let mut summary = ctx.acc.finish(wall_s);
+    let latency = ctx.latency_summary();
+    let ecu_timeouts = ctx.ecu_timeouts;
+    drop(ctx);
+    let stats = recorder.finish()?;
+    summary.name = cfg.name.clone();
+    summary.clock_mode = opts.clock.as_str().to_string();
+    summary.interface = interface;
+    summary.end_reason = end;
+    summary.ecu_timeouts = ecu_timeouts;
+    summary.overruns = timing.map_or(0, |t| t.overruns);
+    summary.dropped_records = stats.dropped_records;
+    summary.recorded_messages = stats.messages_total;
+    summary.recording = opts.out.display().to_string();
+    Ok(RunReport {
+        summary,
+        timing,
+        ecu_to_plant_latency: latency,
+        rt_warnings,
+    })
+}
+
+type Outcome = (String, Option<TimingSummary>, Vec<String>);
+
+/// In-process virtual lockstep: a single-threaded deterministic pump between the plant node and
+/// the ECU node. Frames are recorded as the plant sends (`/can/tx`) and receives (`/can/rx`).
+fn pump_in_process(
+    node: &mut PlantNode,
+    mut ecu: Option<EcuNode>,
+    ctx: &mut Ctx<'_>,
+) -> Result<String, ServiceError> {
+    let mut k = 0u64;
+    loop {
+        let out = node.step(k)?;
+        let log = ctx.log_ns(out.t_s);
+        for f in &out.frames {
+            ctx.ch.frame(CanDirection::Tx, log, f, None);
+            if let Some(e) = ecu.as_mut()
+                && let Some(answer) = e.on_frame(f, out.t_s)?
+            {
+                ctx.ch.frame(CanDirection::Rx, log, &answer, None);
+                node.on_frame(&answer, out.t_s);
+                if let Some(o) = e.last_outputs() {
+                    ctx.ch.ecu_state(log, &EcuState::new(out.t_s, o));
+                }
+            }
+        }
+        ctx.ecu_timeouts = node.counters().ecu_timeouts;
+        if let Some(end) = ctx.after_step(&out) {
+            return Ok(end);
+        }
+        k += 1;
+    }
+}
+
+fn open_bus(iface: &str, allow_tx: bool) -> Result<AnyBus, ServiceError> {
+    Ok(AnyBus::SocketCan(SocketCanBus::open(
+        iface,
+        &SocketCanOptions {
+            allow_tx,
+            ..Default::default()
+        },
+    )?))
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, ServiceError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|source| ServiceError::Io {
+            what: "starting the tokio runtime",
+            source,
+        })
+}
+
+fn check_tx(bus: &impl Bus) -> Result<(), ServiceError> {
+    match bus.tx_policy() {
+        hitchbench_can::TxPolicy::Allowed { .. } => Ok(()),
+        hitchbench_can::TxPolicy::ListenOnly { reason } => Err(ServiceError::ListenOnly {
+            iface: bus.name().to_string(),
+            reason: reason.clone(),
+        }),
+    }
+}
+
+/// Lockstep on a SocketCAN interface: the plant driver plus (optionally) the emulated ECU on
+/// its own socket, both on one tokio runtime.
+fn lockstep_process(
+    node: &mut PlantNode,
+    ecu: Option<EcuNode>,
+    ctx: &mut Ctx<'_>,
+    iface: &str,
+    allow_tx: bool,
+) -> Result<String, ServiceError> {
+    let rt = runtime()?;
+    rt.block_on(async {
+        let bus = open_bus(iface, allow_tx)?;
+        check_tx(&bus)?;
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let ecu_fut = async {
+            match ecu {
+                Some(mut e) => {
+                    let ebus = open_bus(iface, allow_tx)?;
+                    ecu_task(&ebus, &mut e, Some(ctx.ch.clone()), stop_rx).await
+                }
+                None => Ok(()),
+            }
+        };
+        let plant_fut = async {
+            let r = lockstep_on_bus(&bus, node, ctx).await;
+            let _ = stop_tx.send(true);
+            r
+        };
+        let (p, e) = tokio::join!(plant_fut, ecu_fut);
+        e?;
+        p
+    })
+}
+
+/// The plant's lockstep driver on any [`Bus`]: per step, send the sensor frames and the tick,
+/// then wait up to `lockstep_answer_timeout_s` of wall time for the ECU's command frame (other
+/// frames are recorded and passed to the node). A missing answer lets the step proceed; the
+/// node's ECU-timeout logic then counts simulated time as usual.
+pub(crate) async fn lockstep_on_bus<B: Bus>(
+    bus: &B,
+    node: &mut PlantNode,
+    ctx: &mut Ctx<'_>,
+) -> Result<String, ServiceError> {
+    let wait = Duration::from_secs_f64(ctx.cfg.run.lockstep_answer_timeout_s);
+    let mut k = 0u64;
+    let mut last_answer: Option<SystemTime> = None;
+    loop {
+        let out = node.step(k)?;
+        let log = ctx.log_ns(out.t_s);
+        for (i, f) in out.frames.iter().enumerate() {
+            send_frame(bus, f).await?;
+            if i == 0
+                && let Some(t) = last_answer.take()
+            {
+                let ns = SystemTime::now().duration_since(t).map_or(0, |d| d.as_nanos() as u64);
+                ctx.latency.saturating_record(ns.max(1));
+            }
+            ctx.ch.frame(CanDirection::Tx, log, f, None);
+        }
+        let deadline = tokio::time::Instant::now() + wait;
+        loop {
+            match tokio::time::timeout_at(deadline, bus.recv()).await {
+                Err(_) => break,
+                Ok(Ok(BusEvent::Frame { frame, timestamp })) => {
+                    ctx.ch.frame(CanDirection::Rx, log, &frame, Some(unix_ns(timestamp)));
+                    if node.on_frame(&frame, out.t_s) {
+                        last_answer = Some(timestamp);
+                        break;
+                    }
+                }
+                Ok(Ok(BusEvent::Error(e))) => {
+                    ctx.ch.event(log, RunEvent::new(EventKind::Fault, format!("CAN error frame: {}", e.description)));
+                }
+                Ok(Ok(BusEvent::InterfaceDown { reason })) => {
+                    ctx.ch.event(log, RunEvent::new(EventKind::Fault, format!("interface down: {reason}")));
+                }
+                Ok(Ok(BusEvent::InterfaceUp)) => {
+                    ctx.ch.event(log, RunEvent::new(EventKind::Info, "interface up again"));
+                }
+                Ok(Err(e)) => return Err(e.into()),
+            }
+        }
+        ctx.ecu_timeouts = node.counters().ecu_timeouts;
+        if let Some(end) = ctx.after_step(&out) {
+            return Ok(end);
+        }
+        k += 1;
+    }
+}
+
+async fn send_frame<B: Bus>(bus: &B, f: &Frame) -> Result<(), ServiceError> {
+    match bus.send(f).await {
+        Ok(()) => Ok(()),
+        // The interface may go down and come back: the ECU will see stale inputs.
+        Err(BusError::InterfaceDown { .. }) => Ok(()),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The emulated ECU on a bus (lockstep or real time per its node), recording `/ecu/state`
+/// after each controller step. Ends when `stop` turns true or the bus closes.
+pub async fn ecu_task<B: Bus>(
+    bus: &B,
+    node: &mut EcuNode,
+    ch: Option<RunChannels>,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> Result<(), ServiceError> {
+    if !bus.tx_policy().is_allowed() {
+        return Err(ServiceError::ListenOnly {
+            iface: bus.name().to_string(),
+            reason: "the emulated ECU must send its hitch command".into(),
+        });
+    }
+    bus.set_filters(&node.receive_filters())?;
+    let start = tokio::time::Instant::now();
+    let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
+    let mut steps = node.stats().steps;
+    loop {
+        if *stop.borrow() {
+            break;
+        }
+        let deadline = node
+            .next_timer_s()
+            .map(|t| start + Duration::from_secs_f64(t.max(0.0)));
+        let out = tokio::select! {
+            biased;
+            _ = stop.changed() => break,
+            ev = bus.recv() => match ev {
+                Ok(BusEvent::Frame { frame, .. }) => node.on_frame(&frame, since(tokio::time::Instant::now()))?,
+                Ok(_) => None,
+                Err(BusError::Closed { .. }) => break,
+                Err(e) => return Err(e.into()),
+            },
+            () = sleep_opt(deadline) => node.on_timer(since(tokio::time::Instant::now()))?,
+        };
+        if let Some(f) = out {
+            send_frame(bus, &f).await?;
+        }
+        let s = node.stats().steps;
+        if s != steps {
+            steps = s;
+            if let (Some(ch), Some(o)) = (&ch, node.last_outputs()) {
+                let t = since(tokio::time::Instant::now());
+                ch.ecu_state(unix_ns(SystemTime::now()), &EcuState::new(t, o));
+            }
+        }
+    }
+    Ok(())
+}
+
+async fn sleep_opt(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// A frame received by the rx task, for the real-time loop.
+struct Received {
+    frame: Frame,
+    arrival: SystemTime,
+    arrival_mono_ns: u64,
+}
+
+/// Real time: the loop thread plus tokio I/O (rx task, tx task, optional ECU task).
+fn realtime(
+    mut node: PlantNode,
+    ecu: Option<EcuNode>,
+    ctx: &mut Ctx<'_>,
+    iface: Option<&str>,
+    opts: &RunOptions,
+) -> Result<Outcome, ServiceError> {
+    let rt = runtime()?;
+    let mem = MemoryBus::new();
+    let (plant_bus, ecu_bus) = {
+        let _guard = rt.enter();
+        match iface {
+            Some(i) => (
+                open_bus(i, opts.allow_tx)?,
+                if ecu.is_some() { Some(open_bus(i, opts.allow_tx)?) } else { None },
+            ),
+            None => (
+                AnyBus::Memory(mem.node("plant")),
+                Some(AnyBus::Memory(mem.node("ecu"))),
+            ),
+        }
+    };
+    check_tx(&plant_bus)?;
+    let (rx_tx, rx_rx) = std::sync::mpsc::channel::<Received>();
+    let (tx_tx, mut tx_rx) = tokio::sync::mpsc::unbounded_channel::<Frame>();
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let done = Arc::new(AtomicBool::new(false));
+    let period_ns = (ctx.cfg.run.step_s * 1e9).round() as u64;
+    let report_ns = (ctx.cfg.run.timing_report_s * 1e9).round() as u64;
+    let rt_opts = opts.rt;
+    let ch = ctx.ch.clone();
+    let rx_ch = ctx.ch.clone();
+    let done_thread = done.clone();
+    let stop_flag = opts.stop.clone();
+
+    // The loop thread owns the node; it hands the step outputs back through a channel so the
+    // summary and the progress stay on this thread.
+    let (step_tx, step_rx) = std::sync::mpsc::channel::<(StepOutput, u64)>();
+    let wall_start_ns = ctx.wall_start_ns;
+    let loop_thread = std::thread::Builder::new()
+        .name("hitchbench-plant-rt".into())
+        .spawn(move || -> Result<(LatenessStats, RtGrant, u64), ServiceError> {
+            let grant = apply_rt_options(&rt_opts);
+            let mut schedule = Schedule::new(monotonic_now_ns() + period_ns, period_ns);
+            let start_ns = schedule.next_deadline_ns();
+            let mut stats = LatenessStats::new();
+            let mut window = LatenessStats::new();
+            let mut next_report = start_ns + report_ns;
+            let mut window_start = start_ns;
+            let timing_of = |s: &LatenessStats, total: &LatenessStats, window_s: f64| {
+                let w = s.summary();
+                LoopTiming {
+                    cycle_count: total.cycles,
+                    overrun_count: total.overruns,
+                    period_s: period_ns as f64 * 1e-9,
+                    window_s,
+                    lateness_p50_s: w.lateness_p50_s,
+                    lateness_p99_s: w.lateness_p99_s,
+                    lateness_max_s: w.lateness_max_s,
+                }
+            };
+            let mut pending: Vec<Received> = Vec::new();
+            loop {
+                sleep_until_ns(schedule.next_deadline_ns());
+                let timing = schedule.on_wake(monotonic_now_ns());
+                let t_s = timing.index as f64 * period_ns as f64 * 1e-9;
+                pending.extend(rx_rx.try_iter());
+                let mut newest: Option<SystemTime> = None;
+                for r in pending.drain(..) {
+                    let at = r.arrival_mono_ns.saturating_sub(start_ns) as f64 * 1e-9;
+                    if node.on_frame(&r.frame, at.min(t_s)) {
+                        newest = Some(r.arrival);
+                    }
+                }
+                let out = node.step(timing.index)?;
+                let now_ns = unix_ns(SystemTime::now());
+                for f in &out.frames {
+                    let _ = tx_tx.send(*f);
+                    ch.frame(CanDirection::Tx, now_ns, f, None);
+                }
+                let latency_ns = newest.and_then(|a| SystemTime::now().duration_since(a).ok()).map(|d| d.as_nanos() as u64);
+                let finished = monotonic_now_ns();
+                let before = stats.overruns;
+                stats.record(&timing, finished, period_ns);
+                window.record(&timing, finished, period_ns);
+                if stats.overruns > before {
+                    ch.event(
+                        now_ns,
+                        RunEvent::new(
+                            EventKind::Overrun,
+                            format!(
+                                "cycle {} woke {:.3} ms late, worked {:.3} ms, skipped {} deadline(s) (period {:.3} ms)",
+                                timing.index,
+                                timing.lateness_ns as f64 * 1e-6,
+                                finished.saturating_sub(timing.deadline_ns + timing.lateness_ns) as f64 * 1e-6,
+                                timing.skipped,
+                                period_ns as f64 * 1e-6
+                            ),
+                        ),
+                    );
+                }
+                if finished >= next_report {
+                    ch.timing(now_ns, timing_of(&window, &stats, (finished - window_start) as f64 * 1e-9));
+                    window = LatenessStats::new();
+                    window_start = finished;
+                    next_report = finished + report_ns;
+                }
+                let stop_now = done_thread.load(Ordering::Relaxed) || stop_flag.load(Ordering::Relaxed);
+                if step_tx.send((out, latency_ns.unwrap_or(0))).is_err() || stop_now {
+                    break;
+                }
+            }
+            let end_ns = unix_ns(SystemTime::now());
+            ch.timing(end_ns, timing_of(&stats, &stats, (monotonic_now_ns() - start_ns) as f64 * 1e-9));
+            let _ = wall_start_ns;
+            Ok((stats, grant, node.counters().ecu_timeouts))
+        })
+        .map_err(|source| ServiceError::Io {
+            what: "starting the real-time loop thread",
+            source,
+        })?;
+
+    // I/O tasks and the consumer of step outputs.
+    let plant_bus = Arc::new(plant_bus);
+    let io = async {
+        let rx_bus = plant_bus.clone();
+        let mut rx_stop = stop_rx.clone();
+        let rx_task = async move {
+            loop {
+                let ev = tokio::select! {
+                    biased;
+                    _ = rx_stop.changed() => break,
+                    ev = rx_bus.recv() => ev,
+                };
+                match ev {
+                    Ok(BusEvent::Frame { frame, timestamp }) => {
+                        let mono = monotonic_now_ns();
+                        rx_ch.frame(CanDirection::Rx, unix_ns(SystemTime::now()), &frame, Some(unix_ns(timestamp)));
+                        if rx_tx.send(Received { frame, arrival: timestamp, arrival_mono_ns: mono }).is_err() {
+                            break;
+                        }
+                    }
+                    Ok(BusEvent::Error(e)) => rx_ch.event(
+                        unix_ns(SystemTime::now()),
+                        RunEvent::new(EventKind::Fault, format!("CAN error frame: {}", e.description)),
+                    ),
+                    Ok(_) => {}
+                    Err(BusError::Closed { .. }) => break,
+                    Err(e) => return Err(ServiceError::from(e)),
+                }
+            }
+            Ok(())
+        };
+        let tx_bus = plant_bus.clone();
+        let mut tx_stop = stop_rx.clone();
+        let tx_task = async move {
+            loop {
+                let f = tokio::select! {
+                    biased;
+                    _ = tx_stop.changed() => break,
+                    f = tx_rx.recv() => match f { Some(f) => f, None => break },
+                };
+                send_frame(&*tx_bus, &f).await?;
+            }
+            Ok::<(), ServiceError>(())
+        };
+        let ecu_ch = Some(ctx.ch.clone());
+        let ecu_stop = stop_rx.clone();
+        let ecu_task_fut = async move {
+            match (ecu, ecu_bus) {
+                (Some(mut e), Some(b)) => ecu_task(&b, &mut e, ecu_ch, ecu_stop).await,
+                _ => Ok(()),
+            }
+        };
+        // Consume step outputs on a blocking-friendly poll (the loop thread sends every step).
+        let consume = async {
+            let mut end = None;
+            loop {
+                match step_rx.try_recv() {
+                    Ok((out, latency_ns)) => {
+                        if latency_ns > 0 {
+                            ctx.latency.saturating_record(latency_ns);
+                        }
+                        if end.is_none()
+                            && let Some(e) = ctx.after_step(&out)
+                        {
+                            end = Some(e);
+                            done.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    Err(std::sync::mpsc::TryRecvError::Empty) => {
+                        tokio::time::sleep(Duration::from_millis(2)).await;
+                    }
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => break,
+                }
+            }
+            let _ = stop_tx.send(true);
+            end
+        };
+        let (end, r1, r2, r3) = tokio::join!(consume, rx_task, tx_task, ecu_task_fut);
+        (end, r1.and(r2).and(r3))
+    };
+    let (end, io_result) = rt.block_on(io);
+    let (stats, grant, timeouts) = loop_thread.join().map_err(|_| ServiceError::Panic("real-time loop"))??;
+    io_result?;
+    ctx.ecu_timeouts = timeouts;
+    let end = end.unwrap_or_else(|| "stopped by signal".to_string());
+    Ok((end, Some(stats.summary()), grant.warnings))
+}

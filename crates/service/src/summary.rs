@@ -1,0 +1,203 @@
+//! The end-of-run summary, accumulated step by step (sans-IO).
+//!
+//! Integrals use the rectangle rule over the plant steps (each step's outputs held for its
+//! `dt`). "In work" means the plough is in the soil (`!flags.raised`): depth, draft and their
+//! errors are taken over in-work steps only, so the lowering at the start does not count.
+//! Energy: drawbar work `W = integral(F_draft * v_ground dt)`; slip loss
+//! `W_slip = integral(F_draft * (v_wheel - v_ground) dt)` (the pull times the slip velocity:
+//! the power the driven wheels spend on slip, Zoz & Grisso 2003 tractive efficiency terms).
+
+use hitchbench_plant::plant::PlantOutputs;
+use serde::Serialize;
+
+/// Accumulator (call [`SummaryAcc::step`] once per plant step).
+#[derive(Debug, Clone, Default)]
+pub struct SummaryAcc {
+    target_depth_m: f64,
+    sim_time_s: f64,
+    distance_m: f64,
+    steps: u64,
+    work_time_s: f64,
+    depth_sum: f64,
+    depth_err_sq_sum: f64,
+    draft_sum: f64,
+    draft_max_n: f64,
+    slip_sum: f64,
+    slip_time_s: f64,
+    slip_max: f64,
+    traction_limited_s: f64,
+    drawbar_work_j: f64,
+    slip_loss_j: f64,
+}
+
+/// The summary of a run (`--json` prints it as one object).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RunSummary {
+    /// Run name.
+    pub name: String,
+    /// Clock mode (`lockstep`, `realtime`).
+    pub clock_mode: String,
+    /// Interface (`mem`, `vcan0`).
+    pub interface: String,
+    /// Why the run ended.
+    pub end_reason: String,
+    /// Plant steps.
+    pub steps: u64,
+    /// Distance travelled [m].
+    pub distance_m: f64,
+    /// Simulated time [s].
+    pub sim_time_s: f64,
+    /// Wall time [s].
+    pub wall_time_s: f64,
+    /// Simulated over wall time.
+    pub real_time_factor: f64,
+    /// Time the plough was in the soil [s].
+    pub in_work_time_s: f64,
+    /// Target depth [m].
+    pub target_depth_m: f64,
+    /// Mean working depth in work [m].
+    pub depth_mean_m: f64,
+    /// RMS of (mean depth - target) in work [m].
+    pub depth_rms_error_m: f64,
+    /// Mean draft in work [N].
+    pub draft_mean_n: f64,
+    /// Largest draft [N].
+    pub draft_max_n: f64,
+    /// Mean slip in work.
+    pub slip_mean: f64,
+    /// Largest slip.
+    pub slip_max: f64,
+    /// Time traction-limited (wheel spin) [s].
+    pub traction_limited_s: f64,
+    /// Drawbar work integral(draft * ground speed dt) [J].
+    pub drawbar_work_j: f64,
+    /// Slip loss integral(draft * (wheel - ground speed) dt) [J].
+    pub slip_loss_j: f64,
+    /// ECU timeouts entered.
+    pub ecu_timeouts: u64,
+    /// Real-time loop overruns (0 in lockstep).
+    pub overruns: u64,
+    /// Records the recorder dropped.
+    pub dropped_records: u64,
+    /// Messages in the recording.
+    pub recorded_messages: u64,
+    /// The recording.
+    pub recording: String,
+}
+
+impl SummaryAcc {
+    /// An empty accumulator with the target depth the depth error refers to.
+    pub fn new(target_depth_m: f64) -> Self {
+        SummaryAcc {
+            target_depth_m,
+            ..Default::default()
+        }
+    }
+
+    /// Accounts one step of length `dt_s`.
+    pub fn step(&mut self, o: &PlantOutputs, dt_s: f64) {
+        self.steps += 1;
+        self.sim_time_s += dt_s;
+        self.distance_m = o.distance_m;
+        if o.flags.traction_limited {
+            self.traction_limited_s += dt_s;
+        }
+        self.drawbar_work_j += o.draft_n * o.ground_speed_mps * dt_s;
+        self.slip_loss_j += o.draft_n * (o.wheel_speed_mps - o.ground_speed_mps) * dt_s;
+        self.draft_max_n = self.draft_max_n.max(o.draft_n);
+        self.slip_max = self.slip_max.max(o.slip);
+        if !o.flags.raised {
+            self.work_time_s += dt_s;
+            self.depth_sum += o.mean_depth_m * dt_s;
+            let e = o.mean_depth_m - self.target_depth_m;
+            self.depth_err_sq_sum += e * e * dt_s;
+            self.draft_sum += o.draft_n * dt_s;
+            self.slip_sum += o.slip * dt_s;
+            self.slip_time_s += dt_s;
+        }
+    }
+
+    /// Simulated time so far [s].
+    pub fn sim_time_s(&self) -> f64 {
+        self.sim_time_s
+    }
+
+    /// Distance so far [m].
+    pub fn distance_m(&self) -> f64 {
+        self.distance_m
+    }
+
+    /// The summary (fields that need the run's context are filled by the caller).
+    pub fn finish(&self, wall_time_s: f64) -> RunSummary {
+        let per_work = |x: f64| if self.work_time_s > 0.0 { x / self.work_time_s } else { 0.0 };
+        RunSummary {
+            name: String::new(),
+            clock_mode: String::new(),
+            interface: String::new(),
+            end_reason: String::new(),
+            steps: self.steps,
+            distance_m: self.distance_m,
+            sim_time_s: self.sim_time_s,
+            wall_time_s,
+            real_time_factor: if wall_time_s > 0.0 { self.sim_time_s / wall_time_s } else { 0.0 },
+            in_work_time_s: self.work_time_s,
+            target_depth_m: self.target_depth_m,
+            depth_mean_m: per_work(self.depth_sum),
+            depth_rms_error_m: per_work(self.depth_err_sq_sum).sqrt(),
+            draft_mean_n: per_work(self.draft_sum),
+            draft_max_n: self.draft_max_n,
+            slip_mean: if self.slip_time_s > 0.0 { self.slip_sum / self.slip_time_s } else { 0.0 },
+            slip_max: self.slip_max,
+            traction_limited_s: self.traction_limited_s,
+            drawbar_work_j: self.drawbar_work_j,
+            slip_loss_j: self.slip_loss_j,
+            ecu_timeouts: 0,
+            overruns: 0,
+            dropped_records: 0,
+            recorded_messages: 0,
+            recording: String::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hitchbench_plant::config::PlantConfig;
+    use hitchbench_plant::field::FieldProfile;
+    use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs};
+
+    #[test]
+    fn integrals_match_hand_computed_values_for_constant_outputs() {
+        let cfg = PlantConfig::from_toml_str(crate::config::DEFAULT_PLANT_TOML, "d").unwrap();
+        let field = FieldProfile::uniform(cfg.soil, 0.0, 100.0);
+        let mut plant = Plant::new(cfg, field).unwrap();
+        let mut o = plant.step(
+            &PlantInputs {
+                hitch: HitchInput::Measured(0.3),
+                wheel_angular_speed_rad_s: 2.0,
+            },
+            0.01,
+        );
+        // Fixed, hand-picked numbers: 20 kN draft, 2.0 m/s wheel, 1.8 m/s ground, 0.2 m depth.
+        o.draft_n = 20_000.0;
+        o.wheel_speed_mps = 2.0;
+        o.ground_speed_mps = 1.8;
+        o.slip = 0.1;
+        o.mean_depth_m = 0.2;
+        o.flags.raised = false;
+        o.flags.traction_limited = false;
+        let mut acc = SummaryAcc::new(0.25);
+        for _ in 0..100 {
+            acc.step(&o, 0.01);
+        }
+        let s = acc.finish(0.5);
+        // 1 s: W = 20 kN * 1.8 m/s * 1 s = 36 kJ; slip loss = 20 kN * 0.2 m/s * 1 s = 4 kJ.
+        assert!((s.drawbar_work_j - 36_000.0).abs() < 1e-6);
+        assert!((s.slip_loss_j - 4_000.0).abs() < 1e-6);
+        assert!((s.depth_mean_m - 0.2).abs() < 1e-12);
+        assert!((s.depth_rms_error_m - 0.05).abs() < 1e-12);
+        assert!((s.real_time_factor - 2.0).abs() < 1e-9);
+        assert_eq!(s.traction_limited_s, 0.0);
+    }
+}

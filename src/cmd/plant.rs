@@ -1,0 +1,74 @@
+//! `hitchbench plant`: the plant service alone on a CAN interface, for a real or external ECU.
+use super::run::{load_config, out_path, print_report, progress, stop_flag};
+use anyhow::{Context, Result};
+use hitchbench_service::clock::RtOptions;
+use hitchbench_service::run::{ClockMode, RunOptions};
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// SocketCAN interface the ECU is on.
+    #[arg(long)]
+    pub iface: String,
+    /// Run configuration (its [ecu] section is ignored: the ECU is external).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Field profile replacing the configuration's.
+    #[arg(long)]
+    pub field: Option<PathBuf>,
+    /// Virtual lockstep: drive an external `hitchbench ecu` one tick at a time.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Stop after this distance [m].
+    #[arg(long)]
+    pub distance_m: Option<f64>,
+    /// Stop after this simulated time [s].
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Allow transmission on a non-virtual CAN interface.
+    #[arg(long)]
+    pub allow_tx: bool,
+    /// SCHED_FIFO priority of the loop thread.
+    #[arg(long, value_name = "PRIO")]
+    pub rt_fifo: Option<i32>,
+    /// mlockall.
+    #[arg(long)]
+    pub mlockall: bool,
+    /// Recording path.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the summary (with loop timing and ECU-to-plant latency) as JSON.
+    #[arg(long, alias = "bench-report")]
+    pub json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let cfg = load_config(
+        args.config.as_ref(),
+        args.field,
+        args.distance_m,
+        args.duration_s,
+        true,
+    )?;
+    let out = out_path(args.out, &format!("{}-plant", cfg.name));
+    let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
+    let opts = RunOptions {
+        clock: if args.lockstep { ClockMode::Lockstep } else { ClockMode::Realtime },
+        iface: Some(args.iface),
+        allow_tx: args.allow_tx,
+        out,
+        rt: RtOptions {
+            fifo_priority: args.rt_fifo,
+            mlockall: args.mlockall,
+        },
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
+        stop: stop_flag()?,
+        progress: bar.as_ref().map(|(f, _)| f.clone()),
+    };
+    let report = hitchbench_service::run(&cfg, &opts).context("plant service failed")?;
+    if let Some((_, b)) = bar {
+        b.finish_and_clear();
+    }
+    print_report(&report, args.json)
+}

@@ -1,0 +1,203 @@
+//! `hitchbench run`: one virtual field test (plant + bus + emulated ECU + recording).
+use anyhow::{Context, Result};
+use hitchbench_service::clock::RtOptions;
+use hitchbench_service::run::{ClockMode, ProgressFn, RunOptions, RunReport};
+use hitchbench_service::{Overrides, RunConfig};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Run configuration (e.g. bench-configs/runs/default.toml); default: the embedded one
+    /// (default plant, uniform 1 km loam field, emulated ECU, ISOBUS map).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Field profile (.toml or .csv) replacing the configuration's.
+    #[arg(long)]
+    pub field: Option<PathBuf>,
+    /// Stop after this distance [m].
+    #[arg(long)]
+    pub distance_m: Option<f64>,
+    /// Stop after this simulated time [s].
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// SocketCAN interface: the plant and the emulated ECU talk over it (each its own socket).
+    #[arg(long)]
+    pub iface: Option<String>,
+    /// Allow transmission on a non-virtual CAN interface.
+    #[arg(long)]
+    pub allow_tx: bool,
+    /// Real-time clock instead of virtual lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// SCHED_FIFO priority of the real-time loop thread (warns where refused).
+    #[arg(long, value_name = "PRIO")]
+    pub rt_fifo: Option<i32>,
+    /// mlockall (warns where refused).
+    #[arg(long)]
+    pub mlockall: bool,
+    /// Recording path (default recordings/<config>-<UTC time>.mcap).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// No emulated ECU (an external one answers on --iface).
+    #[arg(long)]
+    pub no_ecu: bool,
+}
+
+/// Loads the configuration with the overrides.
+pub fn load_config(
+    config: Option<&PathBuf>,
+    field: Option<PathBuf>,
+    distance_m: Option<f64>,
+    duration_s: Option<f64>,
+    no_ecu: bool,
+) -> Result<RunConfig> {
+    let mut cfg = match config {
+        Some(p) => RunConfig::from_file(p)?,
+        None => RunConfig::embedded_default()?,
+    };
+    cfg.apply(&Overrides {
+        field,
+        distance_m,
+        duration_s,
+        no_ecu,
+    })?;
+    Ok(cfg)
+}
+
+/// SIGINT/SIGTERM set the returned flag (the run finishes its step and finalises).
+pub fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    Ok(stop)
+}
+
+/// The recording path: `out`, or recordings/<name>-<UTC>.mcap.
+pub fn out_path(out: Option<PathBuf>, name: &str) -> PathBuf {
+    out.unwrap_or_else(|| {
+        hitchbench_record::default_recording_path(
+            std::path::Path::new("recordings"),
+            name,
+            std::time::SystemTime::now(),
+        )
+    })
+}
+
+/// A progress bar on stderr when it is a terminal.
+pub fn progress(total_m: Option<f64>) -> Option<(ProgressFn, indicatif::ProgressBar)> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = match total_m {
+        Some(t) => indicatif::ProgressBar::new(t.max(1.0).round() as u64),
+        None => indicatif::ProgressBar::new_spinner(),
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} m {msg}",
+    ) {
+        bar.set_style(style);
+    }
+    let b = bar.clone();
+    let f: ProgressFn = Arc::new(move |d, t| {
+        b.set_position(d.max(0.0).round() as u64);
+        b.set_message(format!("t = {t:.1} s"));
+    });
+    Some((f, bar))
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let cfg = load_config(
+        args.config.as_ref(),
+        args.field,
+        args.distance_m,
+        args.duration_s,
+        args.no_ecu,
+    )?;
+    let out = out_path(args.out, &cfg.name);
+    let total = cfg.run.distance_m.or(Some(cfg.field.length_m()));
+    let bar = progress(total);
+    let opts = RunOptions {
+        clock: if args.realtime { ClockMode::Realtime } else { ClockMode::Lockstep },
+        iface: args.iface,
+        allow_tx: args.allow_tx,
+        out,
+        rt: RtOptions {
+            fifo_priority: args.rt_fifo,
+            mlockall: args.mlockall,
+        },
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
+        stop: stop_flag()?,
+        progress: bar.as_ref().map(|(f, _)| f.clone()),
+    };
+    let report = hitchbench_service::run(&cfg, &opts).context("run failed")?;
+    if let Some((_, b)) = bar {
+        b.finish_and_clear();
+    }
+    print_report(&report, args.json)
+}
+
+/// Prints the summary (text on stdout, or one JSON object).
+pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+        return Ok(());
+    }
+    let s = &r.summary;
+    println!("run {} ({} clock on {}): {}", s.name, s.clock_mode, s.interface, s.end_reason);
+    println!(
+        "  distance {:.1} m, simulated {:.1} s, wall {:.3} s, real-time factor {:.1}",
+        s.distance_m, s.sim_time_s, s.wall_time_s, s.real_time_factor
+    );
+    println!(
+        "  depth mean {:.3} m, RMS error {:.3} m against {:.3} m (in work {:.1} s)",
+        s.depth_mean_m, s.depth_rms_error_m, s.target_depth_m, s.in_work_time_s
+    );
+    println!(
+        "  draft mean {:.1} kN, max {:.1} kN; slip mean {:.1} %, max {:.1} %; traction-limited {:.2} s",
+        s.draft_mean_n / 1e3,
+        s.draft_max_n / 1e3,
+        s.slip_mean * 100.0,
+        s.slip_max * 100.0,
+        s.traction_limited_s
+    );
+    println!(
+        "  energy: drawbar work {:.2} MJ, slip loss {:.2} MJ",
+        s.drawbar_work_j / 1e6,
+        s.slip_loss_j / 1e6
+    );
+    println!(
+        "  ECU timeouts {}, overruns {}, dropped records {}",
+        s.ecu_timeouts, s.overruns, s.dropped_records
+    );
+    if let Some(t) = &r.timing {
+        println!(
+            "  loop: {} cycles, lateness p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+            t.cycles,
+            t.lateness_p50_s * 1e6,
+            t.lateness_p99_s * 1e6,
+            t.lateness_max_s * 1e6
+        );
+    }
+    if let Some(l) = &r.ecu_to_plant_latency {
+        println!(
+            "  ECU frame -> plant answer: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} samples)",
+            l.p50_s * 1e6,
+            l.p99_s * 1e6,
+            l.max_s * 1e6,
+            l.count
+        );
+    }
+    for w in &r.rt_warnings {
+        println!("  warning: {w}");
+    }
+    println!("  recording {} ({} messages)", s.recording, s.recorded_messages);
+    Ok(())
+}

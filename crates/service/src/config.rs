@@ -370,10 +370,12 @@ impl RunConfig {
             None => (
                 FieldProfile::uniform(plant.soil, 0.0, DEFAULT_FIELD_LENGTH_M),
                 Source {
-                    label: format!(
-                        "embedded: uniform field of the plant's reference soil, {DEFAULT_FIELD_LENGTH_M} m"
-                    ),
-                    bytes: Vec::new(),
+                    label: "embedded: uniform field of the plant's reference soil".to_string(),
+                    bytes: format!(
+                        "# embedded default field: uniform, flat, the plant's reference soil\nlength_m = {DEFAULT_FIELD_LENGTH_M}\n[base]\n{}",
+                        toml::to_string(&plant.soil).unwrap_or_default()
+                    )
+                    .into_bytes(),
                 },
             ),
             Some(t) => {

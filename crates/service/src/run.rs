@@ -234,7 +234,7 @@ impl Ctx<'_> {
             log,
             &PlantState::new(out.index, out.t_s, out.hitch_command, out.ecu_timeout, &out.outputs),
         );
-        self.acc.step(&out.outputs, if out.index == 0 { 0.0 } else { self.cfg.run.step_s });
+        self.acc.step(&out.outputs, if out.index == 0 { 0.0 } else { self.cfg.run.step_s }, out.t_s);
         if let Some(p) = &self.progress
             && self.last_progress.elapsed() >= Duration::from_millis(100)
         {
@@ -353,6 +353,22 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         }
     };
     let stop_log = ctx.log_ns(ctx.acc.sim_time_s());
+    if lockstep {
+        // Virtual time has no deadlines: one record with the step count, no lateness.
+        let steps = ctx.acc.finish(wall_s).steps;
+        ctx.ch.timing(
+            stop_log,
+            LoopTiming {
+                cycle_count: steps,
+                overrun_count: 0,
+                period_s: cfg.run.step_s,
+                window_s: wall_s,
+                lateness_p50_s: 0.0,
+                lateness_p99_s: 0.0,
+                lateness_max_s: 0.0,
+            },
+        );
+    }
     ctx.ch.event(stop_log, RunEvent::new(EventKind::Stop, end.clone()));
     let mut summary = ctx.acc.finish(wall_s);
     let latency = ctx.latency_summary();
@@ -453,11 +469,12 @@ fn lockstep_process(
         let bus = open_bus(iface, allow_tx)?;
         check_tx(&bus)?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        let ecu_fut = async {
+        let ecu_ch = ctx.ch.clone();
+        let ecu_fut = async move {
             match ecu {
                 Some(mut e) => {
                     let ebus = open_bus(iface, allow_tx)?;
-                    ecu_task(&ebus, &mut e, Some(ctx.ch.clone()), stop_rx).await
+                    ecu_task(&ebus, &mut e, Some(ecu_ch), stop_rx).await
                 }
                 None => Ok(()),
             }
@@ -477,7 +494,7 @@ fn lockstep_process(
 /// then wait up to `lockstep_answer_timeout_s` of wall time for the ECU's command frame (other
 /// frames are recorded and passed to the node). A missing answer lets the step proceed; the
 /// node's ECU-timeout logic then counts simulated time as usual.
-pub(crate) async fn lockstep_on_bus<B: Bus>(
+async fn lockstep_on_bus<B: Bus>(
     bus: &B,
     node: &mut PlantNode,
     ctx: &mut Ctx<'_>,

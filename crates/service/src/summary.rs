@@ -94,10 +94,10 @@ impl SummaryAcc {
         }
     }
 
-    /// Accounts one step of length `dt_s`.
-    pub fn step(&mut self, o: &PlantOutputs, dt_s: f64) {
+    /// Accounts one step of length `dt_s` ending at simulated time `t_s`.
+    pub fn step(&mut self, o: &PlantOutputs, dt_s: f64, t_s: f64) {
         self.steps += 1;
-        self.sim_time_s += dt_s;
+        self.sim_time_s = t_s;
         self.distance_m = o.distance_m;
         if o.flags.traction_limited {
             self.traction_limited_s += dt_s;
@@ -188,8 +188,8 @@ mod tests {
         o.flags.raised = false;
         o.flags.traction_limited = false;
         let mut acc = SummaryAcc::new(0.25);
-        for _ in 0..100 {
-            acc.step(&o, 0.01);
+        for k in 1..=100 {
+            acc.step(&o, 0.01, f64::from(k) * 0.01);
         }
         let s = acc.finish(0.5);
         // 1 s: W = 20 kN * 1.8 m/s * 1 s = 36 kJ; slip loss = 20 kN * 0.2 m/s * 1 s = 4 kJ.

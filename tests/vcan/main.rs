@@ -2,8 +2,9 @@
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
 mod harness;
+mod service;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases()]);
+    harness::main(&[smoke::cases(), service::cases()]);
 }

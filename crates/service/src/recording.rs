@@ -343,6 +343,7 @@ pub struct RunChannels {
     plant_state: ChannelId,
     ecu_state: Option<ChannelId>,
     iface: CanInterfaceId,
+    /// By DBC message index: the decoded channel and its signal count.
     decoded: Vec<Option<(DecodedChannel, usize)>>,
     codec: MappedCodec,
 }
@@ -364,16 +365,17 @@ impl RunChannels {
             None
         };
         let iface = handle.add_can_interface(iface)?;
-        let mut decoded = Vec::new();
+        let mut decoded = vec![None; codec.database().messages().len()];
         for m in codec.messages() {
             let specs: Vec<SignalSpec> =
                 m.signals.iter().map(|s| SignalSpec::new(s.name.clone(), s.unit.clone())).collect();
             if specs.is_empty() {
-                decoded.push(None);
                 continue;
             }
             let ch = handle.add_decoded_channel(&m.name, &specs)?;
-            decoded.push(Some((ch, specs.len())));
+            if let Some(slot) = decoded.get_mut(m.message_index) {
+                *slot = Some((ch, specs.len()));
+            }
         }
         Ok(RunChannels {
             handle,
@@ -420,8 +422,7 @@ impl RunChannels {
             }
             n += 1;
         }) {
-            let idx = self.codec.messages().iter().position(|x| x.name == m.name);
-            if let Some(Some((ch, len))) = idx.and_then(|i| self.decoded.get(i)) {
+            if let Some(Some((ch, len))) = self.decoded.get(m.message_index) {
                 self.put(Record::Decoded {
                     channel: *ch,
                     log_time_ns,

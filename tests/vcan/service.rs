@@ -1,0 +1,220 @@
+//! Plant service cases (issue 5): `hitchbench plant` and `hitchbench ecu` as two processes on
+//! one vcan, in virtual lockstep and in real time; `candump -L` (can-utils, an independent
+//! observer) checks the frames and their periods; killing the ECU process makes the plant flag
+//! `ecu_timeout`, keep running, and resume when a new ECU process starts.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Stdio;
+use std::time::Duration;
+
+use anyhow::{Context, Result, ensure};
+
+use crate::harness::{Background, Case, Env, LogLine, wait_for_receivers};
+
+pub fn cases() -> Vec<Case> {
+    vec![
+        Case {
+            name: "service::plant_and_ecu_processes_in_lockstep",
+            run: plant_and_ecu_processes_in_lockstep,
+        },
+        Case {
+            name: "service::plant_and_ecu_processes_in_real_time_at_the_map_periods",
+            run: plant_and_ecu_processes_in_real_time_at_the_map_periods,
+        },
+        Case {
+            name: "service::killing_the_ecu_times_out_and_a_new_ecu_resumes",
+            run: killing_the_ecu_times_out_and_a_new_ecu_resumes,
+        },
+    ]
+}
+
+/// PGNs of the shipped map's messages (ISO 11783-7 / SAE J1939-71 numbers; the Proprietary B
+/// ones are hitchbench's).
+const PGNS: [(&str, u32); 10] = [
+    ("RearHitchStatus", 65093),
+    ("WheelBasedSpeedDistance", 65096),
+    ("GroundBasedSpeedDistance", 65097),
+    ("MachineSelectedSpeed", 61474),
+    ("EEC1", 61444),
+    ("HbLowerLinkForces", 0xFF10),
+    ("HbLockstepTick", 0xFF11),
+    ("HbPlantDiagnostics", 0xFF12),
+    ("HitchPtoCommands", 65090),
+    ("", 0),
+];
+
+/// Message name of a candump `ID#DATA` frame, by its PGN (PDU2 or PDU1 with DA dropped).
+fn message_of(frame: &str) -> Option<&'static str> {
+    let (id, _) = frame.split_once('#')?;
+    let id = u32::from_str_radix(id, 16).ok()?;
+    let pf = (id >> 16) & 0xFF;
+    let pgn = if pf < 240 { (id >> 8) & 0x3FF00 } else { (id >> 8) & 0x3FFFF };
+    PGNS.iter().find(|(n, p)| !n.is_empty() && *p == pgn).map(|(n, _)| *n)
+}
+
+/// `period_s` of every `[[message]]` of the shipped map (read from the file).
+fn map_periods() -> Result<BTreeMap<String, f64>> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs/can/isobus-map.toml");
+    let doc: toml::Table = toml::from_str(&std::fs::read_to_string(&path)?)?;
+    let mut out = BTreeMap::new();
+    if let Some(toml::Value::Array(msgs)) = doc.get("message") {
+        for m in msgs {
+            if let (Some(n), Some(p)) = (
+                m.get("message").and_then(|v| v.as_str()),
+                m.get("period_s").and_then(|v| v.as_float()),
+            ) {
+                out.insert(n.to_string(), p);
+            }
+        }
+    }
+    ensure!(out.len() >= 9, "map periods: {out:?}");
+    Ok(out)
+}
+
+fn by_message(lines: &[LogLine]) -> BTreeMap<&'static str, Vec<f64>> {
+    let mut m: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+    for l in lines {
+        if let Some(name) = message_of(&l.frame) {
+            m.entry(name).or_default().push(l.timestamp_s);
+        }
+    }
+    m
+}
+
+fn spawn_ecu(env: &Env, clock: &str, log: &str) -> Result<Background> {
+    let before = crate::harness::can_receivers(&env.iface);
+    let child = env
+        .command(&env.hitchbench)
+        .args(["ecu", "--iface", &env.iface, "--clock", clock])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(env.work_dir.join(log))?)
+        .spawn()
+        .context("spawn hitchbench ecu")?;
+    let mut bg = Background::new("hitchbench ecu", child);
+    wait_for_receivers(&env.iface, before + 1, Duration::from_secs(30), &mut bg)?;
+    Ok(bg)
+}
+
+fn spawn_plant(env: &Env, extra: &[&str], out: &Path) -> Result<Background> {
+    let child = env
+        .command(&env.hitchbench)
+        .args(["plant", "--iface", &env.iface, "--json", "--out"])
+        .arg(out)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("spawn hitchbench plant")?;
+    Ok(Background::new("hitchbench plant", child))
+}
+
+fn summary_of(out: &crate::harness::TextOutput) -> Result<serde_json::Value> {
+    ensure!(out.status.success(), "hitchbench plant failed ({}): {}", out.status, out.stderr);
+    serde_json::from_str(out.stdout.trim()).with_context(|| format!("plant summary: {}", out.stdout))
+}
+
+fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
+    let mut ecu = spawn_ecu(env, "auto", "ecu.log")?;
+    let dump = env.candump(&[], "candump.log")?;
+    let rec = env.work_dir.join("plant.mcap");
+    let mut plant = spawn_plant(env, &["--lockstep", "--duration-s", "2"], &rec)?;
+    let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
+    ecu.check_running()?;
+    let lines = dump.stop()?;
+    let steps = s["steps"].as_u64().unwrap_or(0);
+    ensure!(steps == 200, "2 s at 10 ms: {steps} steps");
+    ensure!(s["ecu_timeouts"] == 0, "ECU timeouts in lockstep: {s}");
+    let m = by_message(&lines);
+    let n = |k: &str| m.get(k).map_or(0, Vec::len) as u64;
+    // One tick per step, and exactly one ECU answer per tick (before the first tick the ECU
+    // in auto mode may have sent timer-driven commands: at most a few).
+    ensure!(n("HbLockstepTick") == steps, "ticks on the bus: {}", n("HbLockstepTick"));
+    let answers = n("HitchPtoCommands");
+    ensure!(
+        (steps..=steps + 3).contains(&answers),
+        "{answers} ECU command frames for {steps} ticks"
+    );
+    // Lockstep: the 0.1 s sensor messages once every 10 steps.
+    ensure!(n("RearHitchStatus") == steps / 10, "RearHitchStatus x{}", n("RearHitchStatus"));
+    // The plant's recording holds every answer it received.
+    let r = hitchbench_record::RecordingReader::open(&rec)?;
+    ensure!(r.message_count("/can/decoded/HitchPtoCommands") >= steps);
+    ensure!(r.message_count("/plant/state") == steps);
+    ecu.interrupt_and_wait(Duration::from_secs(10))?;
+    Ok(())
+}
+
+fn plant_and_ecu_processes_in_real_time_at_the_map_periods(env: &Env) -> Result<()> {
+    let periods = map_periods()?;
+    let mut ecu = spawn_ecu(env, "realtime", "ecu.log")?;
+    let dump = env.candump(&[], "candump.log")?;
+    let rec = env.work_dir.join("plant.mcap");
+    let mut plant = spawn_plant(env, &["--duration-s", "6"], &rec)?;
+    let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
+    ecu.check_running()?;
+    let lines = dump.stop()?;
+    ensure!(s["clock_mode"] == "realtime" && s["ecu_timeouts"] == 0, "{s}");
+    let m = by_message(&lines);
+    ensure!(m.get("HbLockstepTick").is_none(), "a tick in real time");
+    let mut report = Vec::new();
+    for (name, period) in &periods {
+        if *period <= 0.0 {
+            continue;
+        }
+        let ts = m.get(name.as_str()).with_context(|| format!("no {name} frame on the bus"))?;
+        ensure!(ts.len() >= 10, "{name}: only {} frames", ts.len());
+        let mut d: Vec<f64> = ts.windows(2).map(|w| w[1] - w[0]).collect();
+        d.sort_by(f64::total_cmp);
+        let median = d[d.len() / 2];
+        let mean = (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64;
+        report.push(format!("{name}: period {period} s, median {median:.4} s, mean {mean:.4} s"));
+        ensure!(
+            (median - period).abs() <= 0.1 * period && (mean - period).abs() <= 0.1 * period,
+            "{name}: candump period median {median:.4} s / mean {mean:.4} s, configured {period} s (10 %)\n{}",
+            report.join("\n")
+        );
+    }
+    eprintln!("{}", report.join("\n"));
+    ecu.interrupt_and_wait(Duration::from_secs(10))?;
+    Ok(())
+}
+
+fn killing_the_ecu_times_out_and_a_new_ecu_resumes(env: &Env) -> Result<()> {
+    let mut ecu = spawn_ecu(env, "realtime", "ecu1.log")?;
+    let rec = env.work_dir.join("plant.mcap");
+    let mut plant = spawn_plant(env, &["--duration-s", "12"], &rec)?;
+    std::thread::sleep(Duration::from_secs(4));
+    plant.check_running()?;
+    drop(ecu); // SIGKILL
+    std::thread::sleep(Duration::from_secs(3));
+    plant.check_running()?;
+    ecu = spawn_ecu(env, "realtime", "ecu2.log")?;
+    let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
+    ensure!(s["ecu_timeouts"] == 1, "ECU timeouts: {s}");
+    let r = hitchbench_record::RecordingReader::open(&rec)?;
+    let events: Vec<serde_json::Value> = r
+        .messages(&["/run/events"])
+        .iter()
+        .filter_map(|m| serde_json::from_slice(&m.data).ok())
+        .collect();
+    let kinds: Vec<&str> = events.iter().filter_map(|e| e["kind"].as_str()).collect();
+    let ti = kinds.iter().position(|k| *k == "ecu_timeout").with_context(|| format!("no ecu_timeout: {kinds:?}"))?;
+    let ri = kinds.iter().position(|k| *k == "ecu_resumed").with_context(|| format!("no ecu_resumed: {kinds:?}"))?;
+    ensure!(ti < ri && kinds.last() == Some(&"stop"), "events {kinds:?}");
+    // The plant kept stepping through the timeout: states flagged ecu_timeout in the middle,
+    // unflagged after, up to the end.
+    let states: Vec<serde_json::Value> = r
+        .messages(&["/plant/state"])
+        .iter()
+        .filter_map(|m| serde_json::from_slice(&m.data).ok())
+        .collect();
+    let flagged: Vec<bool> = states.iter().map(|s| s["flags"]["ecu_timeout"] == true).collect();
+    let first = flagged.iter().position(|f| *f).context("no state flagged ecu_timeout")?;
+    let last = flagged.iter().rposition(|f| *f).context("no state flagged")?;
+    ensure!(first > 0 && last + 1 < flagged.len(), "timeout at the edges: {first}..{last} of {}", flagged.len());
+    let t_end = states.last().and_then(|s| s["t_s"].as_f64()).unwrap_or(0.0);
+    ensure!(t_end >= 11.9, "plant stopped at {t_end} s");
+    ecu.interrupt_and_wait(Duration::from_secs(10))?;
+    Ok(())
+}

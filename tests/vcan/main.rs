@@ -1,10 +1,11 @@
 //! vcan tests: run through a real Linux CAN stack, natively where the kernel has CAN, else each
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
+mod can_layer;
 mod harness;
 mod service;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), service::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases(), service::cases()]);
 }

@@ -213,6 +213,16 @@ fn auto_mode_switches_to_lockstep_on_the_first_tick() {
     assert_eq!(node.next_timer_s(), None);
     // The frame received before the switch counts as fresh at the tick.
     assert_eq!(node.last_outputs().unwrap().state, ControllerState::InWork);
+    // Sequence numbers: a gap is counted, the 32-bit wrap is not.
+    node.on_frame(&tick(&codec, 9, 12.51), 0.0).unwrap();
+    assert_eq!(node.stats().ticks_skipped, 1);
+    node.on_frame(&tick(&codec, u32::MAX, 12.52), 0.0).unwrap();
+    node.on_frame(&tick(&codec, 0, 12.53), 0.0).unwrap();
+    assert_eq!(
+        node.stats().ticks_skipped,
+        2,
+        "9 -> MAX is a gap, MAX -> 0 is not"
+    );
     // In pure real-time mode a tick is just ignored.
     let mut rt = EcuNode::new(
         config(ControlMode::Position, 0.4, None),
@@ -344,4 +354,43 @@ async fn driver_answers_on_the_memory_bus_and_stops_on_shutdown() {
     assert!((rear_command_percent(last) - 50.0).abs() < 1e-9);
     assert_eq!(node.last_outputs().unwrap().state, ControllerState::InWork);
     assert_eq!(summary.node.commands_sent as usize, received.len());
+}
+
+mod robustness {
+    use super::*;
+    use proptest::prelude::*;
+
+    static CODEC: std::sync::LazyLock<MappedCodec> = std::sync::LazyLock::new(MappedCodec::isobus);
+
+    proptest! {
+        /// Arbitrary frames (ids, lengths, data) interleaved with timers never panic and never
+        /// produce a command outside 0..=100 % (or n/a).
+        #[test]
+        fn arbitrary_frames_never_panic(
+            mode in prop::sample::select(vec![ClockMode::RealTime, ClockMode::Lockstep, ClockMode::Auto]),
+            frames in prop::collection::vec(
+                (prop::sample::select(vec![HITCH_STATUS_ID, WBSD_ID, GBSD_ID, 0x0CFF_11F0, COMMAND_ID, 0x1234_5678]),
+                 any::<u32>(), 0_usize..=8, any::<[u8; 8]>(), any::<bool>()), 1..100),
+        ) {
+            let mut node = EcuNode::new(
+                config(ControlMode::Draft, 0.3, Some(0.15)),
+                CODEC.clone(),
+                mode,
+            ).unwrap();
+            let mut t = 0.0;
+            for (id, noise, len, data, random_id) in frames {
+                let id = if random_id { noise } else { id };
+                let f = Frame::extended(id, data.get(..len).unwrap_or(&[])).unwrap();
+                t += 0.003;
+                let mut out = vec![node.on_frame(&f, t).unwrap()];
+                if let Some(due) = node.next_timer_s() {
+                    out.push(node.on_timer(due.max(t)).unwrap());
+                }
+                for cmd in out.into_iter().flatten() {
+                    let b = cmd.data8()[1];
+                    prop_assert!(b <= 250 || b == 0xFF, "command byte {:#x}", b);
+                }
+            }
+        }
+    }
 }

@@ -120,7 +120,7 @@ impl Env {
             .spawn()
             .map_err(|e| spawn_error("candump", e))?;
         let mut bg = Background::new("candump", child);
-        wait_for_receivers(&self.iface, before + 1, Duration::from_secs(20), &mut bg)?;
+        wait_for_receivers(&self.iface, before + 1, Duration::from_secs(60), &mut bg)?;
         Ok(Candump { bg, path })
     }
 
@@ -532,11 +532,20 @@ fn create_vcan(name: &str) -> Result<()> {
             .stdin(Stdio::null())
             .output()
             .with_context(|| format!("run {} (iproute2)", ip.display()))?;
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let hint = if stderr.contains("Operation not permitted") {
+            " (creating interfaces needs root or CAP_NET_ADMIN; or run the vcan tests in the \
+             test VM: HITCHBENCH_VCAN_MODE=vm)"
+        } else if stderr.contains("Unknown device type") {
+            " (the vcan module is missing: sudo modprobe vcan)"
+        } else {
+            ""
+        };
         ensure!(
             out.status.success(),
-            "`ip {}` failed: {}",
+            "`ip {}` failed: {}{hint}",
             args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
+            stderr.trim()
         );
         Ok(())
     };
@@ -726,10 +735,11 @@ fn run_in_vm(case: Case, why_not_native: &str) -> Result<()> {
             "{summary}: VM TIMEOUT after {vm_timeout_s} s (HITCHBENCH_VCAN_VM_TIMEOUT_S)\n{transcript}"
         ),
         Some(125) => bail!(
-            "{summary}: the test VM could not run. Fix: run `bash tests/setup.sh` (installs \
+            "vcan harness: {} needs the test VM ({why_not_native}), but the VM could not run. Fix: run `bash tests/setup.sh` (installs \
              qemu-system-x86, busybox-static, cpio, iproute2, can-utils and fetches the VM kernel \
              into tests/vm/cache), or run natively on a kernel with CAN (`sudo modprobe vcan`).\n\
-             {transcript}"
+             {transcript}",
+            case.name
         ),
         _ => {
             let kept = work.keep();

@@ -10,7 +10,9 @@ fn main() {
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "unknown".to_string());
     println!("cargo:rustc-env=HITCHBENCH_GIT_REV={rev}");
-    if let Ok(out) = std::process::Command::new("git").args(["rev-parse", "--git-dir"]).output()
+    if let Ok(out) = std::process::Command::new("git")
+        .args(["rev-parse", "--git-dir"])
+        .output()
         && out.status.success()
         && let Ok(dir) = String::from_utf8(out.stdout)
     {

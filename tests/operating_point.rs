@@ -21,12 +21,21 @@ fn json_of(args: &[&str]) -> serde_json::Value {
 }
 
 fn num(v: &serde_json::Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or_else(|| panic!("{key} is a number: {v}"))
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} is a number: {v}"))
 }
 
 #[test]
 fn operating_point_json_at_25_cm_7_kmh() {
-    let v = json_of(&["operating-point", "--depth-m", "0.25", "--speed-kmh", "7", "--json"]);
+    let v = json_of(&[
+        "operating-point",
+        "--depth-m",
+        "0.25",
+        "--speed-kmh",
+        "7",
+        "--json",
+    ]);
     for key in [
         "draft_n",
         "slip",
@@ -87,7 +96,13 @@ fn operating_point_mud_full_depth_is_traction_limited() {
 #[test]
 fn operating_point_table_and_errors() {
     let out = hitchbench()
-        .args(["operating-point", "--hitch-position", "1", "--speed-kmh", "5"])
+        .args([
+            "operating-point",
+            "--hitch-position",
+            "1",
+            "--speed-kmh",
+            "5",
+        ])
         .output()
         .expect("runs");
     assert!(out.status.success());

@@ -58,7 +58,10 @@ fn run_ok(args: &[&str]) -> Result<Value> {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).with_context(|| {
-        format!("summary is not JSON: {}", String::from_utf8_lossy(&out.stdout))
+        format!(
+            "summary is not JSON: {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
     })
 }
 
@@ -76,7 +79,8 @@ fn expected_topics() -> Vec<String> {
     .map(|s| s.to_string())
     .collect();
     // Every [[message]] of the shipped map (read from the file, not from our code).
-    let map = std::fs::read_to_string(root().join("bench-configs/can/isobus-map.toml")).unwrap_or_default();
+    let map = std::fs::read_to_string(root().join("bench-configs/can/isobus-map.toml"))
+        .unwrap_or_default();
     let doc: toml::Table = toml::from_str(&map).unwrap_or_default();
     if let Some(toml::Value::Array(msgs)) = doc.get("message") {
         for m in msgs {
@@ -94,17 +98,43 @@ fn assert_valid_full(file: &Path, summary: Option<&Value>) -> Result<Value> {
     let r = check("full", file)?;
     let stats = &r["statistics"]["channel_message_counts"];
     let per_topic = &r["messages_per_topic"];
-    ensure!(r["invalid_count"] == 0, "invalid messages: {}", r["invalid"]);
-    ensure!(stats == per_topic, "statistics {stats} != iterated {per_topic}");
+    ensure!(
+        r["invalid_count"] == 0,
+        "invalid messages: {}",
+        r["invalid"]
+    );
+    ensure!(
+        stats == per_topic,
+        "statistics {stats} != iterated {per_topic}"
+    );
     for t in expected_topics() {
-        ensure!(r["channels"].get(&t).is_some(), "channel {t} missing in {file:?}");
-        ensure!(stats[&t].as_u64().unwrap_or(0) > 0, "channel {t} has no message");
+        ensure!(
+            r["channels"].get(&t).is_some(),
+            "channel {t} missing in {file:?}"
+        );
+        ensure!(
+            stats[&t].as_u64().unwrap_or(0) > 0,
+            "channel {t} has no message"
+        );
     }
-    let total: u64 = stats.as_object().map_or(0, |m| m.values().filter_map(Value::as_u64).sum());
-    ensure!(r["statistics"]["message_count"] == total, "message_count != sum of channels");
+    let total: u64 = stats
+        .as_object()
+        .map_or(0, |m| m.values().filter_map(Value::as_u64).sum());
+    ensure!(
+        r["statistics"]["message_count"] == total,
+        "message_count != sum of channels"
+    );
     if let Some(s) = summary {
-        ensure!(s["recorded_messages"] == total, "summary says {} messages, file {total}", s["recorded_messages"]);
-        ensure!(s["dropped_records"] == 0, "dropped records: {}", s["dropped_records"]);
+        ensure!(
+            s["recorded_messages"] == total,
+            "summary says {} messages, file {total}",
+            s["recorded_messages"]
+        );
+        ensure!(
+            s["dropped_records"] == 0,
+            "dropped records: {}",
+            s["dropped_records"]
+        );
     }
     Ok(r)
 }
@@ -116,12 +146,17 @@ fn each_field_runs_in_process_to_a_valid_recording() -> Result<()> {
     let mut n = 0;
     for entry in std::fs::read_dir(&fields)? {
         let path = entry?.path();
-        let Some(ext) = path.extension().and_then(|e| e.to_str()) else { continue };
+        let Some(ext) = path.extension().and_then(|e| e.to_str()) else {
+            continue;
+        };
         if ext != "toml" && ext != "csv" {
             continue;
         }
         n += 1;
-        let out = dir.path().join(format!("{}.mcap", path.file_stem().and_then(|s| s.to_str()).unwrap_or("f")));
+        let out = dir.path().join(format!(
+            "{}.mcap",
+            path.file_stem().and_then(|s| s.to_str()).unwrap_or("f")
+        ));
         let s = run_ok(&[
             "run",
             "--field",
@@ -146,14 +181,24 @@ fn each_field_runs_in_process_to_a_valid_recording() -> Result<()> {
         let sha = String::from_utf8_lossy(&sha.stdout).trim().to_string();
         let files = &r["metadata"]["hitchbench.field_files"];
         ensure!(
-            files.as_object().is_some_and(|m| m.values().any(|v| v == sha.as_str())),
+            files
+                .as_object()
+                .is_some_and(|m| m.values().any(|v| v == sha.as_str())),
             "{path:?}: field hash {sha} not in metadata {files}"
         );
         let run = &r["metadata"]["hitchbench.run"];
-        ensure!(run["clock_mode"] == "lockstep" && run["interface"] == "mem", "{run}");
+        ensure!(
+            run["clock_mode"] == "lockstep" && run["interface"] == "mem",
+            "{run}"
+        );
         ensure!(run["git_revision"].as_str().is_some_and(|g| !g.is_empty()));
-        let config = r["attachments"]["config.toml"]["data"].as_str().unwrap_or("");
-        ensure!(config.contains("[plant.tractor]") && config.contains("[run]"), "config attachment: {config}");
+        let config = r["attachments"]["config.toml"]["data"]
+            .as_str()
+            .unwrap_or("");
+        ensure!(
+            config.contains("[plant.tractor]") && config.contains("[run]"),
+            "config attachment: {config}"
+        );
     }
     ensure!(n >= 5, "only {n} field files found");
     Ok(())
@@ -162,8 +207,16 @@ fn each_field_runs_in_process_to_a_valid_recording() -> Result<()> {
 #[test]
 fn run_without_arguments_works_in_an_empty_folder() -> Result<()> {
     let dir = tempfile::tempdir()?;
-    let out = bin().arg("run").current_dir(dir.path()).stdin(Stdio::null()).output()?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = bin()
+        .arg("run")
+        .current_dir(dir.path())
+        .stdin(Stdio::null())
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     ensure!(text.contains("end of field (1000 m)"), "{text}");
     let recs: Vec<PathBuf> = std::fs::read_dir(dir.path().join("recordings"))?
@@ -171,7 +224,10 @@ fn run_without_arguments_works_in_an_empty_folder() -> Result<()> {
         .collect();
     ensure!(recs.len() == 1, "{recs:?}");
     let name = recs[0].file_name().and_then(|n| n.to_str()).unwrap_or("");
-    ensure!(name.starts_with("default-") && name.ends_with(".mcap"), "{name}");
+    ensure!(
+        name.starts_with("default-") && name.ends_with(".mcap"),
+        "{name}"
+    );
     // 1 km is ~340 000 messages: checked with the strict Rust reader (CRCs, summary, indexes)
     // rather than jsonschema-validating each one in Python (the field test does that).
     let r = hitchbench_record::RecordingReader::open(&recs[0])?;
@@ -191,18 +247,28 @@ fn two_lockstep_runs_give_byte_identical_plant_state() -> Result<()> {
         run_ok(&[
             "run",
             "--field",
-            root().join("bench-configs/fields/patchy-clay.toml").to_str().unwrap_or_default(),
+            root()
+                .join("bench-configs/fields/patchy-clay.toml")
+                .to_str()
+                .unwrap_or_default(),
             "--distance-m",
             "30",
             "--out",
             out.to_str().unwrap_or_default(),
         ])?;
         let r = hitchbench_record::RecordingReader::open(&out)?;
-        let p: Vec<Vec<u8>> = r.messages(&["/plant/state"]).into_iter().map(|m| m.data.clone()).collect();
+        let p: Vec<Vec<u8>> = r
+            .messages(&["/plant/state"])
+            .into_iter()
+            .map(|m| m.data.clone())
+            .collect();
         ensure!(p.len() > 1000, "{} states", p.len());
         payloads.push(p);
     }
-    ensure!(payloads[0] == payloads[1], "the two runs' /plant/state payloads differ");
+    ensure!(
+        payloads[0] == payloads[1],
+        "the two runs' /plant/state payloads differ"
+    );
     Ok(())
 }
 
@@ -214,11 +280,17 @@ fn bad_config_names_file_line_and_key() -> Result<()> {
     let out = bin().args(["run", "--config"]).arg(&f).output()?;
     ensure!(!out.status.success());
     let e = String::from_utf8_lossy(&out.stderr);
-    ensure!(e.contains("bad.toml:3:19") && e.contains("run.wheel_speed_mps") && e.contains("0 ..= 15"), "{e}");
+    ensure!(
+        e.contains("bad.toml:3:19") && e.contains("run.wheel_speed_mps") && e.contains("0 ..= 15"),
+        "{e}"
+    );
     std::fs::write(&f, "[run]\nstep = 0.01\n")?;
     let out = bin().args(["run", "--config"]).arg(&f).output()?;
     let e = String::from_utf8_lossy(&out.stderr);
-    ensure!(!out.status.success() && e.contains("bad.toml:2:1") && e.contains("step"), "{e}");
+    ensure!(
+        !out.status.success() && e.contains("bad.toml:2:1") && e.contains("step"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -229,18 +301,26 @@ fn run_config_file_with_relative_paths_runs() -> Result<()> {
     let s = run_ok(&[
         "run",
         "--config",
-        root().join("bench-configs/runs/default.toml").to_str().unwrap_or_default(),
+        root()
+            .join("bench-configs/runs/default.toml")
+            .to_str()
+            .unwrap_or_default(),
         "--distance-m",
         "5",
         "--out",
         out.to_str().unwrap_or_default(),
     ])?;
-    ensure!(s["name"] == "default" && s["end_reason"] == "distance 5 m reached", "{s}");
+    ensure!(
+        s["name"] == "default" && s["end_reason"] == "distance 5 m reached",
+        "{s}"
+    );
     Ok(())
 }
 
 fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn spawn_realtime(out: &Path) -> Result<std::process::Child> {
@@ -259,7 +339,10 @@ fn wait_started(out: &Path, child: &mut std::process::Child) -> Result<()> {
         if let Some(s) = child.try_wait()? {
             bail!("run exited early: {s}");
         }
-        ensure!(t.elapsed() < Duration::from_secs(20), "recording never grew");
+        ensure!(
+            t.elapsed() < Duration::from_secs(20),
+            "recording never grew"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(1500));
@@ -281,7 +364,14 @@ fn sigterm_mid_run_finalises_the_recording_and_exits_0() -> Result<()> {
     ensure!(r["invalid_count"] == 0, "{}", r["invalid"]);
     ensure!(r["statistics"]["channel_message_counts"] == r["messages_per_topic"]);
     let stats = &r["statistics"]["channel_message_counts"];
-    for t in ["/plant/state", "/ecu/state", "/run/timing", "/run/events", "/can/tx", "/can/rx"] {
+    for t in [
+        "/plant/state",
+        "/ecu/state",
+        "/run/timing",
+        "/run/events",
+        "/can/tx",
+        "/can/rx",
+    ] {
         ensure!(stats[t].as_u64().unwrap_or(0) > 0, "{t} empty: {stats}");
     }
     ensure!(r["metadata"]["hitchbench.run"]["clock_mode"] == "realtime");
@@ -301,7 +391,9 @@ fn sigkill_mid_run_loses_at_most_one_second_and_recover_repairs() -> Result<()> 
     // The streaming reader: messages until the damage at the end.
     let r = check("nonseeking", &out)?;
     ensure!(r["invalid_count"] == 0, "{}", r["invalid"]);
-    let last = r["last_log_time_per_topic"]["/plant/state"].as_u64().unwrap_or(0);
+    let last = r["last_log_time_per_topic"]["/plant/state"]
+        .as_u64()
+        .unwrap_or(0);
     ensure!(
         last + 1_000_000_000 >= killed_at,
         "last /plant/state {:.3} s before the kill",
@@ -309,7 +401,11 @@ fn sigkill_mid_run_loses_at_most_one_second_and_recover_repairs() -> Result<()> 
     );
     let fixed = dir.path().join("fixed.mcap");
     let rec = bin().arg("recover").arg(&out).arg(&fixed).output()?;
-    ensure!(rec.status.success(), "recover: {}", String::from_utf8_lossy(&rec.stderr));
+    ensure!(
+        rec.status.success(),
+        "recover: {}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
     let f = check("full", &fixed)?;
     ensure!(f["invalid_count"] == 0, "{}", f["invalid"]);
     ensure!(f["statistics"]["channel_message_counts"] == f["messages_per_topic"]);

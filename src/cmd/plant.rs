@@ -53,7 +53,11 @@ pub fn run(args: Args) -> Result<()> {
     let out = out_path(args.out, &format!("{}-plant", cfg.name));
     let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
     let opts = RunOptions {
-        clock: if args.lockstep { ClockMode::Lockstep } else { ClockMode::Realtime },
+        clock: if args.lockstep {
+            ClockMode::Lockstep
+        } else {
+            ClockMode::Realtime
+        },
         iface: Some(args.iface),
         allow_tx: args.allow_tx,
         out,

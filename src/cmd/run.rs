@@ -124,7 +124,11 @@ pub fn run(args: Args) -> Result<()> {
     let total = cfg.run.distance_m.or(Some(cfg.field.length_m()));
     let bar = progress(total);
     let opts = RunOptions {
-        clock: if args.realtime { ClockMode::Realtime } else { ClockMode::Lockstep },
+        clock: if args.realtime {
+            ClockMode::Realtime
+        } else {
+            ClockMode::Lockstep
+        },
         iface: args.iface,
         allow_tx: args.allow_tx,
         out,
@@ -151,7 +155,10 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
         return Ok(());
     }
     let s = &r.summary;
-    println!("run {} ({} clock on {}): {}", s.name, s.clock_mode, s.interface, s.end_reason);
+    println!(
+        "run {} ({} clock on {}): {}",
+        s.name, s.clock_mode, s.interface, s.end_reason
+    );
     println!(
         "  distance {:.1} m, simulated {:.1} s, wall {:.3} s, real-time factor {:.1}",
         s.distance_m, s.sim_time_s, s.wall_time_s, s.real_time_factor
@@ -198,6 +205,9 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
     for w in &r.rt_warnings {
         println!("  warning: {w}");
     }
-    println!("  recording {} ({} messages)", s.recording, s.recorded_messages);
+    println!(
+        "  recording {} ({} messages)",
+        s.recording, s.recorded_messages
+    );
     Ok(())
 }

@@ -49,8 +49,14 @@ fn message_of(frame: &str) -> Option<&'static str> {
     let (id, _) = frame.split_once('#')?;
     let id = u32::from_str_radix(id, 16).ok()?;
     let pf = (id >> 16) & 0xFF;
-    let pgn = if pf < 240 { (id >> 8) & 0x3FF00 } else { (id >> 8) & 0x3FFFF };
-    PGNS.iter().find(|(n, p)| !n.is_empty() && *p == pgn).map(|(n, _)| *n)
+    let pgn = if pf < 240 {
+        (id >> 8) & 0x3FF00
+    } else {
+        (id >> 8) & 0x3FFFF
+    };
+    PGNS.iter()
+        .find(|(n, p)| !n.is_empty() && *p == pgn)
+        .map(|(n, _)| *n)
 }
 
 /// `period_s` of every `[[message]]` of the shipped map (read from the file).
@@ -110,8 +116,14 @@ fn spawn_plant(env: &Env, extra: &[&str], out: &Path) -> Result<Background> {
 }
 
 fn summary_of(out: &crate::harness::TextOutput) -> Result<serde_json::Value> {
-    ensure!(out.status.success(), "hitchbench plant failed ({}): {}", out.status, out.stderr);
-    serde_json::from_str(out.stdout.trim()).with_context(|| format!("plant summary: {}", out.stdout))
+    ensure!(
+        out.status.success(),
+        "hitchbench plant failed ({}): {}",
+        out.status,
+        out.stderr
+    );
+    serde_json::from_str(out.stdout.trim())
+        .with_context(|| format!("plant summary: {}", out.stdout))
 }
 
 fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
@@ -129,14 +141,22 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let n = |k: &str| m.get(k).map_or(0, Vec::len) as u64;
     // One tick per step, and exactly one ECU answer per tick (before the first tick the ECU
     // in auto mode may have sent timer-driven commands: at most a few).
-    ensure!(n("HbLockstepTick") == steps, "ticks on the bus: {}", n("HbLockstepTick"));
+    ensure!(
+        n("HbLockstepTick") == steps,
+        "ticks on the bus: {}",
+        n("HbLockstepTick")
+    );
     let answers = n("HitchPtoCommands");
     ensure!(
         (steps..=steps + 3).contains(&answers),
         "{answers} ECU command frames for {steps} ticks"
     );
     // Lockstep: the 0.1 s sensor messages once every 10 steps.
-    ensure!(n("RearHitchStatus") == steps / 10, "RearHitchStatus x{}", n("RearHitchStatus"));
+    ensure!(
+        n("RearHitchStatus") == steps / 10,
+        "RearHitchStatus x{}",
+        n("RearHitchStatus")
+    );
     // The plant's recording holds every answer it received.
     let r = hitchbench_record::RecordingReader::open(&rec)?;
     ensure!(r.message_count("/can/decoded/HitchPtoCommands") >= steps);
@@ -154,7 +174,10 @@ fn plant_and_ecu_processes_in_real_time_at_the_map_periods(env: &Env) -> Result<
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
     let lines = dump.stop()?;
-    ensure!(s["clock_mode"] == "realtime" && s["ecu_timeouts"] == 0, "{s}");
+    ensure!(
+        s["clock_mode"] == "realtime" && s["ecu_timeouts"] == 0,
+        "{s}"
+    );
     let m = by_message(&lines);
     ensure!(m.get("HbLockstepTick").is_none(), "a tick in real time");
     let mut report = Vec::new();
@@ -162,13 +185,17 @@ fn plant_and_ecu_processes_in_real_time_at_the_map_periods(env: &Env) -> Result<
         if *period <= 0.0 {
             continue;
         }
-        let ts = m.get(name.as_str()).with_context(|| format!("no {name} frame on the bus"))?;
+        let ts = m
+            .get(name.as_str())
+            .with_context(|| format!("no {name} frame on the bus"))?;
         ensure!(ts.len() >= 10, "{name}: only {} frames", ts.len());
         let mut d: Vec<f64> = ts.windows(2).map(|w| w[1] - w[0]).collect();
         d.sort_by(f64::total_cmp);
         let median = d[d.len() / 2];
         let mean = (ts[ts.len() - 1] - ts[0]) / (ts.len() - 1) as f64;
-        report.push(format!("{name}: period {period} s, median {median:.4} s, mean {mean:.4} s"));
+        report.push(format!(
+            "{name}: period {period} s, median {median:.4} s, mean {mean:.4} s"
+        ));
         ensure!(
             (median - period).abs() <= 0.1 * period && (mean - period).abs() <= 0.1 * period,
             "{name}: candump period median {median:.4} s / mean {mean:.4} s, configured {period} s (10 %)\n{}",
@@ -199,8 +226,14 @@ fn killing_the_ecu_times_out_and_a_new_ecu_resumes(env: &Env) -> Result<()> {
         .filter_map(|m| serde_json::from_slice(&m.data).ok())
         .collect();
     let kinds: Vec<&str> = events.iter().filter_map(|e| e["kind"].as_str()).collect();
-    let ti = kinds.iter().position(|k| *k == "ecu_timeout").with_context(|| format!("no ecu_timeout: {kinds:?}"))?;
-    let ri = kinds.iter().position(|k| *k == "ecu_resumed").with_context(|| format!("no ecu_resumed: {kinds:?}"))?;
+    let ti = kinds
+        .iter()
+        .position(|k| *k == "ecu_timeout")
+        .with_context(|| format!("no ecu_timeout: {kinds:?}"))?;
+    let ri = kinds
+        .iter()
+        .position(|k| *k == "ecu_resumed")
+        .with_context(|| format!("no ecu_resumed: {kinds:?}"))?;
     ensure!(ti < ri && kinds.last() == Some(&"stop"), "events {kinds:?}");
     // The plant kept stepping through the timeout: states flagged ecu_timeout in the middle,
     // unflagged after, up to the end.
@@ -209,10 +242,23 @@ fn killing_the_ecu_times_out_and_a_new_ecu_resumes(env: &Env) -> Result<()> {
         .iter()
         .filter_map(|m| serde_json::from_slice(&m.data).ok())
         .collect();
-    let flagged: Vec<bool> = states.iter().map(|s| s["flags"]["ecu_timeout"] == true).collect();
-    let first = flagged.iter().position(|f| *f).context("no state flagged ecu_timeout")?;
-    let last = flagged.iter().rposition(|f| *f).context("no state flagged")?;
-    ensure!(first > 0 && last + 1 < flagged.len(), "timeout at the edges: {first}..{last} of {}", flagged.len());
+    let flagged: Vec<bool> = states
+        .iter()
+        .map(|s| s["flags"]["ecu_timeout"] == true)
+        .collect();
+    let first = flagged
+        .iter()
+        .position(|f| *f)
+        .context("no state flagged ecu_timeout")?;
+    let last = flagged
+        .iter()
+        .rposition(|f| *f)
+        .context("no state flagged")?;
+    ensure!(
+        first > 0 && last + 1 < flagged.len(),
+        "timeout at the edges: {first}..{last} of {}",
+        flagged.len()
+    );
     let t_end = states.last().and_then(|s| s["t_s"].as_f64()).unwrap_or(0.0);
     ensure!(t_end >= 11.9, "plant stopped at {t_end} s");
     ecu.interrupt_and_wait(Duration::from_secs(10))?;

@@ -68,7 +68,7 @@ pub enum ConfigError {
         /// File (and section).
         at: String,
         /// The plant crate's error (names the key and range).
-        source: hitchbench_plant::config::ConfigError,
+        source: Box<hitchbench_plant::config::ConfigError>,
     },
     /// The field section (or its file) is invalid.
     #[error("{at}: field profile: {source}")]
@@ -76,7 +76,7 @@ pub enum ConfigError {
         /// File (and section).
         at: String,
         /// The plant crate's field error (names file, line and parameter).
-        source: hitchbench_plant::field::FieldError,
+        source: Box<hitchbench_plant::field::FieldError>,
     },
     /// The ECU section (or its file) is invalid.
     #[error("{at}: ECU configuration: {source}")]
@@ -84,7 +84,7 @@ pub enum ConfigError {
         /// File (and section).
         at: String,
         /// The ECU crate's error.
-        source: hitchbench_ecu::ConfigError,
+        source: Box<hitchbench_ecu::ConfigError>,
     },
     /// The signal map or DBC is invalid.
     #[error("{at}: signal map: {source}")]
@@ -92,7 +92,7 @@ pub enum ConfigError {
         /// File (and section).
         at: String,
         /// The CAN crate's error.
-        source: MapError,
+        source: Box<MapError>,
     },
 }
 
@@ -355,12 +355,17 @@ impl RunConfig {
         let section = |s: &str| format!("{origin} [{s}]");
 
         // [plant]
-        let (plant_text, plant_label, plant_dir) =
-            section_text(raw.plant.as_ref(), &base, "plant", DEFAULT_PLANT_TOML, &section("plant"))?;
+        let (plant_text, plant_label, plant_dir) = section_text(
+            raw.plant.as_ref(),
+            &base,
+            "plant",
+            DEFAULT_PLANT_TOML,
+            &section("plant"),
+        )?;
         let plant = PlantConfig::from_toml_str(&plant_text, &plant_label).map_err(|source| {
             ConfigError::Plant {
                 at: plant_label.clone(),
-                source,
+                source: Box::new(source),
             }
         })?;
         let _ = plant_dir;
@@ -388,7 +393,7 @@ impl RunConfig {
                 }
                 .map_err(|source| ConfigError::Field {
                     at: label.clone(),
-                    source,
+                    source: Box::new(source),
                 })?;
                 (
                     f,
@@ -425,7 +430,7 @@ impl RunConfig {
         let ecu_config =
             EcuConfig::from_toml_str(&ecu_text, &ecu_label).map_err(|source| ConfigError::Ecu {
                 at: ecu_label.clone(),
-                source,
+                source: Box::new(source),
             })?;
 
         // [can]
@@ -447,12 +452,13 @@ impl RunConfig {
                             path: p.clone(),
                             source,
                         })?;
-                        let codec = MappedCodec::from_files(&p, dbc.as_deref()).map_err(
-                            |source| ConfigError::Map {
-                                at: section("can"),
-                                source,
-                            },
-                        )?;
+                        let codec =
+                            MappedCodec::from_files(&p, dbc.as_deref()).map_err(|source| {
+                                ConfigError::Map {
+                                    at: section("can"),
+                                    source: Box::new(source),
+                                }
+                            })?;
                         (
                             codec,
                             Source {
@@ -466,7 +472,7 @@ impl RunConfig {
                         let db = hitchbench_can::Database::from_file(&dbc).map_err(|e| {
                             ConfigError::Map {
                                 at: section("can"),
-                                source: MapError::Dbc(e),
+                                source: Box::new(MapError::Dbc(e)),
                             }
                         })?;
                         let codec = MappedCodec::new(
@@ -476,7 +482,7 @@ impl RunConfig {
                         )
                         .map_err(|source| ConfigError::Map {
                             at: section("can"),
-                            source,
+                            source: Box::new(source),
                         })?;
                         (
                             codec,
@@ -517,7 +523,7 @@ impl RunConfig {
             })?;
             self.field = FieldProfile::from_path(p).map_err(|source| ConfigError::Field {
                 at: p.display().to_string(),
-                source,
+                source: Box::new(source),
             })?;
             self.field_source = Source {
                 label: p.display().to_string(),
@@ -579,7 +585,9 @@ impl RunConfig {
         out.push_str("\n# [ecu] (emulated = ");
         out.push_str(if self.ecu.is_some() { "true" } else { "false" });
         out.push_str(")\n");
-        if let Ok(toml::Value::Table(t)) = toml::from_str::<toml::Value>(&self.ecu_config.to_toml_string()) {
+        if let Ok(toml::Value::Table(t)) =
+            toml::from_str::<toml::Value>(&self.ecu_config.to_toml_string())
+        {
             let mut wrap = toml::Table::new();
             wrap.insert("ecu".into(), t.into());
             out.push_str(&toml::to_string(&wrap).unwrap_or_default());
@@ -590,7 +598,10 @@ impl RunConfig {
     /// Field files and their SHA-256 (for the recording's metadata).
     pub fn field_files(&self) -> BTreeMap<String, Vec<u8>> {
         let mut m = BTreeMap::new();
-        m.insert(self.field_source.label.clone(), self.field_source.bytes.clone());
+        m.insert(
+            self.field_source.label.clone(),
+            self.field_source.bytes.clone(),
+        );
         m
     }
 }
@@ -631,7 +642,10 @@ fn section_text(
         }
         Some(other) => Err(ConfigError::Parse {
             at: label.to_string(),
-            message: format!("`{name}.file` must be a string path, found {}", other.type_str()),
+            message: format!(
+                "`{name}.file` must be a string path, found {}",
+                other.type_str()
+            ),
         }),
         None => Ok((
             toml::to_string(t).unwrap_or_default(),
@@ -657,7 +671,9 @@ mod tests {
     #[test]
     fn unknown_key_is_refused_with_line_and_key() {
         let text = "[run]\nstep_s = 0.01\nspeed = 3.0\n";
-        let e = RunConfig::from_toml_str(text, "r.toml", None).unwrap_err().to_string();
+        let e = RunConfig::from_toml_str(text, "r.toml", None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("r.toml:3:1"), "{e}");
         assert!(e.contains("speed"), "{e}");
     }
@@ -665,9 +681,14 @@ mod tests {
     #[test]
     fn out_of_range_value_names_file_line_key_and_range() {
         let text = "[run]\n\nstep_s = 0.5\n";
-        let e = RunConfig::from_toml_str(text, "r.toml", None).unwrap_err().to_string();
+        let e = RunConfig::from_toml_str(text, "r.toml", None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("r.toml:3:10"), "{e}");
-        assert!(e.contains("run.step_s") && e.contains("0.0005 ..= 0.1"), "{e}");
+        assert!(
+            e.contains("run.step_s") && e.contains("0.0005 ..= 0.1"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -690,7 +711,8 @@ mod tests {
 
     #[test]
     fn files_resolve_relative_to_the_run_file() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/runs/default.toml");
+        let root =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/runs/default.toml");
         let c = RunConfig::from_file(&root).expect("bench-configs/runs/default.toml loads");
         assert_eq!(c.name, "default");
         assert!(c.field_source.label.ends_with("uniform-loam.toml"));

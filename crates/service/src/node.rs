@@ -15,7 +15,7 @@
 //! [`PlantNode::on_frame`]. In lockstep the ECU answers each tick with exactly one hitch
 //! command frame (`hitch_position_command`), its acknowledgement of the step.
 
-use hitchbench_can::map::{MappedMessage, MapError};
+use hitchbench_can::map::{MapError, MappedMessage};
 use hitchbench_can::{Direction, Frame, MappedCodec};
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
 
@@ -150,7 +150,11 @@ pub struct PlantNode {
 impl PlantNode {
     /// A node around `plant` with `codec`. The ECU timeout is `ecu_timeout_periods` times the
     /// period of the command message in the map (the step period when the map gives 0).
-    pub fn new(plant: Plant, codec: MappedCodec, settings: NodeSettings) -> Result<Self, NodeError> {
+    pub fn new(
+        plant: Plant,
+        codec: MappedCodec,
+        settings: NodeSettings,
+    ) -> Result<Self, NodeError> {
         let cmd = codec
             .messages()
             .iter()
@@ -298,7 +302,12 @@ impl PlantNode {
         let outputs = self.plant.step(&inputs, dt_s);
         self.wheel_distance_m += outputs.wheel_speed_mps * dt_s;
         let values = self.sensor_values(&outputs);
-        let lookup = |name: &str| values.iter().find(|(n, _)| *n == name).and_then(|(_, v)| *v);
+        let lookup = |name: &str| {
+            values
+                .iter()
+                .find(|(n, _)| *n == name)
+                .and_then(|(_, v)| *v)
+        };
         let mut frames = Vec::with_capacity(self.tx.len() + 1);
         for slot in &mut self.tx {
             let s = index / slot.period_steps;
@@ -478,7 +487,10 @@ mod tests {
     fn tick_carries_sequence_and_time() {
         let mut n = node(true);
         let out = n.step(250).expect("step");
-        let (_, vals) = n.codec().decode_incoming(out.frames.last().expect("tick")).expect("decode");
+        let (_, vals) = n
+            .codec()
+            .decode_incoming(out.frames.last().expect("tick"))
+            .expect("decode");
         let get = |k: &str| vals.iter().find(|(n, _)| *n == k).and_then(|(_, v)| *v);
         assert_eq!(get(SIGNAL_TICK), Some(250.0));
         assert!((get(SIGNAL_TICK_TIME).expect("time") - 2.5).abs() < 1e-9);
@@ -543,7 +555,9 @@ mod tests {
             let out = n.step(k).expect("step");
             events += out.events.len();
             assert!(out.frames.iter().all(|f| {
-                n.codec().decode_incoming(f).is_some_and(|(m, _)| m.name != "HbLockstepTick")
+                n.codec()
+                    .decode_incoming(f)
+                    .is_some_and(|(m, _)| m.name != "HbLockstepTick")
             }));
         }
         assert_eq!(events, 1);

@@ -111,7 +111,13 @@ pub struct PlantState {
 
 impl PlantState {
     /// From one step's outputs.
-    pub fn new(step: u64, t_s: f64, hitch_command: f64, ecu_timeout: bool, o: &PlantOutputs) -> Self {
+    pub fn new(
+        step: u64,
+        t_s: f64,
+        hitch_command: f64,
+        ecu_timeout: bool,
+        o: &PlantOutputs,
+    ) -> Self {
         let s = &o.field.soil;
         PlantState {
             step,
@@ -288,10 +294,18 @@ impl EcuState {
             draft_reference_n: fin(d.draft_reference_n),
             learned_reference_n: fin(d.learned_reference_n),
             draft_error_rel: fin(d.draft_error_rel),
-            draft_integral: if d.draft_integral.is_finite() { d.draft_integral } else { 0.0 },
+            draft_integral: if d.draft_integral.is_finite() {
+                d.draft_integral
+            } else {
+                0.0
+            },
             slip: fin(d.slip),
             slip_filtered: fin(d.slip_filtered),
-            slip_lift: if d.slip_lift.is_finite() { d.slip_lift } else { 0.0 },
+            slip_lift: if d.slip_lift.is_finite() {
+                d.slip_lift
+            } else {
+                0.0
+            },
             slip_engaged: d.slip_engaged,
         }
     }
@@ -303,7 +317,10 @@ pub fn ecu_state_schema() -> serde_json::Value {
     let mut props = serde_json::Map::new();
     props.insert("t_s".into(), json!({"type": "number"}));
     props.insert("state".into(), json!({"type": "string"}));
-    props.insert("exit_code".into(), json!({"type": "integer", "minimum": 0, "maximum": 63}));
+    props.insert(
+        "exit_code".into(),
+        json!({"type": "integer", "minimum": 0, "maximum": 63}),
+    );
     props.insert(
         "missing_inputs".into(),
         json!({"type": "array", "items": {"type": "boolean"}, "minItems": 4, "maxItems": 4}),
@@ -357,18 +374,28 @@ impl RunChannels {
         ecu_state: bool,
         blocking: bool,
     ) -> Result<Self, RecordError> {
-        let plant_state =
-            handle.add_json_channel(TOPIC_PLANT_STATE, "hitchbench.PlantState", plant_state_schema())?;
+        let plant_state = handle.add_json_channel(
+            TOPIC_PLANT_STATE,
+            "hitchbench.PlantState",
+            plant_state_schema(),
+        )?;
         let ecu_state = if ecu_state {
-            Some(handle.add_json_channel(TOPIC_ECU_STATE, "hitchbench.EcuState", ecu_state_schema())?)
+            Some(handle.add_json_channel(
+                TOPIC_ECU_STATE,
+                "hitchbench.EcuState",
+                ecu_state_schema(),
+            )?)
         } else {
             None
         };
         let iface = handle.add_can_interface(iface)?;
         let mut decoded = vec![None; codec.database().messages().len()];
         for m in codec.messages() {
-            let specs: Vec<SignalSpec> =
-                m.signals.iter().map(|s| SignalSpec::new(s.name.clone(), s.unit.clone())).collect();
+            let specs: Vec<SignalSpec> = m
+                .signals
+                .iter()
+                .map(|s| SignalSpec::new(s.name.clone(), s.unit.clone()))
+                .collect();
             if specs.is_empty() {
                 continue;
             }
@@ -402,7 +429,13 @@ impl RunChannels {
     }
 
     /// A raw frame and its decoded values.
-    pub fn frame(&self, direction: CanDirection, log_time_ns: u64, frame: &Frame, kernel_ns: Option<u64>) {
+    pub fn frame(
+        &self,
+        direction: CanDirection,
+        log_time_ns: u64,
+        frame: &Frame,
+        kernel_ns: Option<u64>,
+    ) {
         if let Some(mut rec) = CanFrameRecord::new(frame.id(), frame.is_extended(), frame.data()) {
             if let Some(k) = kernel_ns {
                 rec = rec.with_kernel_timestamp_ns(k);
@@ -421,14 +454,13 @@ impl RunChannels {
                 *slot = v.unwrap_or(f64::NAN);
             }
             n += 1;
-        }) {
-            if let Some(Some((ch, len))) = self.decoded.get(m.message_index) {
-                self.put(Record::Decoded {
-                    channel: *ch,
-                    log_time_ns,
-                    values: values.get(..(*len).min(n)).unwrap_or(&[]).to_vec(),
-                });
-            }
+        }) && let Some(Some((ch, len))) = self.decoded.get(m.message_index)
+        {
+            self.put(Record::Decoded {
+                channel: *ch,
+                log_time_ns,
+                values: values.get(..(*len).min(n)).unwrap_or(&[]).to_vec(),
+            });
         }
     }
 
@@ -461,6 +493,9 @@ impl RunChannels {
 
     /// `/run/timing`.
     pub fn timing(&self, log_time_ns: u64, timing: LoopTiming) {
-        self.put(Record::Timing { log_time_ns, timing });
+        self.put(Record::Timing {
+            log_time_ns,
+            timing,
+        });
     }
 }

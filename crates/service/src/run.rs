@@ -16,8 +16,8 @@
 //! finalised, the run returns normally.
 
 use crate::clock::{
-    LatenessStats, RtGrant, RtOptions, Schedule, TimingSummary, apply_rt_options,
-    monotonic_now_ns, sleep_until_ns,
+    LatenessStats, RtGrant, RtOptions, Schedule, TimingSummary, apply_rt_options, monotonic_now_ns,
+    sleep_until_ns,
 };
 use crate::config::RunConfig;
 use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
@@ -177,10 +177,7 @@ fn end_reason(cfg: &RunConfig, out: &StepOutput) -> Option<String> {
         return Some(format!("duration {t} s reached"));
     }
     if out.outputs.flags.end_of_field {
-        return Some(format!(
-            "end of field ({} m)",
-            cfg.field.length_m()
-        ));
+        return Some(format!("end of field ({} m)", cfg.field.length_m()));
     }
     None
 }
@@ -232,9 +229,23 @@ impl Ctx<'_> {
         }
         self.ch.plant_state(
             log,
-            &PlantState::new(out.index, out.t_s, out.hitch_command, out.ecu_timeout, &out.outputs),
+            &PlantState::new(
+                out.index,
+                out.t_s,
+                out.hitch_command,
+                out.ecu_timeout,
+                &out.outputs,
+            ),
         );
-        self.acc.step(&out.outputs, if out.index == 0 { 0.0 } else { self.cfg.run.step_s }, out.t_s);
+        self.acc.step(
+            &out.outputs,
+            if out.index == 0 {
+                0.0
+            } else {
+                self.cfg.run.step_s
+            },
+            out.t_s,
+        );
         if let Some(p) = &self.progress
             && self.last_progress.elapsed() >= Duration::from_millis(100)
         {
@@ -290,15 +301,40 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     for (name, bytes) in cfg.field_files() {
         info.add_field_file(name, &bytes);
     }
-    info.extra.insert("ecu".into(), if cfg.ecu.is_some() { "emulated" } else { "external" }.into());
-    info.extra.insert("step_s".into(), cfg.run.step_s.to_string());
+    info.extra.insert(
+        "ecu".into(),
+        if cfg.ecu.is_some() {
+            "emulated"
+        } else {
+            "external"
+        }
+        .into(),
+    );
+    info.extra
+        .insert("step_s".into(), cfg.run.step_s.to_string());
     let recorder = Recorder::create(&opts.out, &RecorderOptions::default(), &info)?;
     let attach_ns = unix_ns(SystemTime::now());
     if !cfg.field_source.bytes.is_empty() {
-        recorder.attach("field", "text/plain", cfg.field_source.bytes.clone(), attach_ns)?;
+        recorder.attach(
+            "field",
+            "text/plain",
+            cfg.field_source.bytes.clone(),
+            attach_ns,
+        )?;
     }
-    recorder.attach("signal-map.toml", "application/toml", cfg.map_source.bytes.clone(), attach_ns)?;
-    let ch = RunChannels::register(recorder.handle(), &cfg.codec, &interface, cfg.ecu.is_some(), lockstep)?;
+    recorder.attach(
+        "signal-map.toml",
+        "application/toml",
+        cfg.map_source.bytes.clone(),
+        attach_ns,
+    )?;
+    let ch = RunChannels::register(
+        recorder.handle(),
+        &cfg.codec,
+        &interface,
+        cfg.ecu.is_some(),
+        lockstep,
+    )?;
     let wall_start = SystemTime::now();
     let mut ctx = Ctx {
         cfg,
@@ -309,8 +345,12 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         stop: opts.stop.clone(),
         progress: opts.progress.clone(),
         last_progress: Instant::now(),
-        latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)
-            .map_err(|e| ServiceError::Io { what: "latency histogram", source: std::io::Error::other(e.to_string()) })?,
+        latency: Histogram::new_with_bounds(1, 60_000_000_000, 3).map_err(|e| {
+            ServiceError::Io {
+                what: "latency histogram",
+                source: std::io::Error::other(e.to_string()),
+            }
+        })?,
         ecu_timeouts: 0,
     };
     ctx.ch.event(
@@ -321,7 +361,11 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
                 "run {} on {interface}, {} clock, ECU {}",
                 cfg.name,
                 opts.clock.as_str(),
-                if cfg.ecu.is_some() { "emulated" } else { "external" }
+                if cfg.ecu.is_some() {
+                    "emulated"
+                } else {
+                    "external"
+                }
             ),
         ),
     );
@@ -331,14 +375,21 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         Some(e) => Some(EcuNode::new(
             *e,
             cfg.codec.clone(),
-            if lockstep { EcuClock::Lockstep } else { EcuClock::RealTime },
+            if lockstep {
+                EcuClock::Lockstep
+            } else {
+                EcuClock::RealTime
+            },
         )?),
         None => None,
     };
     let result = match (opts.clock, &opts.iface) {
-        (ClockMode::Lockstep, None) => pump_in_process(&mut node, ecu, &mut ctx).map(|r| (r, None, Vec::new())),
+        (ClockMode::Lockstep, None) => {
+            pump_in_process(&mut node, ecu, &mut ctx).map(|r| (r, None, Vec::new()))
+        }
         (ClockMode::Lockstep, Some(iface)) => {
-            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx).map(|r| (r, None, Vec::new()))
+            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx)
+                .map(|r| (r, None, Vec::new()))
         }
         (ClockMode::Realtime, iface) => realtime(node, ecu, &mut ctx, iface.as_deref(), opts),
     };
@@ -346,7 +397,10 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let (end, timing, rt_warnings) = match result {
         Ok(r) => r,
         Err(e) => {
-            ctx.ch.event(ctx.log_ns(ctx.acc.sim_time_s()), RunEvent::new(EventKind::Fault, e.to_string()));
+            ctx.ch.event(
+                ctx.log_ns(ctx.acc.sim_time_s()),
+                RunEvent::new(EventKind::Fault, e.to_string()),
+            );
             drop(ctx);
             let _ = recorder.finish();
             return Err(e);
@@ -369,7 +423,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
             },
         );
     }
-    ctx.ch.event(stop_log, RunEvent::new(EventKind::Stop, end.clone()));
+    ctx.ch
+        .event(stop_log, RunEvent::new(EventKind::Stop, end.clone()));
     let mut summary = ctx.acc.finish(wall_s);
     let latency = ctx.latency_summary();
     let ecu_timeouts = ctx.ecu_timeouts;
@@ -510,7 +565,9 @@ async fn lockstep_on_bus<B: Bus>(
             if i == 0
                 && let Some(t) = last_answer.take()
             {
-                let ns = SystemTime::now().duration_since(t).map_or(0, |d| d.as_nanos() as u64);
+                let ns = SystemTime::now()
+                    .duration_since(t)
+                    .map_or(0, |d| d.as_nanos() as u64);
                 ctx.latency.saturating_record(ns.max(1));
             }
             ctx.ch.frame(CanDirection::Tx, log, f, None);
@@ -520,20 +577,31 @@ async fn lockstep_on_bus<B: Bus>(
             match tokio::time::timeout_at(deadline, bus.recv()).await {
                 Err(_) => break,
                 Ok(Ok(BusEvent::Frame { frame, timestamp })) => {
-                    ctx.ch.frame(CanDirection::Rx, log, &frame, Some(unix_ns(timestamp)));
+                    ctx.ch
+                        .frame(CanDirection::Rx, log, &frame, Some(unix_ns(timestamp)));
                     if node.on_frame(&frame, out.t_s) {
                         last_answer = Some(timestamp);
                         break;
                     }
                 }
                 Ok(Ok(BusEvent::Error(e))) => {
-                    ctx.ch.event(log, RunEvent::new(EventKind::Fault, format!("CAN error frame: {}", e.description)));
+                    ctx.ch.event(
+                        log,
+                        RunEvent::new(
+                            EventKind::Fault,
+                            format!("CAN error frame: {}", e.description),
+                        ),
+                    );
                 }
                 Ok(Ok(BusEvent::InterfaceDown { reason })) => {
-                    ctx.ch.event(log, RunEvent::new(EventKind::Fault, format!("interface down: {reason}")));
+                    ctx.ch.event(
+                        log,
+                        RunEvent::new(EventKind::Fault, format!("interface down: {reason}")),
+                    );
                 }
                 Ok(Ok(BusEvent::InterfaceUp)) => {
-                    ctx.ch.event(log, RunEvent::new(EventKind::Info, "interface up again"));
+                    ctx.ch
+                        .event(log, RunEvent::new(EventKind::Info, "interface up again"));
                 }
                 Ok(Err(e)) => return Err(e.into()),
             }
@@ -635,7 +703,11 @@ fn realtime(
         match iface {
             Some(i) => (
                 open_bus(i, opts.allow_tx)?,
-                if ecu.is_some() { Some(open_bus(i, opts.allow_tx)?) } else { None },
+                if ecu.is_some() {
+                    Some(open_bus(i, opts.allow_tx)?)
+                } else {
+                    None
+                },
             ),
             None => (
                 AnyBus::Memory(mem.node("plant")),
@@ -758,14 +830,29 @@ fn realtime(
                 match ev {
                     Ok(BusEvent::Frame { frame, timestamp }) => {
                         let mono = monotonic_now_ns();
-                        rx_ch.frame(CanDirection::Rx, unix_ns(SystemTime::now()), &frame, Some(unix_ns(timestamp)));
-                        if rx_tx.send(Received { frame, arrival: timestamp, arrival_mono_ns: mono }).is_err() {
+                        rx_ch.frame(
+                            CanDirection::Rx,
+                            unix_ns(SystemTime::now()),
+                            &frame,
+                            Some(unix_ns(timestamp)),
+                        );
+                        if rx_tx
+                            .send(Received {
+                                frame,
+                                arrival: timestamp,
+                                arrival_mono_ns: mono,
+                            })
+                            .is_err()
+                        {
                             break;
                         }
                     }
                     Ok(BusEvent::Error(e)) => rx_ch.event(
                         unix_ns(SystemTime::now()),
-                        RunEvent::new(EventKind::Fault, format!("CAN error frame: {}", e.description)),
+                        RunEvent::new(
+                            EventKind::Fault,
+                            format!("CAN error frame: {}", e.description),
+                        ),
                     ),
                     Ok(_) => {}
                     Err(BusError::Closed { .. }) => break,
@@ -824,7 +911,9 @@ fn realtime(
         (end, r1.and(r2).and(r3))
     };
     let (end, io_result) = rt.block_on(io);
-    let (stats, grant, timeouts) = loop_thread.join().map_err(|_| ServiceError::Panic("real-time loop"))??;
+    let (stats, grant, timeouts) = loop_thread
+        .join()
+        .map_err(|_| ServiceError::Panic("real-time loop"))??;
     io_result?;
     ctx.ecu_timeouts = timeouts;
     let end = end.unwrap_or_else(|| "stopped by signal".to_string());

@@ -129,7 +129,13 @@ impl SummaryAcc {
 
     /// The summary (fields that need the run's context are filled by the caller).
     pub fn finish(&self, wall_time_s: f64) -> RunSummary {
-        let per_work = |x: f64| if self.work_time_s > 0.0 { x / self.work_time_s } else { 0.0 };
+        let per_work = |x: f64| {
+            if self.work_time_s > 0.0 {
+                x / self.work_time_s
+            } else {
+                0.0
+            }
+        };
         RunSummary {
             name: String::new(),
             clock_mode: String::new(),
@@ -139,14 +145,22 @@ impl SummaryAcc {
             distance_m: self.distance_m,
             sim_time_s: self.sim_time_s,
             wall_time_s,
-            real_time_factor: if wall_time_s > 0.0 { self.sim_time_s / wall_time_s } else { 0.0 },
+            real_time_factor: if wall_time_s > 0.0 {
+                self.sim_time_s / wall_time_s
+            } else {
+                0.0
+            },
             in_work_time_s: self.work_time_s,
             target_depth_m: self.target_depth_m,
             depth_mean_m: per_work(self.depth_sum),
             depth_rms_error_m: per_work(self.depth_err_sq_sum).sqrt(),
             draft_mean_n: per_work(self.draft_sum),
             draft_max_n: self.draft_max_n,
-            slip_mean: if self.slip_time_s > 0.0 { self.slip_sum / self.slip_time_s } else { 0.0 },
+            slip_mean: if self.slip_time_s > 0.0 {
+                self.slip_sum / self.slip_time_s
+            } else {
+                0.0
+            },
             slip_max: self.slip_max,
             traction_limited_s: self.traction_limited_s,
             drawbar_work_j: self.drawbar_work_j,

@@ -179,7 +179,7 @@ fn plant_and_ecu_processes_in_real_time_at_the_map_periods(env: &Env) -> Result<
         "{s}"
     );
     let m = by_message(&lines);
-    ensure!(m.get("HbLockstepTick").is_none(), "a tick in real time");
+    ensure!(!m.contains_key("HbLockstepTick"), "a tick in real time");
     let mut report = Vec::new();
     for (name, period) in &periods {
         if *period <= 0.0 {

@@ -135,7 +135,8 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     ecu.check_running()?;
     let lines = dump.stop()?;
     let steps = s["steps"].as_u64().unwrap_or(0);
-    ensure!(steps == 200, "2 s at 10 ms: {steps} steps");
+    // Steps at t = 0, 0.01, ..., 2.00 s.
+    ensure!(steps == 201, "2 s at 10 ms: {steps} steps");
     ensure!(s["ecu_timeouts"] == 0, "ECU timeouts in lockstep: {s}");
     let m = by_message(&lines);
     let n = |k: &str| m.get(k).map_or(0, Vec::len) as u64;
@@ -153,7 +154,7 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     );
     // Lockstep: the 0.1 s sensor messages once every 10 steps.
     ensure!(
-        n("RearHitchStatus") == steps / 10,
+        n("RearHitchStatus") == steps.div_ceil(10),
         "RearHitchStatus x{}",
         n("RearHitchStatus")
     );

@@ -237,15 +237,7 @@ impl Ctx<'_> {
                 &out.outputs,
             ),
         );
-        self.acc.step(
-            &out.outputs,
-            if out.index == 0 {
-                0.0
-            } else {
-                self.cfg.run.step_s
-            },
-            out.t_s,
-        );
+        self.acc.step(&out.outputs, out.t_s);
         if let Some(p) = &self.progress
             && self.last_progress.elapsed() >= Duration::from_millis(100)
         {

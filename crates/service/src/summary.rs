@@ -94,8 +94,14 @@ impl SummaryAcc {
         }
     }
 
-    /// Accounts one step of length `dt_s` ending at simulated time `t_s`.
-    pub fn step(&mut self, o: &PlantOutputs, dt_s: f64, t_s: f64) {
+    /// Accounts one step at simulated time `t_s`; its length is the time since the previous
+    /// step (0 for the first; longer after skipped real-time deadlines).
+    pub fn step(&mut self, o: &PlantOutputs, t_s: f64) {
+        let dt_s = if self.steps == 0 {
+            0.0
+        } else {
+            (t_s - self.sim_time_s).max(0.0)
+        };
         self.steps += 1;
         self.sim_time_s = t_s;
         self.distance_m = o.distance_m;
@@ -202,8 +208,8 @@ mod tests {
         o.flags.raised = false;
         o.flags.traction_limited = false;
         let mut acc = SummaryAcc::new(0.25);
-        for k in 1..=100 {
-            acc.step(&o, 0.01, f64::from(k) * 0.01);
+        for k in 0..=100 {
+            acc.step(&o, f64::from(k) * 0.01);
         }
         let s = acc.finish(0.5);
         // 1 s: W = 20 kN * 1.8 m/s * 1 s = 36 kJ; slip loss = 20 kN * 0.2 m/s * 1 s = 4 kJ.

@@ -128,40 +128,48 @@ fn summary_of(out: &crate::harness::TextOutput) -> Result<serde_json::Value> {
 
 fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let mut ecu = spawn_ecu(env, "auto", "ecu.log")?;
-    let dump = env.candump(&[], "candump.log")?;
+    // Only the tick (PGN 0xFF11 from 0xF0) and the ECU's command (PGN 65090 from 0x80), so
+    // candump keeps up in the VM.
+    let dump = env.candump(&["0CFF11F0:1FFFFFFF", "0CFE4280:1FFFFFFF"], "candump.log")?;
     let rec = env.work_dir.join("plant.mcap");
     let mut plant = spawn_plant(env, &["--lockstep", "--duration-s", "2"], &rec)?;
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
+    std::thread::sleep(Duration::from_secs(1));
     let lines = dump.stop()?;
     let steps = s["steps"].as_u64().unwrap_or(0);
     // Steps at t = 0, 0.01, ..., 2.00 s.
     ensure!(steps == 201, "2 s at 10 ms: {steps} steps");
     ensure!(s["ecu_timeouts"] == 0, "ECU timeouts in lockstep: {s}");
-    let m = by_message(&lines);
-    let n = |k: &str| m.get(k).map_or(0, Vec::len) as u64;
-    // One tick per step, and exactly one ECU answer per tick (before the first tick the ECU
-    // in auto mode may have sent timer-driven commands: at most a few).
+    // Every tick on the bus once, in order: LockstepSequence is the first 4 bytes, LE.
+    let mut seqs = Vec::new();
+    let mut first_tick_s = None;
+    let mut answers_after_first_tick = 0u64;
+    for l in &lines {
+        match message_of(&l.frame) {
+            Some("HbLockstepTick") => {
+                let data = l.frame.split_once('#').map(|(_, d)| d).unwrap_or("");
+                let b = u32::from_str_radix(data.get(0..8).unwrap_or(""), 16).unwrap_or(u32::MAX);
+                seqs.push(b.swap_bytes());
+                first_tick_s.get_or_insert(l.timestamp_s);
+            }
+            Some("HitchPtoCommands") if first_tick_s.is_some() => answers_after_first_tick += 1,
+            _ => {}
+        }
+    }
+    let expected: Vec<u32> = (0..201).collect();
+    ensure!(seqs == expected, "tick sequence on the bus: {seqs:?}");
+    // Exactly one ECU answer per tick.
     ensure!(
-        n("HbLockstepTick") == steps,
-        "ticks on the bus: {}",
-        n("HbLockstepTick")
+        answers_after_first_tick == steps,
+        "{answers_after_first_tick} ECU command frames after the first tick, {steps} ticks"
     );
-    let answers = n("HitchPtoCommands");
-    ensure!(
-        (steps..=steps + 3).contains(&answers),
-        "{answers} ECU command frames for {steps} ticks"
-    );
-    // Lockstep: the 0.1 s sensor messages once every 10 steps.
-    ensure!(
-        n("RearHitchStatus") == steps.div_ceil(10),
-        "RearHitchStatus x{}",
-        n("RearHitchStatus")
-    );
-    // The plant's recording holds every answer it received.
+    // The plant's recording holds every answer it received, and a state per step.
     let r = hitchbench_record::RecordingReader::open(&rec)?;
     ensure!(r.message_count("/can/decoded/HitchPtoCommands") >= steps);
     ensure!(r.message_count("/plant/state") == steps);
+    // The 0.1 s sensor messages once every 10 steps: slots 0..=20.
+    ensure!(r.message_count("/can/decoded/RearHitchStatus") == steps.div_ceil(10));
     ecu.interrupt_and_wait(Duration::from_secs(10))?;
     Ok(())
 }

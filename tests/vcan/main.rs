@@ -4,8 +4,9 @@
 mod can_layer;
 mod ecu;
 mod harness;
+mod service;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), can_layer::cases(), ecu::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases(), ecu::cases(), service::cases()]);
 }

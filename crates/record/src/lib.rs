@@ -52,6 +52,7 @@ mod reader;
 mod recorder;
 pub mod records;
 mod recover;
+pub mod replay;
 mod writer;
 
 pub use error::RecordError;

@@ -1,0 +1,413 @@
+//! The sans-IO replay scheduler: which recorded CAN frames go out, and when.
+//!
+//! Inputs: the recorded frames ([`RecordedCanFrame`], log times in ns), the recording's start
+//! time and [`ReplayOptions`] (speed, loop count, time window, direction / PGN / source filters).
+//! Output: a [`Schedule`] of [`ScheduledFrame`]s, each with its **absolute deadline** as an offset
+//! from the replay's start instant. Deadlines are computed from the recorded log times, never
+//! from the previous send, so a late frame does not delay the ones after it (no accumulated
+//! error). The I/O edge sleeps until `start + deadline_ns` (`clock_nanosleep(TIMER_ABSTIME)`),
+//! sends, and hands the `(deadline, actual)` pairs to [`TimingStats::from_pairs`].
+//!
+//! Time model: with the window `[from, to)` (seconds since the recording's first message;
+//! defaults: the recording's start and one mean frame interval after the last selected frame),
+//! frame `i` of loop `k` (0-based) has the deadline
+//!
+//! `deadline_ns = ((t_i - from) + k * (to - from)) / speed`.
+
+use crate::records::{CanDirection, RecordedCanFrame};
+
+/// Errors of building a schedule (bad options).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    /// `--speed` must be a finite number above zero.
+    #[error("speed {0} is invalid: expected a finite number above 0 (1 = recorded timing)")]
+    BadSpeed(f64),
+    /// `--from` / `--to` must be finite, non-negative and `from < to`.
+    #[error("time window from {from_s} s to {to_s} s is invalid: expected 0 <= from < to")]
+    BadWindow {
+        /// Start of the window, s.
+        from_s: f64,
+        /// End of the window, s.
+        to_s: f64,
+    },
+    /// `--loop 0` replays nothing.
+    #[error("loop count 0 replays nothing: expected at least 1")]
+    ZeroLoops,
+}
+
+/// What to replay and how fast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayOptions {
+    /// Time scale: 2.0 replays twice as fast as recorded.
+    pub speed: f64,
+    /// How many times the window is replayed back to back (>= 1).
+    pub loops: u32,
+    /// Start of the window, s since the recording's start (`None`: the start).
+    pub from_s: Option<f64>,
+    /// End of the window, s since the recording's start (`None`: after the last frame).
+    pub to_s: Option<f64>,
+    /// Directions to replay (empty: both).
+    pub directions: Vec<CanDirection>,
+    /// J1939 PGNs to replay (empty: all). Only extended frames have a PGN.
+    pub pgns: Vec<u32>,
+    /// J1939 source addresses to replay (empty: all). Only extended frames have one.
+    pub sources: Vec<u8>,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        ReplayOptions {
+            speed: 1.0,
+            loops: 1,
+            from_s: None,
+            to_s: None,
+            directions: Vec::new(),
+            pgns: Vec::new(),
+            sources: Vec::new(),
+        }
+    }
+}
+
+/// The PGN of a 29-bit J1939 identifier (SAE J1939-21: bits 8..=25 are EDP, DP, PF, PS; for
+/// PDU1 groups, PF < 240, PS is the destination address and not part of the PGN).
+pub fn j1939_pgn(id: u32) -> u32 {
+    let p = (id >> 8) & 0x3_FFFF;
+    let pf = (p >> 8) & 0xFF;
+    if pf < 240 { p & 0x3_FF00 } else { p }
+}
+
+/// The source address of a 29-bit J1939 identifier (its low byte, SAE J1939-21).
+pub fn j1939_source(id: u32) -> u8 {
+    (id & 0xFF) as u8
+}
+
+impl ReplayOptions {
+    /// True if `f` passes the direction, PGN and source filters (not the time window).
+    pub fn selects(&self, f: &RecordedCanFrame) -> bool {
+        let dir_ok = self.directions.is_empty() || self.directions.contains(&f.direction);
+        let ext = f.frame.extended;
+        let pgn_ok = self.pgns.is_empty() || (ext && self.pgns.contains(&j1939_pgn(f.frame.id)));
+        let sa_ok =
+            self.sources.is_empty() || (ext && self.sources.contains(&j1939_source(f.frame.id)));
+        dir_ok && pgn_ok && sa_ok
+    }
+
+    fn validate(&self) -> Result<(), ReplayError> {
+        if !(self.speed.is_finite() && self.speed > 0.0) {
+            return Err(ReplayError::BadSpeed(self.speed));
+        }
+        if self.loops == 0 {
+            return Err(ReplayError::ZeroLoops);
+        }
+        let from = self.from_s.unwrap_or(0.0);
+        let bad_window = ReplayError::BadWindow {
+            from_s: from,
+            to_s: self.to_s.unwrap_or(f64::INFINITY),
+        };
+        if !(from.is_finite() && from >= 0.0) {
+            return Err(bad_window);
+        }
+        if let Some(to) = self.to_s
+            && !(to.is_finite() && to > from)
+        {
+            return Err(bad_window);
+        }
+        Ok(())
+    }
+}
+
+/// One frame to send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScheduledFrame {
+    /// Deadline, ns after the replay's start instant.
+    pub deadline_ns: u64,
+    /// Index into the frames the schedule was built from.
+    pub index: usize,
+    /// Loop number, 0-based.
+    pub loop_index: u32,
+}
+
+/// The frames to send, in deadline order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// Frames in deadline order (ties keep recorded order).
+    pub frames: Vec<ScheduledFrame>,
+    /// Length of one loop on the replay clock, ns.
+    pub loop_period_ns: u64,
+    /// Recorded frames the filters and the window selected (per loop).
+    pub selected_per_loop: usize,
+}
+
+/// Converts seconds since the recording start to an absolute log time, saturating.
+fn log_time_at(start_ns: u64, s: f64) -> u64 {
+    let ns = (s * 1e9).round();
+    start_ns.saturating_add(if ns >= u64::MAX as f64 { u64::MAX } else { ns as u64 })
+}
+
+/// Builds the schedule of `frames` (in log-time order, as [`crate::RecordingReader::can_frames`]
+/// returns them) recorded from `recording_start_ns` (the recording's first log time). See the
+/// module documentation for the time model.
+pub fn schedule(
+    frames: &[RecordedCanFrame],
+    recording_start_ns: u64,
+    options: &ReplayOptions,
+) -> Result<Schedule, ReplayError> {
+    options.validate()?;
+    let from_ns = log_time_at(recording_start_ns, options.from_s.unwrap_or(0.0));
+    let to_limit_ns = options.to_s.map(|s| log_time_at(recording_start_ns, s));
+    let selected: Vec<(usize, u64)> = frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.log_time_ns >= from_ns && to_limit_ns.is_none_or(|to| f.log_time_ns < to))
+        .filter(|(_, f)| options.selects(f))
+        .map(|(i, f)| (i, f.log_time_ns - from_ns))
+        .collect();
+    // Window length on the recorded clock: explicit, else last frame + one mean interval (so
+    // loop k+1's first frame does not coincide with loop k's last one).
+    let window_ns = match (to_limit_ns, selected.first(), selected.last()) {
+        (Some(to), _, _) => to - from_ns,
+        (None, Some(&(_, first)), Some(&(_, last))) => {
+            let n = selected.len() as u64;
+            let mean_gap = if n > 1 { (last - first) / (n - 1) } else { 0 };
+            (last + mean_gap.max(1)).max(1)
+        }
+        _ => 0,
+    };
+    let scale = |ns: u64| -> u64 {
+        if options.speed == 1.0 {
+            ns
+        } else {
+            (ns as f64 / options.speed).round() as u64
+        }
+    };
+    let mut out = Vec::with_capacity(selected.len() * options.loops as usize);
+    for k in 0..options.loops {
+        let base = window_ns.saturating_mul(u64::from(k));
+        out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {
+            deadline_ns: scale(base.saturating_add(dt)),
+            index,
+            loop_index: k,
+        }));
+    }
+    Ok(Schedule {
+        frames: out,
+        loop_period_ns: scale(window_ns),
+        selected_per_loop: selected.len(),
+    })
+}
+
+/// Timing error of a replay: how late each frame went out against its deadline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimingStats {
+    /// Frames measured.
+    pub count: usize,
+    /// Median lateness, s (negative: early).
+    pub p50_s: f64,
+    /// 99th-percentile lateness, s.
+    pub p99_s: f64,
+    /// Largest lateness, s.
+    pub max_s: f64,
+    /// Smallest lateness, s (negative if any frame went out early).
+    pub min_s: f64,
+}
+
+impl TimingStats {
+    /// From `(deadline_ns, actual_ns)` pairs on one clock. Percentiles are nearest-rank
+    /// (the smallest value with at least p % of the samples at or below it). `None` if empty.
+    pub fn from_pairs(pairs: &[(u64, u64)]) -> Option<TimingStats> {
+        let mut late: Vec<i128> = pairs
+            .iter()
+            .map(|&(d, a)| i128::from(a) - i128::from(d))
+            .collect();
+        if late.is_empty() {
+            return None;
+        }
+        late.sort_unstable();
+        let n = late.len();
+        let rank = |p: f64| -> f64 {
+            let r = ((p / 100.0) * n as f64).ceil() as usize;
+            let i = r.clamp(1, n) - 1;
+            late.get(i).copied().unwrap_or_default() as f64 * 1e-9
+        };
+        Some(TimingStats {
+            count: n,
+            p50_s: rank(50.0),
+            p99_s: rank(99.0),
+            max_s: late.last().copied().unwrap_or_default() as f64 * 1e-9,
+            min_s: late.first().copied().unwrap_or_default() as f64 * 1e-9,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::CanFrameRecord;
+
+    fn frame(dir: CanDirection, t_ms: u64, id: u32, extended: bool) -> RecordedCanFrame {
+        let frame = CanFrameRecord::new(id, extended, &[1, 2]).unwrap();
+        RecordedCanFrame {
+            direction: dir,
+            log_time_ns: 5_000_000_000 + t_ms * 1_000_000,
+            interface: "vcan0".into(),
+            dlc: 2,
+            frame,
+        }
+    }
+
+    const START: u64 = 5_000_000_000;
+
+    fn frames() -> Vec<RecordedCanFrame> {
+        vec![
+            frame(CanDirection::Tx, 10, 0x0CFE_48F0, true),  // WBSD 65096 from 0xF0
+            frame(CanDirection::Rx, 20, 0x0CFE_4526, true),  // PGN 65093 from 0x26
+            frame(CanDirection::Tx, 30, 0x123, false),       // standard
+            frame(CanDirection::Tx, 40, 0x18EA_FF26, true),  // Request (PDU1) to 0xFF from 0x26
+            frame(CanDirection::Rx, 1000, 0x0CFE_48F0, true),
+        ]
+    }
+
+    fn deadlines_ms(s: &Schedule) -> Vec<f64> {
+        s.frames.iter().map(|f| f.deadline_ns as f64 / 1e6).collect()
+    }
+
+    #[test]
+    fn pgn_and_source_follow_j1939_21() {
+        // PDU2: 0x0CFE48F0 -> PGN 0xFE48 = 65096, SA 0xF0.
+        assert_eq!(j1939_pgn(0x0CFE_48F0), 65096);
+        assert_eq!(j1939_source(0x0CFE_48F0), 0xF0);
+        // PDU1: 0x18EAFF26 -> PF 0xEA < 240, PGN 0xEA00 = 59904 (Request), destination dropped.
+        assert_eq!(j1939_pgn(0x18EA_FF26), 59904);
+        assert_eq!(j1939_source(0x18EA_FF26), 0x26);
+    }
+
+    #[test]
+    fn deadlines_are_recorded_offsets_not_increments() {
+        let s = schedule(&frames(), START, &ReplayOptions::default()).unwrap();
+        // Offsets from the recording start, exactly: 10, 20, 30, 40, 1000 ms.
+        assert_eq!(deadlines_ms(&s), vec![10.0, 20.0, 30.0, 40.0, 1000.0]);
+        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn speed_scales_every_deadline() {
+        let opts = ReplayOptions {
+            speed: 4.0,
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &opts).unwrap();
+        assert_eq!(deadlines_ms(&s), vec![2.5, 5.0, 7.5, 10.0, 250.0]);
+        let slow = ReplayOptions {
+            speed: 0.5,
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &slow).unwrap();
+        assert_eq!(deadlines_ms(&s), vec![20.0, 40.0, 60.0, 80.0, 2000.0]);
+    }
+
+    #[test]
+    fn loops_follow_each_other_by_the_window() {
+        // Selected 10..1000 ms: 5 frames, mean interval (1000-10)/4 = 247.5 ms, so the window is
+        // 1000 + 247.5 = 1247.5 ms after the start.
+        let opts = ReplayOptions {
+            loops: 2,
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &opts).unwrap();
+        assert_eq!(s.loop_period_ns, 1_247_500_000);
+        assert_eq!(
+            deadlines_ms(&s),
+            vec![10.0, 20.0, 30.0, 40.0, 1000.0, 1257.5, 1267.5, 1277.5, 1287.5, 2247.5]
+        );
+        assert_eq!(s.frames[5].loop_index, 1);
+        assert_eq!(s.frames[5].index, 0);
+    }
+
+    #[test]
+    fn window_selects_and_rebases() {
+        let opts = ReplayOptions {
+            from_s: Some(0.015),
+            to_s: Some(0.040),
+            loops: 2,
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &opts).unwrap();
+        // 20 and 30 ms are in [15, 40); 40 is not. Rebased on 15 ms; window 25 ms.
+        assert_eq!(deadlines_ms(&s), vec![5.0, 15.0, 30.0, 40.0]);
+        assert_eq!(s.selected_per_loop, 2);
+    }
+
+    #[test]
+    fn filters_by_direction_pgn_and_source() {
+        let only_rx = ReplayOptions {
+            directions: vec![CanDirection::Rx],
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &only_rx).unwrap();
+        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![1, 4]);
+
+        let pgn = ReplayOptions {
+            pgns: vec![65096, 59904],
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &pgn).unwrap();
+        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![0, 3, 4]);
+
+        let sa = ReplayOptions {
+            sources: vec![0x26],
+            directions: vec![CanDirection::Tx],
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &sa).unwrap();
+        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![3]);
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        let f = frames();
+        let bad = |o: ReplayOptions| schedule(&f, START, &o).unwrap_err();
+        assert_eq!(
+            bad(ReplayOptions { speed: 0.0, ..Default::default() }),
+            ReplayError::BadSpeed(0.0)
+        );
+        assert!(matches!(
+            bad(ReplayOptions { speed: f64::NAN, ..Default::default() }),
+            ReplayError::BadSpeed(_)
+        ));
+        assert_eq!(bad(ReplayOptions { loops: 0, ..Default::default() }), ReplayError::ZeroLoops);
+        assert!(matches!(
+            bad(ReplayOptions { from_s: Some(2.0), to_s: Some(1.0), ..Default::default() }),
+            ReplayError::BadWindow { .. }
+        ));
+    }
+
+    #[test]
+    fn empty_selection_is_an_empty_schedule() {
+        let opts = ReplayOptions {
+            pgns: vec![1],
+            ..ReplayOptions::default()
+        };
+        let s = schedule(&frames(), START, &opts).unwrap();
+        assert!(s.frames.is_empty());
+        assert_eq!(s.loop_period_ns, 0);
+    }
+
+    #[test]
+    fn timing_stats_nearest_rank() {
+        // Lateness 1..=100 us: nearest-rank p50 = 50 us, p99 = 99 us, max 100 us.
+        let pairs: Vec<(u64, u64)> = (1..=100u64)
+            .rev()
+            .map(|i| (i * 1_000_000, i * 1_000_000 + i * 1_000))
+            .collect();
+        let st = TimingStats::from_pairs(&pairs).unwrap();
+        assert_eq!(st.count, 100);
+        assert!((st.p50_s - 50e-6).abs() < 1e-12);
+        assert!((st.p99_s - 99e-6).abs() < 1e-12);
+        assert!((st.max_s - 100e-6).abs() < 1e-12);
+        assert!((st.min_s - 1e-6).abs() < 1e-12);
+        // An early frame shows as negative lateness.
+        let st = TimingStats::from_pairs(&[(1000, 900)]).unwrap();
+        assert!((st.min_s + 100e-9).abs() < 1e-15);
+        assert!(TimingStats::from_pairs(&[]).is_none());
+    }
+}

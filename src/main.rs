@@ -30,6 +30,12 @@ enum Command {
     Ecu(cmd::ecu::Args),
     /// Rebuild a valid, finalised MCAP recording from a killed or damaged one.
     Recover(cmd::recover::Args),
+    /// What a recording holds: channels, counts, duration, configuration, events, drops.
+    Inspect(cmd::inspect::Args),
+    /// Export a recording as candump -L text or CSV of decoded signals.
+    Export(cmd::export::Args),
+    /// Retransmit the CAN frames of a recording with its timing.
+    Replay(cmd::replay::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -55,5 +61,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Can(c) => cmd::can::run(c),
         Command::Ecu(args) => cmd::ecu::run(args),
         Command::Recover(args) => cmd::recover::run(args),
+        Command::Inspect(args) => cmd::inspect::run(args),
+        Command::Export(args) => cmd::export::run(args),
+        Command::Replay(args) => cmd::replay::run(args),
     }
 }

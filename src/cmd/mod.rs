@@ -1,5 +1,8 @@
 //! One module per subcommand.
 pub mod can;
 pub mod ecu;
+pub mod export;
+pub mod inspect;
 pub mod operating_point;
 pub mod recover;
+pub mod replay;

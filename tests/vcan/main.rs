@@ -3,8 +3,9 @@
 
 mod can_layer;
 mod harness;
+mod replay;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), can_layer::cases()]);
+    harness::main(&[smoke::cases(), can_layer::cases(), replay::cases()]);
 }

@@ -141,7 +141,11 @@ pub struct Schedule {
 /// Converts seconds since the recording start to an absolute log time, saturating.
 fn log_time_at(start_ns: u64, s: f64) -> u64 {
     let ns = (s * 1e9).round();
-    start_ns.saturating_add(if ns >= u64::MAX as f64 { u64::MAX } else { ns as u64 })
+    start_ns.saturating_add(if ns >= u64::MAX as f64 {
+        u64::MAX
+    } else {
+        ns as u64
+    })
 }
 
 /// Builds the schedule of `frames` (in log-time order, as [`crate::RecordingReader::can_frames`]
@@ -158,7 +162,9 @@ pub fn schedule(
     let selected: Vec<(usize, u64)> = frames
         .iter()
         .enumerate()
-        .filter(|(_, f)| f.log_time_ns >= from_ns && to_limit_ns.is_none_or(|to| f.log_time_ns < to))
+        .filter(|(_, f)| {
+            f.log_time_ns >= from_ns && to_limit_ns.is_none_or(|to| f.log_time_ns < to)
+        })
         .filter(|(_, f)| options.selects(f))
         .map(|(i, f)| (i, f.log_time_ns - from_ns))
         .collect();
@@ -259,16 +265,19 @@ mod tests {
 
     fn frames() -> Vec<RecordedCanFrame> {
         vec![
-            frame(CanDirection::Tx, 10, 0x0CFE_48F0, true),  // WBSD 65096 from 0xF0
-            frame(CanDirection::Rx, 20, 0x0CFE_4526, true),  // PGN 65093 from 0x26
-            frame(CanDirection::Tx, 30, 0x123, false),       // standard
-            frame(CanDirection::Tx, 40, 0x18EA_FF26, true),  // Request (PDU1) to 0xFF from 0x26
+            frame(CanDirection::Tx, 10, 0x0CFE_48F0, true), // WBSD 65096 from 0xF0
+            frame(CanDirection::Rx, 20, 0x0CFE_4526, true), // PGN 65093 from 0x26
+            frame(CanDirection::Tx, 30, 0x123, false),      // standard
+            frame(CanDirection::Tx, 40, 0x18EA_FF26, true), // Request (PDU1) to 0xFF from 0x26
             frame(CanDirection::Rx, 1000, 0x0CFE_48F0, true),
         ]
     }
 
     fn deadlines_ms(s: &Schedule) -> Vec<f64> {
-        s.frames.iter().map(|f| f.deadline_ns as f64 / 1e6).collect()
+        s.frames
+            .iter()
+            .map(|f| f.deadline_ns as f64 / 1e6)
+            .collect()
     }
 
     #[test]
@@ -286,7 +295,10 @@ mod tests {
         let s = schedule(&frames(), START, &ReplayOptions::default()).unwrap();
         // Offsets from the recording start, exactly: 10, 20, 30, 40, 1000 ms.
         assert_eq!(deadlines_ms(&s), vec![10.0, 20.0, 30.0, 40.0, 1000.0]);
-        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(
+            s.frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+            vec![0, 1, 2, 3, 4]
+        );
     }
 
     #[test]
@@ -317,7 +329,9 @@ mod tests {
         assert_eq!(s.loop_period_ns, 1_247_500_000);
         assert_eq!(
             deadlines_ms(&s),
-            vec![10.0, 20.0, 30.0, 40.0, 1000.0, 1257.5, 1267.5, 1277.5, 1287.5, 2247.5]
+            vec![
+                10.0, 20.0, 30.0, 40.0, 1000.0, 1257.5, 1267.5, 1277.5, 1287.5, 2247.5
+            ]
         );
         assert_eq!(s.frames[5].loop_index, 1);
         assert_eq!(s.frames[5].index, 0);
@@ -344,14 +358,20 @@ mod tests {
             ..ReplayOptions::default()
         };
         let s = schedule(&frames(), START, &only_rx).unwrap();
-        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![1, 4]);
+        assert_eq!(
+            s.frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+            vec![1, 4]
+        );
 
         let pgn = ReplayOptions {
             pgns: vec![65096, 59904],
             ..ReplayOptions::default()
         };
         let s = schedule(&frames(), START, &pgn).unwrap();
-        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![0, 3, 4]);
+        assert_eq!(
+            s.frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+            vec![0, 3, 4]
+        );
 
         let sa = ReplayOptions {
             sources: vec![0x26],
@@ -359,7 +379,10 @@ mod tests {
             ..ReplayOptions::default()
         };
         let s = schedule(&frames(), START, &sa).unwrap();
-        assert_eq!(s.frames.iter().map(|f| f.index).collect::<Vec<_>>(), vec![3]);
+        assert_eq!(
+            s.frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+            vec![3]
+        );
     }
 
     #[test]
@@ -367,16 +390,32 @@ mod tests {
         let f = frames();
         let bad = |o: ReplayOptions| schedule(&f, START, &o).unwrap_err();
         assert_eq!(
-            bad(ReplayOptions { speed: 0.0, ..Default::default() }),
+            bad(ReplayOptions {
+                speed: 0.0,
+                ..Default::default()
+            }),
             ReplayError::BadSpeed(0.0)
         );
         assert!(matches!(
-            bad(ReplayOptions { speed: f64::NAN, ..Default::default() }),
+            bad(ReplayOptions {
+                speed: f64::NAN,
+                ..Default::default()
+            }),
             ReplayError::BadSpeed(_)
         ));
-        assert_eq!(bad(ReplayOptions { loops: 0, ..Default::default() }), ReplayError::ZeroLoops);
+        assert_eq!(
+            bad(ReplayOptions {
+                loops: 0,
+                ..Default::default()
+            }),
+            ReplayError::ZeroLoops
+        );
         assert!(matches!(
-            bad(ReplayOptions { from_s: Some(2.0), to_s: Some(1.0), ..Default::default() }),
+            bad(ReplayOptions {
+                from_s: Some(2.0),
+                to_s: Some(1.0),
+                ..Default::default()
+            }),
             ReplayError::BadWindow { .. }
         ));
     }

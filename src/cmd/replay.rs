@@ -151,6 +151,9 @@ fn try_realtime_priority() {
     let param = libc::sched_param { sched_priority: 50 };
     // SAFETY: sched_setscheduler on the calling thread (pid 0) with a live sched_param.
     let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    // SAFETY: prctl with integer arguments only. 1 ns timer slack: wake-ups as precise as the
+    // timer allows even where SCHED_FIFO is refused (default slack is 50 us).
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
     if r == 0 {
         tracing::debug!("replay thread runs SCHED_FIFO 50");
     } else {

@@ -10,7 +10,6 @@ use hitchbench_record::{CanDirection, RecordingReader};
 use crate::harness::{Case, Env};
 
 #[path = "../replay_common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 pub fn cases() -> Vec<Case> {

@@ -4,5 +4,7 @@ pub mod ecu;
 pub mod export;
 pub mod inspect;
 pub mod operating_point;
+pub mod plant;
 pub mod recover;
 pub mod replay;
+pub mod run;

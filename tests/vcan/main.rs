@@ -4,8 +4,14 @@
 mod can_layer;
 mod harness;
 mod replay;
+mod service;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), can_layer::cases(), replay::cases()]);
+    harness::main(&[
+        smoke::cases(),
+        can_layer::cases(),
+        service::cases(),
+        replay::cases(),
+    ]);
 }

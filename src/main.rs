@@ -40,6 +40,8 @@ enum Command {
     Export(cmd::export::Args),
     /// Retransmit the CAN frames of a recording with its timing.
     Replay(cmd::replay::Args),
+    /// Re-run the plant against a recording's inputs and report the deviation per signal.
+    Resim(cmd::resim::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -70,5 +72,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::Export(args) => cmd::export::run(args),
         Command::Replay(args) => cmd::replay::run(args),
+        Command::Resim(args) => cmd::resim::run(args),
     }
 }

@@ -7,4 +7,5 @@ pub mod operating_point;
 pub mod plant;
 pub mod recover;
 pub mod replay;
+pub mod resim;
 pub mod run;

@@ -17,6 +17,10 @@ pub struct Args {
     /// Field profile (.toml or .csv) replacing the configuration's.
     #[arg(long)]
     pub field: Option<PathBuf>,
+    /// Field profile taken from a recording: the field conditions its /plant/state holds
+    /// along the distance (replaces the configuration's field; see `cmd::resim`).
+    #[arg(long, value_name = "REC.mcap", conflicts_with = "field")]
+    pub field_from: Option<PathBuf>,
     /// Stop after this distance [m].
     #[arg(long)]
     pub distance_m: Option<f64>,
@@ -113,13 +117,21 @@ pub fn progress(total_m: Option<f64>) -> Option<(ProgressFn, indicatif::Progress
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let cfg = load_config(
+    let mut cfg = load_config(
         args.config.as_ref(),
         args.field,
         args.distance_m,
         args.duration_s,
         args.no_ecu,
     )?;
+    if let Some(rec) = &args.field_from {
+        let (field, csv) = super::resim::field_from_recording(rec, false)?;
+        cfg.field = field;
+        cfg.field_source = hitchbench_service::config::Source {
+            label: format!("field-from:{}", rec.display()),
+            bytes: csv.into_bytes(),
+        };
+    }
     let out = out_path(args.out, &cfg.name);
     let total = cfg.run.distance_m.or(Some(cfg.field.length_m()));
     let bar = progress(total);

@@ -13,7 +13,6 @@ fn resim_json(args: &[&str]) -> serde_json::Value {
 }
 
 #[test]
-#[ignore = "known gap: resim reproduces the recorded /plant/state only to round-off (draft within ~4e-10 N), not byte for byte; cause not found yet"]
 fn resim_of_unchanged_recording_is_bit_identical() {
     let dir = tempfile::tempdir().unwrap();
     let a = dir.path().join("run.mcap");

@@ -1,7 +1,11 @@
 //! One module per subcommand.
 pub mod can;
 pub mod ecu;
+pub mod export;
+pub mod inspect;
 pub mod operating_point;
 pub mod plant;
 pub mod recover;
+pub mod replay;
+pub mod resim;
 pub mod run;

@@ -4,9 +4,16 @@
 mod can_layer;
 mod ecu;
 mod harness;
+mod replay;
 mod service;
 mod smoke;
 
 fn main() {
-    harness::main(&[smoke::cases(), can_layer::cases(), ecu::cases(), service::cases()]);
+    harness::main(&[
+        smoke::cases(),
+        can_layer::cases(),
+        ecu::cases(),
+        service::cases(),
+        replay::cases(),
+    ]);
 }

@@ -374,7 +374,7 @@ fn check_period(cmds: &[Command]) -> Result<()> {
     );
     let in_vm = std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1");
     let (min_gaps, max_gaps, near_share) = if in_vm {
-        (0.0, 10.0, 0.5)
+        (0.0, 10.0, 0.4)
     } else {
         (1.0 / 3.0, 3.0, 0.75)
     };

@@ -183,8 +183,18 @@ fn plant_and_ecu_processes_in_real_time_at_the_map_periods(env: &Env) -> Result<
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
     let lines = dump.stop()?;
+    // A stall of the emulated (TCG) test VM can starve the ECU for a timeout period; natively
+    // no timeout is allowed.
+    let timeouts_allowed = if std::env::var("HITCHBENCH_VCAN_INSIDE").as_deref() == Ok("1") {
+        2
+    } else {
+        0
+    };
     ensure!(
-        s["clock_mode"] == "realtime" && s["ecu_timeouts"] == 0,
+        s["clock_mode"] == "realtime"
+            && s["ecu_timeouts"]
+                .as_u64()
+                .is_some_and(|n| n <= timeouts_allowed),
         "{s}"
     );
     let m = by_message(&lines);

@@ -5,6 +5,12 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 
+/// mimalloc instead of glibc malloc: the control loop allocates record payloads that the
+/// recorder thread frees, and glibc's arena lock made the two threads wait on each other
+/// (perf: ~8 000 futex waits in `__lll_lock_wait_private` per 1 km lockstep run).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "hitchbench",

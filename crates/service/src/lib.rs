@@ -14,6 +14,7 @@ pub mod config;
 pub mod node;
 pub mod recording;
 pub mod run;
+pub mod scores;
 pub mod summary;
 
 pub use config::{ConfigError, Overrides, RunConfig, RunSettings};

@@ -143,7 +143,8 @@ pub fn run(args: Args) -> Result<()> {
         },
         iface: args.iface,
         allow_tx: args.allow_tx,
-        out,
+        out: Some(out),
+        scores: None,
         rt: RtOptions {
             fifo_priority: args.rt_fifo,
             mlockall: args.mlockall,

@@ -161,40 +161,70 @@ impl EcuConfig {
                 })?;
         }
 
-        let mut operator = OperatorSettings::default();
-        let mut slip_limit_span = None;
-        if let Some(op) = raw.operator {
-            if let Some(m) = op.mode {
-                operator.mode = m.into_inner();
-            }
-            if let Some(r) = op.request {
-                operator.request = r.into_inner();
-            }
-            if let Some(v) = op.position_setpoint {
-                operator.position_setpoint = checked(&POSITION_SETPOINT, &v, &at)?;
-            }
-            if let Some(v) = op.mix {
-                operator.mix = checked(&MIX, &v, &at)?;
-            }
-            if let Some(v) = op.draft_setpoint {
-                operator.draft_setpoint = match v.get_ref().0 {
-                    DraftSetpoint::Fixed { draft_n } => DraftSetpoint::Fixed {
-                        draft_n: checked(&DRAFT_SETPOINT, &Spanned::new(v.span(), draft_n), &at)?,
-                    },
-                    DraftSetpoint::Learned => DraftSetpoint::Learned,
-                };
-            }
-            if let Some(v) = op.slip_limit {
-                operator.slip_limit = match v.get_ref().0 {
-                    Some(limit) => Some(checked(&SLIP_LIMIT, &Spanned::new(v.span(), limit), &at)?),
-                    None => None,
-                };
-                slip_limit_span = Some(v.span());
-            }
+        let mut cfg = Self {
+            params,
+            operator: OperatorSettings::default(),
+        };
+        if let Some(op) = &raw.operator {
+            cfg.apply_operator(op, text, origin, hysteresis_span)?;
+        } else {
+            cfg.check_slip_limit(None, hysteresis_span, &at)?;
         }
+        Ok(cfg)
+    }
 
-        if let Some(limit) = operator.slip_limit
-            && limit <= params.slip_hysteresis
+    /// Applies an `[operator]` table read from `text` (spans relative to it; `origin` names it
+    /// in errors) on top of the current operator settings, and checks the slip limit against
+    /// `slip_hysteresis` (`hysteresis_span`: where that was set in `text`, if it was).
+    pub fn apply_operator(
+        &mut self,
+        op: &OperatorToml,
+        text: &str,
+        origin: &str,
+        hysteresis_span: Option<Range<usize>>,
+    ) -> Result<(), ConfigError> {
+        let at = |span: Option<Range<usize>>| locate(text, origin, span);
+        let operator = &mut self.operator;
+        let mut slip_limit_span = None;
+        if let Some(m) = &op.mode {
+            operator.mode = *m.get_ref();
+        }
+        if let Some(r) = &op.request {
+            operator.request = *r.get_ref();
+        }
+        if let Some(v) = &op.position_setpoint {
+            operator.position_setpoint = checked(&POSITION_SETPOINT, v, &at)?;
+        }
+        if let Some(v) = &op.mix {
+            operator.mix = checked(&MIX, v, &at)?;
+        }
+        if let Some(v) = &op.draft_setpoint {
+            operator.draft_setpoint = match v.get_ref().0 {
+                DraftSetpoint::Fixed { draft_n } => DraftSetpoint::Fixed {
+                    draft_n: checked(&DRAFT_SETPOINT, &Spanned::new(v.span(), draft_n), &at)?,
+                },
+                DraftSetpoint::Learned => DraftSetpoint::Learned,
+            };
+        }
+        if let Some(v) = &op.slip_limit {
+            operator.slip_limit = match v.get_ref().0 {
+                Some(limit) => Some(checked(&SLIP_LIMIT, &Spanned::new(v.span(), limit), &at)?),
+                None => None,
+            };
+            slip_limit_span = Some(v.span());
+        }
+        self.check_slip_limit(slip_limit_span, hysteresis_span, &at)
+    }
+
+    /// The slip limit must exceed `slip_hysteresis` (or slip control could never release).
+    fn check_slip_limit(
+        &self,
+        slip_limit_span: Option<Range<usize>>,
+        hysteresis_span: Option<Range<usize>>,
+        at: &dyn Fn(Option<Range<usize>>) -> String,
+    ) -> Result<(), ConfigError> {
+        if let Some(limit) = self.operator.slip_limit
+            && limit <= self.params.slip_hysteresis
         {
             let (key, span) = match (slip_limit_span, hysteresis_span) {
                 (Some(s), _) => (SLIP_LIMIT.key, Some(s)),
@@ -207,11 +237,11 @@ impl EcuConfig {
                     "operator.slip_limit ({}) must exceed slip_hysteresis ({}) so that slip \
                      control can release (it releases below slip_limit - slip_hysteresis)",
                     fmt_f64(limit),
-                    fmt_f64(params.slip_hysteresis)
+                    fmt_f64(self.params.slip_hysteresis)
                 ),
             });
         }
-        Ok(Self { params, operator })
+        Ok(())
     }
 
     /// The configuration as TOML in the format of `bench-configs/ecu/default.toml` (for tuned
@@ -276,10 +306,12 @@ fn locate(text: &str, origin: &str, span: Option<Range<usize>>) -> String {
     format!("{origin}:{line}:{column}")
 }
 
-/// The `[operator]` table as read.
-#[derive(Debug, Deserialize)]
+/// The `[operator]` table as read (spans into the text it was read from); other files that
+/// carry operator settings (the battery's fields) embed it and hand it to
+/// [`EcuConfig::apply_operator`].
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub(crate) struct RawOperator {
+pub struct OperatorToml {
     #[serde(default)]
     mode: Option<Spanned<ControlMode>>,
     #[serde(default)]
@@ -295,7 +327,7 @@ pub(crate) struct RawOperator {
 }
 
 /// `draft_setpoint = 30000` or `draft_setpoint = "learned"`.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 struct RawDraftSetpoint(DraftSetpoint);
 
 impl<'de> Deserialize<'de> for RawDraftSetpoint {
@@ -328,7 +360,7 @@ impl<'de> Deserialize<'de> for RawDraftSetpoint {
 }
 
 /// `slip_limit = 0.15` or `slip_limit = "off"`.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 struct RawSlipLimit(Option<f64>);
 
 impl<'de> Deserialize<'de> for RawSlipLimit {

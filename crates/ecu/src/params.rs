@@ -119,7 +119,7 @@ macro_rules! ecu_params {
                 pub(crate) $name: Option<Spanned<f64>>,
             )*
             #[serde(default)]
-            pub(crate) operator: Option<crate::config::RawOperator>,
+            pub(crate) operator: Option<crate::config::OperatorToml>,
         }
 
         impl RawEcuFile {

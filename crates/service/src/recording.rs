@@ -355,11 +355,12 @@ pub fn ecu_state_schema() -> serde_json::Value {
 /// The run's channels on a [`RecordHandle`].
 #[derive(Debug, Clone)]
 pub struct RunChannels {
-    handle: RecordHandle,
+    /// `None`: an unrecorded run (battery and tuning evaluations): every call returns at once.
+    handle: Option<RecordHandle>,
     blocking: bool,
-    plant_state: ChannelId,
+    plant_state: Option<ChannelId>,
     ecu_state: Option<ChannelId>,
-    iface: CanInterfaceId,
+    iface: Option<CanInterfaceId>,
     /// By DBC message index: the decoded channel and its signal count.
     decoded: Vec<Option<(DecodedChannel, usize)>>,
     codec: MappedCodec,
@@ -405,26 +406,43 @@ impl RunChannels {
             }
         }
         Ok(RunChannels {
-            handle,
+            handle: Some(handle),
             blocking,
-            plant_state,
+            plant_state: Some(plant_state),
             ecu_state,
-            iface,
+            iface: Some(iface),
             decoded,
             codec: codec.clone(),
         })
     }
 
-    /// The handle.
-    pub fn handle(&self) -> &RecordHandle {
-        &self.handle
+    /// Channels that record nothing (a run without a recording).
+    pub fn unrecorded(codec: &MappedCodec) -> Self {
+        RunChannels {
+            handle: None,
+            blocking: false,
+            plant_state: None,
+            ecu_state: None,
+            iface: None,
+            decoded: Vec::new(),
+            codec: codec.clone(),
+        }
+    }
+
+    /// The handle (`None` for an unrecorded run).
+    pub fn handle(&self) -> Option<&RecordHandle> {
+        self.handle.as_ref()
     }
 
     fn put(&self, r: Record) {
-        if self.blocking {
-            self.handle.record_blocking(r);
-        } else {
-            self.handle.try_record(r);
+        match &self.handle {
+            Some(h) if self.blocking => {
+                h.record_blocking(r);
+            }
+            Some(h) => {
+                h.try_record(r);
+            }
+            None => {}
         }
     }
 
@@ -436,13 +454,16 @@ impl RunChannels {
         frame: &Frame,
         kernel_ns: Option<u64>,
     ) {
+        let Some(iface) = self.iface else {
+            return;
+        };
         if let Some(mut rec) = CanFrameRecord::new(frame.id(), frame.is_extended(), frame.data()) {
             if let Some(k) = kernel_ns {
                 rec = rec.with_kernel_timestamp_ns(k);
             }
             self.put(Record::Can {
                 direction,
-                interface: self.iface,
+                interface: iface,
                 log_time_ns,
                 frame: rec,
             });
@@ -466,9 +487,12 @@ impl RunChannels {
 
     /// `/plant/state`.
     pub fn plant_state(&self, log_time_ns: u64, s: &PlantState) {
+        let Some(channel) = self.plant_state else {
+            return;
+        };
         if let Ok(payload) = serde_json::to_vec(s) {
             self.put(Record::Json {
-                channel: self.plant_state,
+                channel,
                 log_time_ns,
                 payload,
             });
@@ -477,7 +501,9 @@ impl RunChannels {
 
     /// `/ecu/state` (ignored when not registered).
     pub fn ecu_state(&self, log_time_ns: u64, s: &EcuState) {
-        if let (Some(ch), Ok(payload)) = (self.ecu_state, serde_json::to_vec(s)) {
+        if let Some(ch) = self.ecu_state
+            && let Ok(payload) = serde_json::to_vec(s)
+        {
             self.put(Record::Json {
                 channel: ch,
                 log_time_ns,

@@ -22,6 +22,7 @@ use crate::clock::{
 use crate::config::RunConfig;
 use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
 use crate::recording::{EcuState, PlantState, RunChannels};
+use crate::scores::{ScoreAcc, ScoreSample, ScoreSettings, Scores};
 use crate::summary::{RunSummary, SummaryAcc};
 use hdrhistogram::Histogram;
 use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};
@@ -68,8 +69,11 @@ pub struct RunOptions {
     pub iface: Option<String>,
     /// Allow transmission on a non-virtual interface.
     pub allow_tx: bool,
-    /// Recording path.
-    pub out: PathBuf,
+    /// Recording path; `None` = no recording (battery and tuning evaluations).
+    pub out: Option<PathBuf>,
+    /// What the run's scores compare against; `None` = [`ScoreSettings`] defaults with the
+    /// run's target depth and the plough's working width.
+    pub scores: Option<ScoreSettings>,
     /// Real-time thread options.
     pub rt: RtOptions,
     /// hitchbench version.
@@ -117,6 +121,8 @@ pub struct RunReport {
     pub ecu_to_plant_latency: Option<LatencySummary>,
     /// Real-time privileges obtained.
     pub rt_warnings: Vec<String>,
+    /// The run's scores ([`crate::scores`]).
+    pub scores: Scores,
 }
 
 /// A run that could not be carried out.
@@ -204,6 +210,7 @@ struct Ctx<'a> {
     wall_start_ns: u64,
     lockstep: bool,
     acc: SummaryAcc,
+    scores: ScoreAcc,
     stop: Arc<AtomicBool>,
     progress: Option<ProgressFn>,
     last_progress: Instant,
@@ -238,6 +245,7 @@ impl Ctx<'_> {
             ),
         );
         self.acc.step(&out.outputs, out.t_s);
+        self.scores.step(&ScoreSample::of_step(out));
         if let Some(p) = &self.progress
             && self.last_progress.elapsed() >= Duration::from_millis(100)
         {
@@ -257,6 +265,16 @@ impl Ctx<'_> {
             p99_s: self.latency.value_at_quantile(0.99) as f64 * 1e-9,
             max_s: self.latency.max() as f64 * 1e-9,
         })
+    }
+}
+
+/// The score settings of a run without explicit ones: the run's target depth, the plough's
+/// working width (bodies x furrow width), the other settings at their defaults.
+pub fn default_score_settings(cfg: &RunConfig) -> ScoreSettings {
+    ScoreSettings {
+        target_depth_m: cfg.run.target_depth_m,
+        working_width_m: cfg.plant.plough.body_count as f64 * cfg.plant.plough.furrow_width_m,
+        ..ScoreSettings::default()
     }
 }
 
@@ -304,29 +322,38 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     );
     info.extra
         .insert("step_s".into(), cfg.run.step_s.to_string());
-    let recorder = Recorder::create(&opts.out, &RecorderOptions::default(), &info)?;
-    let attach_ns = unix_ns(SystemTime::now());
-    if !cfg.field_source.bytes.is_empty() {
-        recorder.attach(
-            "field",
-            "text/plain",
-            cfg.field_source.bytes.clone(),
-            attach_ns,
-        )?;
-    }
-    recorder.attach(
-        "signal-map.toml",
-        "application/toml",
-        cfg.map_source.bytes.clone(),
-        attach_ns,
-    )?;
-    let ch = RunChannels::register(
-        recorder.handle(),
-        &cfg.codec,
-        &interface,
-        cfg.ecu.is_some(),
-        lockstep,
-    )?;
+    let recorder = match &opts.out {
+        Some(path) => Some(Recorder::create(path, &RecorderOptions::default(), &info)?),
+        None => None,
+    };
+    let ch = match &recorder {
+        Some(recorder) => {
+            let attach_ns = unix_ns(SystemTime::now());
+            if !cfg.field_source.bytes.is_empty() {
+                recorder.attach(
+                    "field",
+                    "text/plain",
+                    cfg.field_source.bytes.clone(),
+                    attach_ns,
+                )?;
+            }
+            recorder.attach(
+                "signal-map.toml",
+                "application/toml",
+                cfg.map_source.bytes.clone(),
+                attach_ns,
+            )?;
+            RunChannels::register(
+                recorder.handle(),
+                &cfg.codec,
+                &interface,
+                cfg.ecu.is_some(),
+                lockstep,
+            )?
+        }
+        None => RunChannels::unrecorded(&cfg.codec),
+    };
+    let score_settings = opts.scores.unwrap_or_else(|| default_score_settings(cfg));
     let wall_start = SystemTime::now();
     let mut ctx = Ctx {
         cfg,
@@ -334,6 +361,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         wall_start_ns: unix_ns(wall_start),
         lockstep,
         acc: SummaryAcc::new(cfg.run.target_depth_m),
+        scores: ScoreAcc::new(score_settings),
         stop: opts.stop.clone(),
         progress: opts.progress.clone(),
         last_progress: Instant::now(),
@@ -394,7 +422,9 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
                 RunEvent::new(EventKind::Fault, e.to_string()),
             );
             drop(ctx);
-            let _ = recorder.finish();
+            if let Some(r) = recorder {
+                let _ = r.finish();
+            }
             return Err(e);
         }
     };
@@ -420,8 +450,9 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let mut summary = ctx.acc.finish(wall_s);
     let latency = ctx.latency_summary();
     let ecu_timeouts = ctx.ecu_timeouts;
+    let scores = ctx.scores.finish();
     drop(ctx);
-    let stats = recorder.finish()?;
+    let stats = recorder.map(Recorder::finish).transpose()?.unwrap_or_default();
     summary.name = cfg.name.clone();
     summary.clock_mode = opts.clock.as_str().to_string();
     summary.interface = interface;
@@ -430,12 +461,17 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     summary.overruns = timing.map_or(0, |t| t.overruns);
     summary.dropped_records = stats.dropped_records;
     summary.recorded_messages = stats.messages_total;
-    summary.recording = opts.out.display().to_string();
+    summary.recording = opts
+        .out
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
     Ok(RunReport {
         summary,
         timing,
         ecu_to_plant_latency: latency,
         rt_warnings,
+        scores,
     })
 }
 

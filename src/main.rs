@@ -48,6 +48,12 @@ enum Command {
     Replay(cmd::replay::Args),
     /// Re-run the plant against a recording's inputs and report the deviation per signal.
     Resim(cmd::resim::Args),
+    /// Run the virtual field test battery (or a slice of it) and score every run.
+    Battery(cmd::battery::Args),
+    /// Tune the emulated ECU's parameters against the battery.
+    Tune(cmd::tune::Args),
+    /// Combine the result files of battery slices (`battery --shard I/N --results F`).
+    Merge(cmd::battery::MergeArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -79,5 +85,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export(args) => cmd::export::run(args),
         Command::Replay(args) => cmd::replay::run(args),
         Command::Resim(args) => cmd::resim::run(args),
+        Command::Battery(args) => cmd::battery::run(args),
+        Command::Tune(args) => cmd::tune::run(args),
+        Command::Merge(args) => cmd::battery::run_merge(args),
     }
 }

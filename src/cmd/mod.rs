@@ -1,4 +1,5 @@
 //! One module per subcommand.
+pub mod battery;
 pub mod can;
 pub mod ecu;
 pub mod export;
@@ -9,3 +10,4 @@ pub mod recover;
 pub mod replay;
 pub mod resim;
 pub mod run;
+pub mod tune;

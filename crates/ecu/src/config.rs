@@ -309,7 +309,7 @@ fn locate(text: &str, origin: &str, span: Option<Range<usize>>) -> String {
 /// The `[operator]` table as read (spans into the text it was read from); other files that
 /// carry operator settings (the battery's fields) embed it and hand it to
 /// [`EcuConfig::apply_operator`].
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OperatorToml {
     #[serde(default)]

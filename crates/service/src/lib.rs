@@ -15,6 +15,8 @@ pub mod node;
 pub mod recording;
 pub mod run;
 pub mod scores;
+pub mod battery;
+pub mod tune;
 pub mod summary;
 
 pub use config::{ConfigError, Overrides, RunConfig, RunSettings};

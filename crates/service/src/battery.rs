@@ -1,0 +1,1062 @@
+//! The virtual field test battery: a list of fields, each with its distance, speed, target
+//! depth and operator settings, run in lockstep against one ECU preset and scored
+//! ([`crate::scores`]).
+//!
+//! * [`Battery::from_file`] reads `bench-configs/battery.toml` (format in that file; unknown keys
+//!   refused, errors name file, line and key).
+//! * A battery run is a list of [`Job`]s: every field for every point of an optional parameter
+//!   [`Grid`] (job index = `point * fields + field`). [`Shard`] `I/N` selects the jobs whose
+//!   index is `I` modulo `N`: a deterministic slice, so `N` machines (a Kubernetes Indexed Job,
+//!   a Slurm array) together run every job exactly once.
+//! * [`run_jobs`] runs jobs on `jobs` threads, each an ordinary lockstep run on the in-memory
+//!   bus ([`crate::run::run`]), recorded to one MCAP per job or unrecorded.
+//! * [`BatteryResults`] is what a (sliced) battery run writes as JSON; [`merge`] combines the
+//!   slices into the result of the whole run (totals recomputed from the per-job results, so a
+//!   merged run equals the unsharded one).
+
+use crate::config::{ConfigError, Overrides, RunConfig, locate};
+use crate::run::{ClockMode, RunOptions, ServiceError, run};
+use crate::scores::{ScoreSettings, ScoreWeights, Scores, Violation};
+use hitchbench_ecu::config::{ConfigError as EcuConfigError, OperatorToml};
+use hitchbench_ecu::{EcuConfig, EcuParams};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use toml::Spanned;
+
+/// A battery that could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum BatteryError {
+    /// A file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Syntax, schema or value error in the battery file.
+    #[error("{at}: {message}")]
+    Invalid {
+        /// `file:line:column`.
+        at: String,
+        /// What was expected.
+        message: String,
+    },
+    /// A field's run configuration is invalid.
+    #[error("field `{field}`: {source}")]
+    Config {
+        /// The field.
+        field: String,
+        /// Why.
+        source: Box<ConfigError>,
+    },
+    /// The ECU preset or a field's operator settings are invalid.
+    #[error("{context}: {source}")]
+    Ecu {
+        /// Which preset or field.
+        context: String,
+        /// Why.
+        source: Box<EcuConfigError>,
+    },
+    /// A parameter name or value is invalid.
+    #[error("{0}")]
+    Params(String),
+    /// A run failed.
+    #[error("field `{field}` (job {job}): {source}")]
+    Run {
+        /// The field.
+        field: String,
+        /// The job index.
+        job: usize,
+        /// Why.
+        source: Box<ServiceError>,
+    },
+    /// Results that do not belong together or leave jobs out.
+    #[error("merging results: {0}")]
+    Merge(String),
+}
+
+/// One field of the battery.
+#[derive(Debug, Clone)]
+pub struct BatteryField {
+    /// Name (unique in the battery).
+    pub name: String,
+    /// What the field tests.
+    pub tests: String,
+    /// The field file.
+    pub field_path: PathBuf,
+    /// The run configuration with this field's field, distance, speed and target depth (the
+    /// ECU is set per job).
+    pub cfg: RunConfig,
+    operator: Option<OperatorToml>,
+}
+
+/// The battery as loaded.
+#[derive(Debug, Clone)]
+pub struct Battery {
+    /// Name.
+    pub name: String,
+    /// The battery file.
+    pub path: PathBuf,
+    /// The ECU preset under test (its operator settings are the base of each field's).
+    pub ecu: EcuConfig,
+    /// Where the preset came from.
+    pub ecu_label: String,
+    /// The judge's settings common to all fields (target depth and width are per field).
+    pub scores: ScoreSettings,
+    /// Cost weights.
+    pub weights: ScoreWeights,
+    /// Added per hard violation to the objective `hitchbench tune` minimises.
+    pub violation_penalty: f64,
+    /// The fields, in file order.
+    pub fields: Vec<BatteryField>,
+    text: Arc<String>,
+    field_hashes: Vec<(String, String)>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBattery {
+    battery: RawHeader,
+    #[serde(default)]
+    scores: Option<RawScores>,
+    #[serde(default)]
+    tune: Option<RawTune>,
+    #[serde(default)]
+    field: Vec<RawField>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHeader {
+    name: Option<String>,
+    run: Option<Spanned<String>>,
+    ecu: Option<Spanned<String>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScores {
+    settle_s: Option<Spanned<f64>>,
+    slip_limit: Option<Spanned<f64>>,
+    depth_band: Option<Spanned<f64>>,
+    depth_outside_band_max_s: Option<Spanned<f64>>,
+    traction_limited_max_s: Option<Spanned<f64>>,
+    #[serde(default)]
+    weights: Option<Spanned<ScoreWeights>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTune {
+    violation_penalty: Option<Spanned<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawField {
+    name: Spanned<String>,
+    file: Spanned<String>,
+    tests: String,
+    distance_m: Option<Spanned<f64>>,
+    wheel_speed_mps: Option<Spanned<f64>>,
+    target_depth_m: Option<Spanned<f64>>,
+    operator: Option<OperatorToml>,
+}
+
+impl Battery {
+    /// Reads and checks a battery file; relative paths resolve against its folder.
+    pub fn from_file(path: &Path) -> Result<Battery, BatteryError> {
+        let text = std::fs::read_to_string(path).map_err(|source| BatteryError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses battery text as if read from `path`.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Battery, BatteryError> {
+        let origin = path.display().to_string();
+        let at = |span: Option<std::ops::Range<usize>>| locate(text, &origin, span);
+        let invalid = |span, message: String| BatteryError::Invalid {
+            at: at(span),
+            message,
+        };
+        let raw: RawBattery = toml::from_str(text).map_err(|e| BatteryError::Invalid {
+            at: at(e.span()),
+            message: e.message().trim_end().to_string(),
+        })?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let base = match &raw.battery.run {
+            Some(run) => {
+                let p = dir.join(run.get_ref());
+                RunConfig::from_file(&p).map_err(|e| {
+                    invalid(Some(run.span()), format!("battery.run = {}: {e}", p.display()))
+                })?
+            }
+            None => RunConfig::embedded_default().map_err(|e| BatteryError::Config {
+                field: "(base run)".into(),
+                source: Box::new(e),
+            })?,
+        };
+        let (ecu, ecu_label) = match &raw.battery.ecu {
+            Some(e) => {
+                let p = dir.join(e.get_ref());
+                let cfg = EcuConfig::from_file(&p).map_err(|source| BatteryError::Ecu {
+                    context: format!("{} (battery.ecu)", at(Some(e.span()))),
+                    source: Box::new(source),
+                })?;
+                (cfg, p.display().to_string())
+            }
+            None => (base.ecu_config, "the base run's ECU".to_string()),
+        };
+
+        let d = ScoreSettings::default();
+        let mut scores = d;
+        let mut weights = ScoreWeights::default();
+        let range = |v: &Spanned<f64>, key: &str, lo: f64, hi: f64| {
+            let x = *v.get_ref();
+            if x.is_finite() && x >= lo && x <= hi {
+                Ok(x)
+            } else {
+                Err(invalid(
+                    Some(v.span()),
+                    format!("`{key}` = {x} is out of range: expected {lo} ..= {hi}"),
+                ))
+            }
+        };
+        if let Some(s) = &raw.scores {
+            let set = |v: &Option<Spanned<f64>>, key, lo, hi, dst: &mut f64| {
+                if let Some(v) = v {
+                    *dst = range(v, key, lo, hi)?;
+                }
+                Ok::<(), BatteryError>(())
+            };
+            set(&s.settle_s, "scores.settle_s", 0.0, 600.0, &mut scores.settle_s)?;
+            set(&s.slip_limit, "scores.slip_limit", 0.0, 1.0, &mut scores.slip_limit)?;
+            set(&s.depth_band, "scores.depth_band", 0.001, 1.0, &mut scores.depth_band)?;
+            set(
+                &s.depth_outside_band_max_s,
+                "scores.depth_outside_band_max_s",
+                0.0,
+                1e6,
+                &mut scores.depth_outside_band_max_s,
+            )?;
+            set(
+                &s.traction_limited_max_s,
+                "scores.traction_limited_max_s",
+                0.0,
+                1e6,
+                &mut scores.traction_limited_max_s,
+            )?;
+            if let Some(w) = &s.weights {
+                weights = *w.get_ref();
+                weights
+                    .validate()
+                    .map_err(|m| invalid(Some(w.span()), format!("scores.{m}")))?;
+            }
+        }
+        let violation_penalty = match raw.tune.as_ref().and_then(|t| t.violation_penalty.as_ref()) {
+            Some(v) => range(v, "tune.violation_penalty", 0.0, 1e9)?,
+            None => 10.0,
+        };
+
+        if raw.field.is_empty() {
+            return Err(invalid(
+                None,
+                "no [[field]]: a battery needs at least one field".into(),
+            ));
+        }
+        let mut fields: Vec<BatteryField> = Vec::new();
+        let mut field_hashes = Vec::new();
+        for f in &raw.field {
+            let name = f.name.get_ref().clone();
+            if name.is_empty()
+                || !name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                return Err(invalid(
+                    Some(f.name.span()),
+                    format!("field name `{name}`: expected letters, digits, `-` or `_`"),
+                ));
+            }
+            if fields.iter().any(|g| g.name == name) {
+                return Err(invalid(
+                    Some(f.name.span()),
+                    format!("field name `{name}` is used twice"),
+                ));
+            }
+            let field_path = dir.join(f.file.get_ref());
+            let mut cfg = base.clone();
+            cfg.apply(&Overrides {
+                field: Some(field_path.clone()),
+                distance_m: None,
+                duration_s: None,
+                no_ecu: false,
+            })
+            .map_err(|e| {
+                invalid(
+                    Some(f.file.span()),
+                    format!("field `{name}` file {}: {e}", field_path.display()),
+                )
+            })?;
+            if let Some(v) = &f.distance_m {
+                cfg.run.distance_m = Some(range(v, "distance_m", 0.1, 100_000.0)?);
+            }
+            if let Some(v) = &f.wheel_speed_mps {
+                cfg.run.wheel_speed_mps = range(v, "wheel_speed_mps", 0.0, 15.0)?;
+            }
+            if let Some(v) = &f.target_depth_m {
+                cfg.run.target_depth_m = range(v, "target_depth_m", 0.01, 0.6)?;
+            }
+            cfg.name = format!("{}-{name}", raw.battery.name.as_deref().unwrap_or("battery"));
+            let field = BatteryField {
+                name: name.clone(),
+                tests: f.tests.clone(),
+                field_path,
+                cfg,
+                operator: f.operator.clone(),
+            };
+            // Operator settings checked now against the preset (they are applied per job).
+            field
+                .ecu_config(&ecu, text, &origin)
+                .map_err(|source| BatteryError::Ecu {
+                    context: format!("{} (field `{name}` operator)", at(Some(f.name.span()))),
+                    source: Box::new(source),
+                })?;
+            field_hashes.push((
+                name,
+                hex(&Sha256::digest(&field.cfg.field_source.bytes)),
+            ));
+            fields.push(field);
+        }
+        Ok(Battery {
+            name: raw.battery.name.unwrap_or_else(|| "battery".into()),
+            path: path.to_path_buf(),
+            ecu,
+            ecu_label,
+            scores,
+            weights,
+            violation_penalty,
+            fields,
+            text: Arc::new(text.to_string()),
+            field_hashes,
+        })
+    }
+
+    /// Replaces the ECU preset under test (`--ecu-config`); each field's operator settings
+    /// are applied on top of the new preset's.
+    pub fn set_ecu_preset(&mut self, ecu: EcuConfig, label: String) -> Result<(), BatteryError> {
+        for f in &self.fields {
+            f.ecu_config(&ecu, &self.text, &self.path.display().to_string())
+                .map_err(|source| BatteryError::Ecu {
+                    context: format!("{label} with field `{}`", f.name),
+                    source: Box::new(source),
+                })?;
+        }
+        self.ecu = ecu;
+        self.ecu_label = label;
+        Ok(())
+    }
+
+    /// The index of the field `name`, or an error listing the names.
+    pub fn field_index(&self, name: &str) -> Result<usize, BatteryError> {
+        self.fields.iter().position(|f| f.name == name).ok_or_else(|| {
+            BatteryError::Params(format!(
+                "no field `{name}` in battery {} (fields: {})",
+                self.path.display(),
+                self.field_names().join(", ")
+            ))
+        })
+    }
+
+    /// Field names in order.
+    pub fn field_names(&self) -> Vec<String> {
+        self.fields.iter().map(|f| f.name.clone()).collect()
+    }
+
+    /// The run configuration of field `i` with ECU parameters `params`.
+    pub fn run_config(&self, i: usize, params: &EcuParams) -> Result<RunConfig, BatteryError> {
+        let f = self
+            .fields
+            .get(i)
+            .ok_or_else(|| BatteryError::Params(format!("no field number {i}")))?;
+        let preset = EcuConfig {
+            params: *params,
+            operator: self.ecu.operator,
+        };
+        params
+            .validate()
+            .map_err(|e| BatteryError::Params(format!("field `{}`: {e}", f.name)))?;
+        let ecu = f
+            .ecu_config(&preset, &self.text, &self.path.display().to_string())
+            .map_err(|source| BatteryError::Ecu {
+                context: format!("field `{}`", f.name),
+                source: Box::new(source),
+            })?;
+        let mut cfg = f.cfg.clone();
+        cfg.ecu = Some(ecu);
+        cfg.ecu_config = ecu;
+        Ok(cfg)
+    }
+
+    /// The judge's settings for field `i` (its target depth, the plough's working width).
+    pub fn score_settings(&self, i: usize) -> ScoreSettings {
+        let mut s = self.scores;
+        if let Some(f) = self.fields.get(i) {
+            s.target_depth_m = f.cfg.run.target_depth_m;
+            s.working_width_m =
+                f.cfg.plant.plough.body_count as f64 * f.cfg.plant.plough.furrow_width_m;
+        }
+        s
+    }
+
+    /// SHA-256 over what decides the results: the battery text, every field file, every
+    /// field's resolved run configuration and the ECU preset. Slices of one battery run carry
+    /// the same hash; [`merge`] refuses to mix others.
+    pub fn hash(&self) -> String {
+        let mut h = Sha256::new();
+        h.update(self.text.as_bytes());
+        for (name, fh) in &self.field_hashes {
+            h.update(name.as_bytes());
+            h.update(fh.as_bytes());
+        }
+        for f in &self.fields {
+            h.update(f.cfg.resolved_toml().as_bytes());
+        }
+        h.update(self.ecu.to_toml_string().as_bytes());
+        hex(&h.finalize())
+    }
+}
+
+impl BatteryField {
+    fn ecu_config(
+        &self,
+        preset: &EcuConfig,
+        text: &str,
+        origin: &str,
+    ) -> Result<EcuConfig, EcuConfigError> {
+        let mut e = *preset;
+        if let Some(op) = &self.operator {
+            e.apply_operator(op, text, origin, None)?;
+        } else {
+            // Still check the slip limit against the hysteresis of these parameters.
+            e.apply_operator(&OperatorToml::default(), text, origin, None)?;
+        }
+        Ok(e)
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// One axis of a parameter grid: `NAME=LO..HI:N` (N evenly spaced values, ends included).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GridAxis {
+    /// ECU parameter name.
+    pub name: String,
+    /// The values.
+    pub values: Vec<f64>,
+}
+
+/// A parameter grid: the cartesian product of its axes (the last axis varies fastest). An
+/// empty grid has one point: the preset itself.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Grid {
+    /// The axes.
+    pub axes: Vec<GridAxis>,
+}
+
+impl Grid {
+    /// Parses `NAME=LO..HI:N,NAME=LO..HI:N` (names checked against [`EcuParams::tunable`]).
+    pub fn parse(spec: &str) -> Result<Grid, BatteryError> {
+        let mut axes = Vec::new();
+        for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let (range, n) = part.rsplit_once(':').ok_or_else(|| {
+                BatteryError::Params(format!(
+                    "grid axis `{part}`: expected NAME=LO..HI:N (N values from LO to HI)"
+                ))
+            })?;
+            let b = crate::tune::ParamBound::parse(range)?;
+            let n: usize = n.trim().parse().ok().filter(|n| *n >= 1).ok_or_else(|| {
+                BatteryError::Params(format!(
+                    "grid axis `{part}`: N = `{n}` is not a whole number >= 1"
+                ))
+            })?;
+            if n > 1000 {
+                return Err(BatteryError::Params(format!(
+                    "grid axis `{part}`: at most 1000 values per axis"
+                )));
+            }
+            let values = (0..n)
+                .map(|k| {
+                    if n == 1 {
+                        b.lo
+                    } else {
+                        b.lo + (b.hi - b.lo) * k as f64 / (n - 1) as f64
+                    }
+                })
+                .collect();
+            if axes.iter().any(|a: &GridAxis| a.name == b.name) {
+                return Err(BatteryError::Params(format!(
+                    "grid: parameter `{}` given twice",
+                    b.name
+                )));
+            }
+            axes.push(GridAxis {
+                name: b.name.to_string(),
+                values,
+            });
+        }
+        Ok(Grid { axes })
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.axes.iter().map(|a| a.values.len()).product()
+    }
+
+    /// Whether the grid has no axes (one point).
+    pub fn is_empty(&self) -> bool {
+        self.axes.is_empty()
+    }
+
+    /// The parameter values of point `p`.
+    pub fn point(&self, mut p: usize) -> BTreeMap<String, f64> {
+        let mut m = BTreeMap::new();
+        for a in self.axes.iter().rev() {
+            let n = a.values.len().max(1);
+            m.insert(a.name.clone(), a.values.get(p % n).copied().unwrap_or(0.0));
+            p /= n;
+        }
+        m
+    }
+}
+
+/// `I/N`: the jobs whose index is `I` modulo `N`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// This slice, 0-based.
+    pub index: usize,
+    /// Number of slices.
+    pub count: usize,
+}
+
+impl Default for Shard {
+    fn default() -> Self {
+        Shard { index: 0, count: 1 }
+    }
+}
+
+impl Shard {
+    /// Parses `I/N` (0 <= I < N).
+    pub fn parse(s: &str) -> Result<Shard, BatteryError> {
+        let bad = || {
+            BatteryError::Params(format!(
+                "--shard `{s}`: expected I/N with 0 <= I < N (e.g. 0/4; in a Kubernetes \
+                 Indexed Job `$(JOB_COMPLETION_INDEX)/N`, in a Slurm array \
+                 `$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT`)"
+            ))
+        };
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: usize = i.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether job `j` belongs to this slice.
+    pub fn selects(&self, j: usize) -> bool {
+        j % self.count == self.index
+    }
+}
+
+/// One run of the battery: field `field` at grid point `point`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Job {
+    /// Index in the whole run (`point * fields + field`).
+    pub index: usize,
+    /// Field index.
+    pub field: usize,
+    /// Grid point.
+    pub point: usize,
+}
+
+/// Every job of `fields` fields at `points` grid points, in index order.
+pub fn all_jobs(fields: usize, points: usize) -> Vec<Job> {
+    (0..points.max(1))
+        .flat_map(|p| {
+            (0..fields).map(move |f| Job {
+                index: p * fields + f,
+                field: f,
+                point: p,
+            })
+        })
+        .collect()
+}
+
+/// The result of one job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    /// Job index.
+    pub job: usize,
+    /// Grid point.
+    pub point: usize,
+    /// Field name.
+    pub field: String,
+    /// The ECU parameters this job set on top of the preset (grid or tuning point).
+    pub params: BTreeMap<String, f64>,
+    /// Scores.
+    pub scores: Scores,
+    /// Weighted cost.
+    pub cost: f64,
+    /// Hard violations.
+    pub violations: Vec<Violation>,
+    /// Why the run ended.
+    pub end_reason: String,
+    /// Distance travelled [m].
+    pub distance_m: f64,
+    /// Simulated time [s].
+    pub sim_time_s: f64,
+    /// Wall time of the run [s] (not part of the comparison of results).
+    pub wall_time_s: f64,
+    /// The recording ("" when unrecorded).
+    pub recording: String,
+}
+
+/// How to run jobs.
+#[derive(Clone)]
+pub struct JobOptions {
+    /// Threads.
+    pub jobs: usize,
+    /// One MCAP per job in this folder (`<job>-<field>.mcap`); `None` = unrecorded.
+    pub out_dir: Option<PathBuf>,
+    /// hitchbench version (recording metadata).
+    pub version: String,
+    /// Git revision (recording metadata).
+    pub git_revision: String,
+    /// Set to stop: running jobs finish their step and end (their results are kept, marked by
+    /// their end reason); jobs not started are skipped.
+    pub stop: Arc<AtomicBool>,
+    /// Called after each job with (jobs done, jobs to do).
+    pub progress: Option<Arc<dyn Fn(usize, usize) + Send + Sync>>,
+}
+
+impl Default for JobOptions {
+    fn default() -> Self {
+        JobOptions {
+            jobs: 1,
+            out_dir: None,
+            version: String::new(),
+            git_revision: String::new(),
+            stop: Arc::new(AtomicBool::new(false)),
+            progress: None,
+        }
+    }
+}
+
+/// Runs `jobs` of `battery`, point `p`'s ECU parameters being `points(p)` on top of the
+/// preset. Results come back in job order; the first failure is returned as the error.
+pub fn run_jobs(
+    battery: &Battery,
+    jobs: &[Job],
+    points: &(dyn Fn(usize) -> BTreeMap<String, f64> + Sync),
+    opts: &JobOptions,
+) -> Result<Vec<JobResult>, BatteryError> {
+    if let Some(d) = &opts.out_dir {
+        std::fs::create_dir_all(d).map_err(|source| BatteryError::Io {
+            path: d.clone(),
+            source,
+        })?;
+    }
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<JobResult, BatteryError>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let threads = opts.jobs.clamp(1, jobs.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(k) else { break };
+                    if opts.stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let r = run_job(battery, job, &points(job.point), opts);
+                    let failed = r.is_err();
+                    if let Ok(mut v) = results.lock()
+                        && let Some(slot) = v.get_mut(k)
+                    {
+                        *slot = Some(r);
+                    }
+                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                    if let Some(p) = &opts.progress {
+                        p(n, jobs.len());
+                    }
+                    if failed {
+                        // Stop handing out jobs: the run has failed.
+                        next.store(jobs.len(), Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
+    let results = results
+        .into_inner()
+        .map_err(|_| BatteryError::Params("a battery worker panicked".into()))?;
+    let mut out = Vec::with_capacity(jobs.len());
+    for r in results.into_iter().flatten() {
+        out.push(r?);
+    }
+    Ok(out)
+}
+
+fn run_job(
+    battery: &Battery,
+    job: &Job,
+    params: &BTreeMap<String, f64>,
+    opts: &JobOptions,
+) -> Result<JobResult, BatteryError> {
+    let field = battery
+        .fields
+        .get(job.field)
+        .ok_or_else(|| BatteryError::Params(format!("no field number {}", job.field)))?;
+    let mut p = battery.ecu.params;
+    for (name, v) in params {
+        p.set_by_name(name, *v)
+            .map_err(|e| BatteryError::Params(format!("{name} = {v}: {e}")))?;
+    }
+    let cfg = battery.run_config(job.field, &p)?;
+    let settings = battery.score_settings(job.field);
+    let out = opts
+        .out_dir
+        .as_ref()
+        .map(|d| d.join(format!("{:04}-{}.mcap", job.index, field.name)));
+    let ropts = RunOptions {
+        clock: ClockMode::Lockstep,
+        iface: None,
+        allow_tx: false,
+        out,
+        scores: Some(settings),
+        rt: Default::default(),
+        version: opts.version.clone(),
+        git_revision: opts.git_revision.clone(),
+        stop: opts.stop.clone(),
+        progress: None,
+    };
+    let report = run(&cfg, &ropts).map_err(|e| BatteryError::Run {
+        field: field.name.clone(),
+        job: job.index,
+        source: Box::new(e),
+    })?;
+    let scores = report.scores;
+    Ok(JobResult {
+        job: job.index,
+        point: job.point,
+        field: field.name.clone(),
+        params: params.clone(),
+        cost: battery.weights.cost(&scores),
+        violations: settings.violations(&scores),
+        scores,
+        end_reason: report.summary.end_reason,
+        distance_m: report.summary.distance_m,
+        sim_time_s: report.summary.sim_time_s,
+        wall_time_s: report.summary.wall_time_s,
+        recording: report.summary.recording,
+    })
+}
+
+/// Totals of one grid point over its fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PointTotals {
+    /// Grid point.
+    pub point: usize,
+    /// Its parameters.
+    pub params: BTreeMap<String, f64>,
+    /// Fields run.
+    pub fields: usize,
+    /// Sum of the fields' costs.
+    pub cost: f64,
+    /// Number of hard violations over the fields.
+    pub violations: usize,
+    /// Scores aggregated over the fields ([`aggregate`]).
+    pub scores: Scores,
+}
+
+/// Scores of several runs as one: times, counts, distances and valve travel add up; maxima
+/// take the largest; means, RMS and standard deviations are weighted by scored time (RMS as
+/// the root of the weighted mean square; the standard deviation pools the runs' variances
+/// and the spread of their means); energy per hectare is total energy over total area.
+pub fn aggregate(runs: &[Scores], widths_m: &[f64]) -> Scores {
+    let t: f64 = runs.iter().map(|s| s.scored_s).sum();
+    let w = |f: &dyn Fn(&Scores) -> f64| {
+        if t > 0.0 {
+            runs.iter().map(|s| f(s) * s.scored_s).sum::<f64>() / t
+        } else {
+            0.0
+        }
+    };
+    let draft_mean = w(&|s| s.draft_mean_n);
+    let energy: f64 = runs
+        .iter()
+        .zip(widths_m)
+        .map(|(s, wd)| s.energy_per_ha_j * s.scored_distance_m * wd)
+        .sum();
+    let area: f64 = runs
+        .iter()
+        .zip(widths_m)
+        .map(|(s, wd)| s.scored_distance_m * wd)
+        .sum();
+    Scores {
+        scored_s: t,
+        scored_distance_m: runs.iter().map(|s| s.scored_distance_m).sum(),
+        depth_rms_error_m: w(&|s| s.depth_rms_error_m.powi(2)).sqrt(),
+        depth_max_deviation_m: runs.iter().map(|s| s.depth_max_deviation_m).fold(0.0, f64::max),
+        depth_outside_band_s: runs.iter().map(|s| s.depth_outside_band_s).sum(),
+        depth_outside_band_longest_s: runs
+            .iter()
+            .map(|s| s.depth_outside_band_longest_s)
+            .fold(0.0, f64::max),
+        slip_mean: w(&|s| s.slip_mean),
+        slip_max: runs.iter().map(|s| s.slip_max).fold(0.0, f64::max),
+        slip_time_above_limit_s: runs.iter().map(|s| s.slip_time_above_limit_s).sum(),
+        draft_mean_n: draft_mean,
+        draft_std_n: w(&|s| s.draft_std_n.powi(2) + (s.draft_mean_n - draft_mean).powi(2))
+            .max(0.0)
+            .sqrt(),
+        energy_per_ha_j: if area > 0.0 { energy / area } else { 0.0 },
+        valve_activity: runs.iter().map(|s| s.valve_activity).sum(),
+        traction_limited_s: runs.iter().map(|s| s.traction_limited_s).sum(),
+        ecu_faults: runs.iter().map(|s| s.ecu_faults).sum(),
+    }
+}
+
+/// What a (sliced) battery run writes, and what [`merge`] reads back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BatteryResults {
+    /// Battery name.
+    pub battery: String,
+    /// [`Battery::hash`].
+    pub battery_hash: String,
+    /// The fields, in order.
+    pub fields: Vec<String>,
+    /// Working width per field [m] (for the energy aggregate).
+    pub working_widths_m: Vec<f64>,
+    /// The parameter grid.
+    pub grid: Grid,
+    /// The slice this file holds (`0/1` after a merge).
+    pub shard: Shard,
+    /// Jobs in the whole run.
+    pub jobs_total: usize,
+    /// The results, in job order.
+    pub results: Vec<JobResult>,
+    /// Totals per grid point (complete runs only: empty for a slice).
+    pub totals: Vec<PointTotals>,
+}
+
+impl BatteryResults {
+    /// Results of `battery` for `grid`, slice `shard`, from `results`.
+    pub fn new(battery: &Battery, grid: &Grid, shard: Shard, results: Vec<JobResult>) -> Self {
+        let mut r = BatteryResults {
+            battery: battery.name.clone(),
+            battery_hash: battery.hash(),
+            fields: battery.field_names(),
+            working_widths_m: (0..battery.fields.len())
+                .map(|i| battery.score_settings(i).working_width_m)
+                .collect(),
+            grid: grid.clone(),
+            shard,
+            jobs_total: battery.fields.len() * grid.len().max(1),
+            results,
+            totals: Vec::new(),
+        };
+        if r.results.len() == r.jobs_total {
+            r.totals = r.compute_totals();
+        }
+        r
+    }
+
+    /// Totals per grid point.
+    pub fn compute_totals(&self) -> Vec<PointTotals> {
+        let mut by_point: BTreeMap<usize, Vec<&JobResult>> = BTreeMap::new();
+        for r in &self.results {
+            by_point.entry(r.point).or_default().push(r);
+        }
+        by_point
+            .into_iter()
+            .map(|(point, rs)| {
+                let scores: Vec<Scores> = rs.iter().map(|r| r.scores).collect();
+                let widths: Vec<f64> = rs
+                    .iter()
+                    .map(|r| {
+                        self.fields
+                            .iter()
+                            .position(|f| *f == r.field)
+                            .and_then(|i| self.working_widths_m.get(i).copied())
+                            .unwrap_or(0.0)
+                    })
+                    .collect();
+                PointTotals {
+                    point,
+                    params: rs.first().map(|r| r.params.clone()).unwrap_or_default(),
+                    fields: rs.len(),
+                    cost: rs.iter().map(|r| r.cost).sum(),
+                    violations: rs.iter().map(|r| r.violations.len()).sum(),
+                    scores: aggregate(&scores, &widths),
+                }
+            })
+            .collect()
+    }
+}
+
+/// Combines slices of one battery run: same battery (hash), grid and job count; every job
+/// exactly once (a job present in two slices must carry the same result).
+pub fn merge(parts: Vec<(String, BatteryResults)>) -> Result<BatteryResults, BatteryError> {
+    let mut it = parts.into_iter();
+    let (first_name, first) = it
+        .next()
+        .ok_or_else(|| BatteryError::Merge("no result files given".into()))?;
+    let mut merged = first.clone();
+    let mut by_job: BTreeMap<usize, (String, JobResult)> = BTreeMap::new();
+    for r in first.results {
+        by_job.insert(r.job, (first_name.clone(), r));
+    }
+    for (name, p) in it {
+        if p.battery_hash != merged.battery_hash {
+            return Err(BatteryError::Merge(format!(
+                "{name} is from another battery or preset (hash {}…) than {first_name} ({}…)",
+                p.battery_hash.get(..12).unwrap_or(""),
+                merged.battery_hash.get(..12).unwrap_or("")
+            )));
+        }
+        if p.grid != merged.grid || p.jobs_total != merged.jobs_total {
+            return Err(BatteryError::Merge(format!(
+                "{name} has another parameter grid or job count ({} jobs) than {first_name} ({} jobs)",
+                p.jobs_total, merged.jobs_total
+            )));
+        }
+        for r in p.results {
+            if let Some((other, prev)) = by_job.get(&r.job) {
+                let same = JobResult {
+                    wall_time_s: prev.wall_time_s,
+                    recording: prev.recording.clone(),
+                    ..r.clone()
+                };
+                if same != *prev {
+                    return Err(BatteryError::Merge(format!(
+                        "job {} ({}) is in {other} and {name} with different results",
+                        r.job, r.field
+                    )));
+                }
+                continue;
+            }
+            by_job.insert(r.job, (name.clone(), r));
+        }
+    }
+    let missing: Vec<usize> = (0..merged.jobs_total)
+        .filter(|j| !by_job.contains_key(j))
+        .collect();
+    if !missing.is_empty() {
+        let shown: Vec<String> = missing.iter().take(20).map(|j| j.to_string()).collect();
+        return Err(BatteryError::Merge(format!(
+            "{} of {} jobs missing (jobs {}{}): is a slice's file left out?",
+            missing.len(),
+            merged.jobs_total,
+            shown.join(", "),
+            if missing.len() > 20 { ", ..." } else { "" }
+        )));
+    }
+    merged.results = by_job.into_values().map(|(_, r)| r).collect();
+    merged.shard = Shard::default();
+    merged.totals = merged.compute_totals();
+    Ok(merged)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_partition_the_jobs() {
+        let jobs = all_jobs(6, 3);
+        assert_eq!(jobs.len(), 18);
+        for n in 1..=7 {
+            let mut seen = vec![0; jobs.len()];
+            for i in 0..n {
+                let s = Shard { index: i, count: n };
+                for j in jobs.iter().filter(|j| s.selects(j.index)) {
+                    seen[j.index] += 1;
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "N = {n}: {seen:?}");
+        }
+    }
+
+    #[test]
+    fn shard_syntax_errors_say_what_is_expected() {
+        assert_eq!(Shard::parse("2/4").unwrap(), Shard { index: 2, count: 4 });
+        for bad in ["4/4", "1", "a/2", "0/0", "-1/3"] {
+            let e = Shard::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("expected I/N"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn grid_points_are_the_cartesian_product() {
+        let g = Grid::parse("draft_gain_per_ref=0.2..0.6:3,slip_gain_per_slip=1..2:2").unwrap();
+        assert_eq!(g.len(), 6);
+        let p = g.point(5);
+        assert!((p["draft_gain_per_ref"] - 0.6).abs() < 1e-12);
+        assert!((p["slip_gain_per_slip"] - 2.0).abs() < 1e-12);
+        let p = g.point(2);
+        assert!((p["draft_gain_per_ref"] - 0.4).abs() < 1e-12);
+        assert!((p["slip_gain_per_slip"] - 1.0).abs() < 1e-12);
+        let e = Grid::parse("nope=0..1:2").unwrap_err().to_string();
+        assert!(e.contains("draft_gain_per_ref"), "{e}");
+    }
+
+    #[test]
+    fn aggregate_weights_by_time_and_adds_times() {
+        let a = Scores {
+            scored_s: 100.0,
+            scored_distance_m: 200.0,
+            depth_rms_error_m: 0.01,
+            slip_mean: 0.1,
+            draft_mean_n: 20_000.0,
+            draft_std_n: 0.0,
+            energy_per_ha_j: 100e6,
+            traction_limited_s: 1.0,
+            ..Default::default()
+        };
+        let b = Scores {
+            scored_s: 300.0,
+            scored_distance_m: 600.0,
+            depth_rms_error_m: 0.03,
+            slip_mean: 0.2,
+            draft_mean_n: 40_000.0,
+            draft_std_n: 0.0,
+            energy_per_ha_j: 200e6,
+            traction_limited_s: 2.0,
+            ..Default::default()
+        };
+        let s = aggregate(&[a, b], &[2.0, 2.0]);
+        assert!((s.scored_s - 400.0).abs() < 1e-9);
+        // sqrt((100 * 1e-4 + 300 * 9e-4) / 400)
+        assert!((s.depth_rms_error_m - (0.28f64 / 400.0).sqrt()).abs() < 1e-12);
+        assert!((s.slip_mean - 0.175).abs() < 1e-12);
+        assert!((s.draft_mean_n - 35_000.0).abs() < 1e-6);
+        // Two constant drafts 20 and 40 kN for 1/4 and 3/4 of the time: std sqrt(3)/4 * 20 kN.
+        assert!((s.draft_std_n - 20_000.0 * 3f64.sqrt() / 4.0).abs() < 1e-6);
+        assert!((s.energy_per_ha_j - 175e6).abs() < 1.0);
+        assert!((s.traction_limited_s - 3.0).abs() < 1e-12);
+    }
+}

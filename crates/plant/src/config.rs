@@ -778,6 +778,23 @@ pub struct SolverConfig {
     /// no moment (`false`); the default `true` keeps their couple (draught at depth d below
     /// the traction line: H d), which is the exact planar statics and costs nothing.
     pub horizontal_forces_in_moment: bool,
+    /// How the plough forces and the pose are coupled in a step (see [`Coupling`]).
+    pub coupling: Coupling,
+}
+
+/// How a step couples the plough forces with the multibody pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Coupling {
+    /// Newton on the coupled problem (default): the plough forces' derivatives with respect to
+    /// the working depths enter the pose Jacobian (forces linearised about the current pose),
+    /// the warm start is extrapolated from the last two steps; falls back to `fixed_point`
+    /// when it does not converge.
+    #[default]
+    Newton,
+    /// Plain fixed point: the forces are held during each pose solve and re-evaluated at the
+    /// new pose until they stop changing (the reference method; slower on a moving surface).
+    FixedPoint,
 }
 
 impl Default for SolverConfig {
@@ -788,6 +805,7 @@ impl Default for SolverConfig {
             max_coupling_iterations: 30,
             force_tolerance_rel: 1e-9,
             horizontal_forces_in_moment: true,
+            coupling: Coupling::Newton,
         }
     }
 }

@@ -88,6 +88,11 @@ pub struct Loads {
     pub lift_arm_angle_rad: f64,
     /// Surface height under the front and rear axle [m].
     pub wheel_surface_m: [f64; 2],
+    /// Surface slope dh/dx under the front and rear axle (0: the surface height held) and the
+    /// axle-centre x where `wheel_surface_m` holds [m]: the surface under axle j is
+    /// h_j + slope_j (x_axle - x_ref,j).
+    pub wheel_surface_slope: [f64; 2],
+    pub wheel_ref_x_m: [f64; 2],
     /// Surface height under the gauge wheel [m].
     pub gauge_surface_m: f64,
     /// Plough draught H per body, positive opposing travel [N].
@@ -96,6 +101,59 @@ pub struct Loads {
     pub plough_v_n: [f64; MAX_BODIES],
     /// Forward traction at the front and rear tire contact [N] (moment only).
     pub traction_n: [f64; 2],
+    /// Linear response of the plough forces to the pose (all zero: forces held fixed). Body
+    /// i's forces are H_i + dH_i/dd Δd_i and V_i + dV_i/dd Δd_i with the depth change
+    /// Δd_i = slope_i (x_tip - x_ref) - (y_tip - y_ref) from the reference tip position where
+    /// `plough_h_n`/`plough_v_n` were evaluated, over a surface of slope `tip_surface_slope`.
+    pub plough_response: [PloughResponse; MAX_BODIES],
+    /// Traction following the pose (None: `traction_n` held).
+    pub traction_split: Option<TractionSplit>,
+    /// Ground-speed response to the pull, dv/dP [m/s per N] (0: speed held). With it the
+    /// plough forces' speed terms follow the draught change: dv = g (S + sum_i dH_i/dv dv),
+    /// S = sum_i dH_i/dd Δd_i, i.e. dv = g S / (1 - g sum_i dH_i/dv).
+    pub speed_per_pull_mps_per_n: f64,
+}
+
+/// Traction as a function of the pose: the pull plus the plough response's draught change,
+/// shared by the driven axles in proportion to their tire normal forces at the pose,
+/// T_j = (pull + sum_i dH_i) W_j / sum_driven W.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TractionSplit {
+    /// Pull at the reference pose [N].
+    pub pull_n: f64,
+    /// Which axles are driven, front and rear.
+    pub driven: [bool; 2],
+}
+
+/// Linearised plough force of one body about a reference tip position (see [`Loads`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PloughResponse {
+    /// dH/d(depth) [N/m].
+    pub dh_dd_n_per_m: f64,
+    /// dV/d(depth) [N/m].
+    pub dv_dd_n_per_m: f64,
+    /// Share-tip position where the reference forces hold [m] (x, y).
+    pub tip_ref_m: [f64; 2],
+    /// Slope of the field surface under the tip, dh/dx (dimensionless).
+    pub tip_surface_slope: f64,
+    /// dH/d(speed) [N s/m].
+    pub dh_dv_n_s_per_m: f64,
+    /// dV/d(speed) [N s/m].
+    pub dv_dv_n_s_per_m: f64,
+}
+
+/// The linear plough response at one pose (see [`Multibody::plough_linear`]).
+#[derive(Debug, Clone, Copy)]
+struct PloughLinear {
+    /// H_i, V_i at the pose [N].
+    h: [f64; MAX_BODIES],
+    v: [f64; MAX_BODIES],
+    /// Their derivatives w.r.t. the plough's x, y, phi.
+    dh: [[f64; 3]; MAX_BODIES],
+    dv: [[f64; 3]; MAX_BODIES],
+    /// Summed draught change from the reference and its derivative.
+    dh_sum: f64,
+    d_dh_sum: [f64; 3],
 }
 
 impl Loads {
@@ -105,10 +163,27 @@ impl Loads {
             x_tractor_m,
             lift_arm_angle_rad,
             wheel_surface_m: [0.0; 2],
+            wheel_surface_slope: [0.0; 2],
+            wheel_ref_x_m: [0.0; 2],
             gauge_surface_m: 0.0,
             plough_h_n: [0.0; MAX_BODIES],
             plough_v_n: [0.0; MAX_BODIES],
             traction_n: [0.0; 2],
+            plough_response: [PloughResponse::default(); MAX_BODIES],
+            traction_split: None,
+            speed_per_pull_mps_per_n: 0.0,
+        }
+    }
+
+    /// Surface height under axle `j` (0 front, 1 rear) at axle-centre x `x_m` [m].
+    #[inline]
+    pub fn wheel_surface_at(&self, j: usize, x_m: f64) -> f64 {
+        let j = j.min(1);
+        let slope = self.wheel_surface_slope[j];
+        if slope == 0.0 {
+            self.wheel_surface_m[j]
+        } else {
+            self.wheel_surface_m[j] + slope * (x_m - self.wheel_ref_x_m[j])
         }
     }
 }
@@ -342,8 +417,9 @@ impl Multibody {
 
     /// Tire deflection under axle `j` [m] (negative: wheel off the ground).
     pub fn tire_deflection_m(&self, q: &Coords, loads: &Loads, j: usize) -> f64 {
-        let y = self.axle_centre(q, j).y;
-        self.free_radius_m[j] - (y - loads.wheel_surface_m[j])
+        let j = j.min(1);
+        let p = self.axle_centre(q, j);
+        self.free_radius_m[j] - (p.y - loads.wheel_surface_at(j, p.x))
     }
 
     /// Tire normal force under axle `j` [N]: k * deflection, zero when lifted.
@@ -427,17 +503,30 @@ impl Multibody {
             dm[3 * b + 2] += w * perp(&a).x;
         }
         let (st, ct) = sc[TRACTOR];
+        // Tire normal forces and their derivatives w.r.t. the tractor's y and phi.
+        let mut tire_n = [0.0; 2];
+        let mut d_tire_n = [[0.0; 3]; 2];
         for axle in 0..2 {
             let a = rot(ct, st, &self.axle[axle]);
             let p = pos(TRACTOR) + a;
-            let defl = self.free_radius_m[axle] - (p.y - loads.wheel_surface_m[axle]);
+            let defl = self.free_radius_m[axle] - (p.y - loads.wheel_surface_at(axle, p.x));
             let k = self.stiffness_n_per_m[axle];
             let f = k * defl.max(0.0);
             let bp = perp(&a);
             fy += f;
             m += (p.x - x_ref) * f;
+            tire_n[axle] = f;
             if defl > 0.0 {
-                // df/dy_T = -k, df/dphi_T = -k (B s)_y
+                // df/dx_T = k slope, df/dy_T = -k, df/dphi_T = k (slope (B s)_x - (B s)_y)
+                let slope = loads.wheel_surface_slope[axle];
+                let d = [k * slope, -k, k * (slope * bp.x - bp.y)];
+                d_tire_n[axle] = d;
+                if slope != 0.0 {
+                    dfy[0] += d[0];
+                    dm[0] += (p.x - x_ref) * d[0];
+                    dfy[2] += k * slope * bp.x;
+                    dm[2] += (p.x - x_ref) * (k * slope * bp.x);
+                }
                 dfy[1] += -k;
                 dfy[2] += -k * bp.y;
                 dm[1] += (p.x - x_ref) * -k;
@@ -445,18 +534,21 @@ impl Multibody {
             }
             dm[0] += f;
             dm[2] += bp.x * f;
-            if self.horizontal_in_moment {
+            if self.horizontal_in_moment && loads.traction_split.is_none() {
                 // Traction (+x) at the contact (height = surface, fixed): M = -y F_x.
                 m += -loads.wheel_surface_m[axle] * loads.traction_n[axle];
             }
         }
         let (sp, cp) = sc[PLOUGH];
         let cpl = 3 * PLOUGH;
+        let lin = self.plough_linear(&pos(PLOUGH), sp, cp, loads);
+        let dh_sum = lin.dh_sum;
+        let d_dh_sum = lin.d_dh_sum;
         for i in 0..self.body_count {
             let a = rot(cp, sp, &self.tips[i]);
             let p = pos(PLOUGH) + a;
             let bp = perp(&a);
-            let (h, v) = (loads.plough_h_n[i], loads.plough_v_n[i]);
+            let (h, v) = (lin.h[i], lin.v[i]);
             // Force (-H, -V) at the tip.
             fy += -v;
             m += (p.x - x_ref) * -v;
@@ -466,6 +558,46 @@ impl Multibody {
                 m += -p.y * -h;
                 dm[cpl + 1] += h;
                 dm[cpl + 2] += h * bp.y;
+            }
+            for c in 0..3 {
+                dfy[cpl + c] += -lin.dv[i][c];
+                dm[cpl + c] += (p.x - x_ref) * -lin.dv[i][c];
+                if self.horizontal_in_moment {
+                    dm[cpl + c] += p.y * lin.dh[i][c];
+                }
+            }
+        }
+        if self.horizontal_in_moment
+            && let Some(split) = loads.traction_split
+        {
+            // Traction following the pose: M = -sum_j y_surface,j P W_j / S.
+            let pull = split.pull_n + dh_sum;
+            let (mut sum_w, mut d_sum_w) = (0.0, [0.0; 3]);
+            for axle in 0..2 {
+                if split.driven[axle] {
+                    sum_w += tire_n[axle];
+                    for c in 0..3 {
+                        d_sum_w[c] += d_tire_n[axle][c];
+                    }
+                }
+            }
+            if sum_w > 0.0 {
+                for axle in 0..2 {
+                    if !split.driven[axle] {
+                        continue;
+                    }
+                    let y = loads.wheel_surface_m[axle];
+                    let share = tire_n[axle] / sum_w;
+                    m += -y * pull * share;
+                    for (c, dc) in d_dh_sum.iter().enumerate() {
+                        dm[cpl + c] += -y * share * dc;
+                    }
+                    for c in 0..3 {
+                        let d_share = (d_tire_n[axle][c] * sum_w - tire_n[axle] * d_sum_w[c])
+                            / (sum_w * sum_w);
+                        dm[c] += -y * pull * d_share;
+                    }
+                }
             }
         }
         if let Some((s, k)) = self.gauge {
@@ -649,11 +781,12 @@ impl Multibody {
         for b in 1..6 {
             add(b, &self.cg[b], Vector2::new(0.0, -self.mass_kg[b] * G_MPS2));
         }
+        let frozen = self.frozen_loads(q, loads);
         for i in 0..self.body_count {
             add(
                 PLOUGH,
                 &self.tips[i],
-                Vector2::new(-loads.plough_h_n[i], -loads.plough_v_n[i]),
+                Vector2::new(-frozen.plough_h_n[i], -frozen.plough_v_n[i]),
             );
         }
         if let Some((s, _)) = self.gauge {
@@ -752,6 +885,106 @@ impl Multibody {
             ],
             gauge: self.gauge.map(|(s, _)| rp + rot(cp, sp, &s)),
         }
+    }
+
+    /// Plough forces of the linear response ([`Loads::plough_response`]) at the plough pose
+    /// (origin `rp`, sin/cos of its angle), with their derivatives w.r.t. the plough's q.
+    fn plough_linear(&self, rp: &Vector2<f64>, sp: f64, cp: f64, loads: &Loads) -> PloughLinear {
+        let n = self.body_count;
+        let mut out = PloughLinear {
+            h: [0.0; MAX_BODIES],
+            v: [0.0; MAX_BODIES],
+            dh: [[0.0; 3]; MAX_BODIES],
+            dv: [[0.0; 3]; MAX_BODIES],
+            dh_sum: 0.0,
+            d_dh_sum: [0.0; 3],
+        };
+        // Depth changes and their derivatives; the depth-driven draught change S.
+        let mut dd = [0.0; MAX_BODIES];
+        let mut ddd = [[0.0; 3]; MAX_BODIES];
+        let (mut s, mut ds) = (0.0, [0.0; 3]);
+        let mut khv = 0.0;
+        for i in 0..n {
+            let r = &loads.plough_response[i];
+            let a = rot(cp, sp, &self.tips[i]);
+            let p = rp + a;
+            let bp = perp(&a);
+            dd[i] = r.tip_surface_slope * (p.x - r.tip_ref_m[0]) - (p.y - r.tip_ref_m[1]);
+            ddd[i] = [r.tip_surface_slope, -1.0, r.tip_surface_slope * bp.x - bp.y];
+            s += r.dh_dd_n_per_m * dd[i];
+            for c in 0..3 {
+                ds[c] += r.dh_dd_n_per_m * ddd[i][c];
+            }
+            khv += r.dh_dv_n_s_per_m;
+        }
+        // Speed change through the slip: dv = g S / (1 - g sum dH/dv).
+        let g = loads.speed_per_pull_mps_per_n;
+        let den = 1.0 - g * khv;
+        let gain = if g != 0.0 && den > 0.0 && (g / den).is_finite() {
+            g / den
+        } else {
+            0.0
+        };
+        let dvel = gain * s;
+        let d_dvel = ds.map(|x| gain * x);
+        for i in 0..n {
+            let r = &loads.plough_response[i];
+            out.h[i] = loads.plough_h_n[i] + r.dh_dd_n_per_m * dd[i];
+            out.v[i] = loads.plough_v_n[i] + r.dv_dd_n_per_m * dd[i];
+            if gain != 0.0 {
+                out.h[i] += r.dh_dv_n_s_per_m * dvel;
+                out.v[i] += r.dv_dv_n_s_per_m * dvel;
+            }
+            for c in 0..3 {
+                out.dh[i][c] = r.dh_dd_n_per_m * ddd[i][c] + r.dh_dv_n_s_per_m * d_dvel[c];
+                out.dv[i][c] = r.dv_dd_n_per_m * ddd[i][c] + r.dv_dv_n_s_per_m * d_dvel[c];
+            }
+        }
+        out.dh_sum = s + khv * dvel;
+        for c in 0..3 {
+            out.d_dh_sum[c] = ds[c] + khv * d_dvel[c];
+        }
+        out
+    }
+
+    /// The loads as the pose `q` sees them, made constant: the linear plough response
+    /// ([`Loads::plough_response`]) evaluated at `q` and dropped, the traction split
+    /// ([`Loads::traction_split`]) evaluated at `q` into `traction_n` and dropped. What a
+    /// solve with `loads` balanced at `q`; unchanged loads when both are off.
+    pub fn frozen_loads(&self, q: &Coords, loads: &Loads) -> Loads {
+        let kin = self.kinematics(q);
+        let mut out = *loads;
+        let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
+        let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
+        let lin = self.plough_linear(&rp, sp, cp, loads);
+        let dh_sum = lin.dh_sum;
+        for i in 0..self.body_count {
+            out.plough_h_n[i] = lin.h[i];
+            out.plough_v_n[i] = lin.v[i];
+            out.plough_response[i] = PloughResponse::default();
+        }
+        out.speed_per_pull_mps_per_n = 0.0;
+        if let Some(split) = loads.traction_split {
+            let mut w = [0.0; 2];
+            for j in [FRONT, REAR] {
+                if split.driven[j] {
+                    let surface = loads.wheel_surface_at(j, kin.axles[j].x);
+                    let defl = self.deflection_at(j, kin.axles[j].y, surface);
+                    w[j] = self.tire_force_for(j, defl);
+                }
+            }
+            let sum_w = w[0] + w[1];
+            let pull = split.pull_n + dh_sum;
+            for j in [FRONT, REAR] {
+                out.traction_n[j] = if sum_w > 0.0 {
+                    pull * w[j] / sum_w
+                } else {
+                    0.0
+                };
+            }
+            out.traction_split = None;
+        }
+        out
     }
 
     /// Tire deflection [m] for an axle-centre height and the surface under it.

@@ -15,17 +15,24 @@
 //! `solver_not_converged`; outputs are never NaN. Same inputs give bit-identical outputs
 //! (no clocks, no randomness, no hashing, a fixed order of operations).
 
-use crate::G_MPS2;
-use crate::config::{ConfigError, MAX_BODIES, PlantConfig};
+use crate::config::{ConfigError, Coupling, MAX_BODIES, PlantConfig};
 use crate::equilibrium::{PullDemand, TractionDemand, traction_demand};
 use crate::field::{FieldProfile, FieldSample};
 use crate::hitch_actuator::HitchActuator;
-use crate::multibody::{Coords, FRONT, LIFT_ARM, Loads, Multibody, NQ, REAR, SolveError};
+use crate::multibody::{
+    Coords, FRONT, Kinematics, LIFT_ARM, Loads, Multibody, NQ, PloughResponse, REAR, SolveError,
+    TractionSplit,
+};
+use nalgebra::Vector2;
+
+/// Pose change per step [m or rad] below which the Newton warm start is not extrapolated.
+const EXTRAPOLATE_MIN_M: f64 = 1e-7;
 
 /// Lift-arm move [rad] beyond which a solve restarts from an exact assembly (0.5 deg).
 const REASSEMBLE_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
 use crate::plough::{
-    BodyForce, BodyGeometry, PloughModel, asabe_d497_draft_n, mckyes_body_force_warm,
+    BodyForce, BodyGeometry, ForceSlopes, PloughModel, asabe_d497_draft_n, asabe_d497_slopes,
+    mckyes_body_force_warm_with_slopes,
 };
 use crate::soil::Soil;
 use crate::tire::{BrixiusConstants, mobility_number, mrr, rolling_radius_m};
@@ -168,6 +175,18 @@ impl PlantOutputs {
     }
 }
 
+/// Iteration counts of the last coupled solve (step or steady state), for tests and profiling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SolveStats {
+    /// Coupling passes (one pose solve and one force evaluation each).
+    pub coupling_iterations: u32,
+    /// Newton iterations summed over the passes.
+    pub newton_iterations: u32,
+    /// The Newton coupling did not converge and the fixed point was used (the counts include
+    /// both attempts).
+    pub fell_back: bool,
+}
+
 /// What holds the hitch in a steady-state operating point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum OperatingHitch {
@@ -193,6 +212,8 @@ struct Warm {
     q: Coords,
     forces: [BodyForce; MAX_BODIES],
     traction_n: [f64; 2],
+    /// Ground speed the plough's speed term starts from (`SpeedSpec::Wheel`) [m/s].
+    ground_speed_mps: f64,
 }
 
 /// The converged state carried from step to step.
@@ -223,7 +244,12 @@ struct ForceKey {
 /// The tractor-plough-soil plant.
 #[derive(Debug, Clone)]
 pub struct Plant {
-    force_memo: [Option<(ForceKey, BodyForce)>; MAX_BODIES],
+    force_memo: [Option<(ForceKey, BodyForce, ForceSlopes)>; MAX_BODIES],
+    /// Counts of the last coupled solve.
+    stats: SolveStats,
+    /// The pose and ground speed [m/s] before the last accepted step and that step's dt [s]
+    /// (for the Newton warm start's extrapolation); None after a failed step.
+    history: Option<(Coords, f64, f64)>,
     config: PlantConfig,
     field: FieldProfile,
     mb: Multibody,
@@ -338,6 +364,8 @@ impl Plant {
         let field_length_m = field.length_m();
         let mut plant = Plant {
             force_memo: [None; MAX_BODIES],
+            stats: SolveStats::default(),
+            history: None,
             actuator: HitchActuator::new(config.actuator, initial_position),
             body: config.plough.body_geometry(),
             traction: config.traction,
@@ -349,6 +377,7 @@ impl Plant {
                     q,
                     forces: [BodyForce::default(); MAX_BODIES],
                     traction_n: [0.0; 2],
+                    ground_speed_mps: 0.0,
                 },
                 outputs: empty_outputs(),
             },
@@ -381,6 +410,11 @@ impl Plant {
         self.rolling_radius_m
     }
 
+    /// Iteration counts of the last solve (see [`SolveStats`]).
+    pub fn last_solve_stats(&self) -> SolveStats {
+        self.stats
+    }
+
     /// The outputs of the last good state.
     pub fn last_outputs(&self) -> &PlantOutputs {
         &self.state.outputs
@@ -409,12 +443,20 @@ impl Plant {
         for b in 0..6 {
             warm.q[3 * b] += dx;
         }
+        if self.config.solver.coupling == Coupling::Newton
+            && let Some((q_prev, v_prev, dt_prev)) = self.history
+        {
+            self.extrapolate(&mut warm, &q_prev, v_prev, dt / dt_prev);
+        }
+        let last = (self.state.warm.q, self.state.warm.ground_speed_mps);
         match self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm) {
             Ok(solved) => {
                 self.accept(solved);
+                self.history = (dt > 0.0).then_some((last.0, last.1, dt));
                 self.state.outputs
             }
             Err(_) => {
+                self.history = None;
                 // Keep the last good pose and forces, but the tractor keeps moving at its last
                 // ground speed: a point of the field where the solve fails is passed, not
                 // retried forever.
@@ -424,6 +466,43 @@ impl Plant {
                 self.mb.reset_factorisation();
                 out
             }
+        }
+    }
+
+    /// Linear extrapolation of the warm start (pose with x relative to the tractor, ground
+    /// speed) from the state before the last step (`q_prev`, `v_prev`) through the last state,
+    /// `ratio` = dt / previous dt (at most 1). On a moving surface the guess is then second
+    /// order in dt. Skipped when the last step moved the pose by less than
+    /// [`EXTRAPOLATE_MIN_M`]: a steady state stays bit-stable (and the plough-force memo
+    /// applies) instead of drifting on round-off.
+    fn extrapolate(&self, warm: &mut Warm, q_prev: &Coords, v_prev: f64, ratio: f64) {
+        let last = &self.state.warm;
+        let q_last = &last.q;
+        let mut delta = [0.0; NQ];
+        let mut moved: f64 = 0.0;
+        for b in 0..6 {
+            let c = 3 * b;
+            delta[c] = (q_last[c] - q_last[0]) - (q_prev[c] - q_prev[0]);
+            delta[c + 1] = q_last[c + 1] - q_prev[c + 1];
+            delta[c + 2] = q_last[c + 2] - q_prev[c + 2];
+        }
+        for d in delta {
+            moved = moved.max(d.abs());
+        }
+        let ratio = if ratio.is_finite() {
+            ratio.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        if moved.is_nan() || moved <= EXTRAPOLATE_MIN_M || ratio == 0.0 {
+            return;
+        }
+        for (c, d) in delta.iter().enumerate() {
+            warm.q[c] += ratio * d;
+        }
+        let v = last.ground_speed_mps + ratio * (last.ground_speed_mps - v_prev);
+        if v.is_finite() {
+            warm.ground_speed_mps = v;
         }
     }
 
@@ -540,9 +619,9 @@ impl Plant {
         depth_m: f64,
         speed_mps: f64,
         prev: &BodyForce,
-    ) -> BodyForce {
+    ) -> (BodyForce, ForceSlopes) {
         if depth_m.is_nan() || depth_m <= 0.0 {
-            return BodyForce::default();
+            return (BodyForce::default(), ForceSlopes::default());
         }
         // Same inputs as the last evaluation of this body (steady ploughing): same force.
         let key = ForceKey {
@@ -550,16 +629,16 @@ impl Plant {
             depth_m,
             speed_mps,
         };
-        if let Some((k, f)) = self.force_memo.get(i).copied().flatten()
+        if let Some((k, f, s)) = self.force_memo.get(i).copied().flatten()
             && k == key
         {
-            return f;
+            return (f, s);
         }
-        let f = self.body_force_uncached(soil, depth_m, speed_mps, prev);
+        let (f, s) = self.body_force_uncached(soil, depth_m, speed_mps, prev);
         if let Some(slot) = self.force_memo.get_mut(i) {
-            *slot = Some((key, f));
+            *slot = Some((key, f, s));
         }
-        f
+        (f, s)
     }
 
     fn body_force_uncached(
@@ -568,25 +647,251 @@ impl Plant {
         depth_m: f64,
         speed_mps: f64,
         prev: &BodyForce,
-    ) -> BodyForce {
+    ) -> (BodyForce, ForceSlopes) {
         match self.config.plough.model {
-            PloughModel::McKyes => {
-                mckyes_body_force_warm(soil, &self.body, depth_m, speed_mps, prev.failure_angle_rad)
-            }
-            PloughModel::AsabeD497 => BodyForce {
-                horizontal_n: asabe_d497_draft_n(
+            PloughModel::McKyes => mckyes_body_force_warm_with_slopes(
+                soil,
+                &self.body,
+                depth_m,
+                speed_mps,
+                prev.failure_angle_rad,
+            ),
+            PloughModel::AsabeD497 => {
+                let h = asabe_d497_draft_n(
                     self.config.plough.soil_texture,
                     speed_mps,
                     self.body.width_m,
                     depth_m,
-                ),
-                vertical_n: 0.0,
-                failure_angle_rad: 0.0,
-            },
+                );
+                (
+                    BodyForce {
+                        horizontal_n: h,
+                        vertical_n: 0.0,
+                        failure_angle_rad: 0.0,
+                    },
+                    asabe_d497_slopes(h, speed_mps, depth_m),
+                )
+            }
         }
     }
 
-    /// The coupled steady state (module docs, step 3). `q` and `forces` warm-start it.
+    /// Slope of the field surface at `x_m` (forward difference over 1 mm; 0 past the ends).
+    fn surface_slope(&self, x_m: f64, height_m: f64) -> f64 {
+        const H_M: f64 = 1e-3;
+        let ahead = self.sample_surface(x_m + H_M);
+        let s = (ahead - height_m) / H_M;
+        if s.is_finite() { s } else { 0.0 }
+    }
+
+    fn sample_surface(&self, x_m: f64) -> f64 {
+        let len = self.field_length_m;
+        let x = if len.is_finite() {
+            x_m.clamp(0.0, len.max(0.0))
+        } else {
+            x_m.max(0.0)
+        };
+        self.field
+            .sample_parameter(crate::field::Parameter::SurfaceHeightM, x)
+    }
+
+    /// Field under the wheels and the gauge wheel at a pose.
+    fn wheel_samples(&self, kin: &Kinematics) -> ([FieldSample; 2], Option<f64>) {
+        (
+            [
+                self.sample(kin.axles[FRONT].x),
+                self.sample(kin.axles[REAR].x),
+            ],
+            kin.gauge.map(|g| self.sample(g.x).surface_height_m),
+        )
+    }
+
+    /// One pass of the coupling at the pose of `kin`: depths and plough forces (at plough speed `v_in`,
+    /// failure angles warm-started from `prev`), axle loads with the wheel surfaces
+    /// `axle_samples`, mu*, slip, ground speed and the traction split. `slopes` also samples
+    /// the surface slope under each share tip (for the linearised forces).
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate(
+        &mut self,
+        kin: &Kinematics,
+        axle_samples: &[FieldSample; 2],
+        v_in: f64,
+        speed: SpeedSpec,
+        prev: &[BodyForce; MAX_BODIES],
+        linearised: bool,
+    ) -> Eval {
+        let mut e = self.evaluate_once(kin, axle_samples, v_in, speed, prev, linearised);
+        if linearised {
+            // Newton coupling: settle the plough speed term at this pose (the speed responds to
+            // the draught only through the slip: a contraction of ~1e-3, so one or two rounds),
+            // leaving the pose solve only the forces' dependence on the depths.
+            let tol = 0.1 * self.config.solver.force_tolerance_rel * self.mb.total_weight_n();
+            for _ in 0..4 {
+                let mismatch = (e.v_out - e.v_in).abs() * self.mb.total_weight_n();
+                if mismatch.is_nan() || mismatch <= tol {
+                    break;
+                }
+                let forces = e.forces;
+                e = self.evaluate_once(kin, axle_samples, e.v_out, speed, &forces, true);
+            }
+        }
+        e
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate_once(
+        &mut self,
+        kin: &Kinematics,
+        axle_samples: &[FieldSample; 2],
+        v_in: f64,
+        speed: SpeedSpec,
+        prev: &[BodyForce; MAX_BODIES],
+        slopes: bool,
+    ) -> Eval {
+        let n = self.mb.body_count();
+        let r = self.rolling_radius_m;
+        let mut e = Eval {
+            tips: kin.tips,
+            tip_surface_slope: [0.0; MAX_BODIES],
+            depths: [0.0; MAX_BODIES],
+            forces: [BodyForce::default(); MAX_BODIES],
+            depth_slopes: [ForceSlopes::default(); MAX_BODIES],
+            h_sum: 0.0,
+            v_sum: 0.0,
+            axle_loads: [0.0; 2],
+            bn: [0.0; 2],
+            mu_star: 0.0,
+            slip: 0.0,
+            traction_limited: false,
+            omega: 0.0,
+            ground: 0.0,
+            v_in,
+            v_out: v_in,
+            traction: [0.0; 2],
+            traction_share: [0.0; 2],
+            pull: 0.0,
+            axle_x_m: [kin.axles[FRONT].x, kin.axles[REAR].x],
+            speed_per_pull_mps_per_n: 0.0,
+            rear_sample: axle_samples[REAR],
+        };
+        for (i, prev_i) in prev.iter().enumerate().take(n) {
+            let tip = kin.tips[i];
+            let fs = self.sample(tip.x);
+            e.depths[i] = fs.surface_height_m - tip.y;
+            let (f, s) = self.body_force(i, &fs.soil, e.depths[i], v_in, prev_i);
+            e.forces[i] = f;
+            e.depth_slopes[i] = s;
+            if slopes && (s.dh_dd_n_per_m != 0.0 || s.dv_dd_n_per_m != 0.0) {
+                e.tip_surface_slope[i] = self.surface_slope(tip.x, fs.surface_height_m);
+            }
+            e.h_sum += f.horizontal_n;
+            e.v_sum += f.vertical_n;
+        }
+        // Axle loads, mobility numbers, mu*, slip.
+        let mut sum = CurveSum {
+            big_a: 0.0,
+            r0: 0.0,
+            k: 0.0,
+            c: self.traction.c,
+        };
+        let mut driven_loads = [0.0; 2];
+        let mut non_driven_rr = 0.0;
+        for j in [FRONT, REAR] {
+            let t = &self.tires[j];
+            let defl = self
+                .mb
+                .deflection_at(j, kin.axles[j].y, axle_samples[j].surface_height_m);
+            let f_n = self.mb.tire_force_for(j, defl);
+            e.axle_loads[j] = f_n;
+            let b = mobility_number(
+                axle_samples[j].soil.cone_index_kpa,
+                t.width_m,
+                t.diameter_m,
+                f_n / t.tire_count,
+                defl,
+                t.section_height_m,
+            );
+            if t.driven {
+                e.bn[j] = b;
+                driven_loads[j] = f_n;
+                if f_n > 0.0 && b.is_finite() && b > 0.0 {
+                    let c = &self.traction;
+                    sum.big_a += f_n * c.a * (1.0 - (-c.b * b).exp());
+                    sum.r0 += f_n * (-1.0 / b);
+                    sum.k += f_n * c.e / b.sqrt();
+                }
+            } else if self.config.tractor.rolling_resistance && b.is_finite() && b > 0.0 {
+                non_driven_rr += mrr(&self.traction, b, 0.0) * f_n;
+            }
+        }
+        let demand = PullDemand {
+            plough_horizontal_n: e.h_sum,
+            non_driven_rolling_resistance_n: non_driven_rr,
+            ..PullDemand::default()
+        };
+        let (mu_star, pull, driven_sum) = match traction_demand(&demand, &driven_loads) {
+            TractionDemand::Ratio {
+                mu_star,
+                pull_n,
+                driven_normal_n,
+                ..
+            } => (mu_star, pull_n, driven_normal_n),
+            TractionDemand::NoDrivenLoad { pull_n, .. } => (f64::INFINITY, pull_n, 0.0),
+        };
+        let mut dmu_ds = 0.0;
+        let slip_sol = if sum.big_a > 0.0 && driven_sum > 0.0 {
+            let s = CurveSum {
+                big_a: sum.big_a / driven_sum,
+                r0: sum.r0 / driven_sum,
+                k: sum.k / driven_sum,
+                c: sum.c,
+            };
+            let sol = combined_slip(&s, mu_star);
+            if let Some((slip, _)) = sol {
+                dmu_ds = s.big_a * s.c * (-s.c * slip).exp() - s.k;
+            }
+            sol
+        } else {
+            None
+        };
+        e.mu_star = mu_star;
+        e.pull = pull;
+        if let (SpeedSpec::Wheel(w), Some((slip, _))) = (speed, slip_sol)
+            && slip > 0.0
+            && dmu_ds > 0.0
+        {
+            // v = (1 - s) w r, mu*(s) = P / W_driven: dv/dP = -w r / (W_driven dmu*/ds).
+            let g = -w * r / (driven_sum * dmu_ds);
+            if g.is_finite() {
+                e.speed_per_pull_mps_per_n = g;
+            }
+        }
+        e.traction_limited = slip_sol.is_none();
+        e.slip = slip_sol.map_or(1.0, |(s, _)| s);
+        (e.omega, e.ground, e.v_out) = match speed {
+            SpeedSpec::Wheel(w) => {
+                let g = crate::slip::ground_speed_mps(e.slip, w, r);
+                // When limited, hold the plough speed term (no steady motion exists).
+                (w, g, if e.traction_limited { v_in } else { g })
+            }
+            SpeedSpec::Ground(g) => {
+                if e.traction_limited {
+                    (g / r, 0.0, g)
+                } else {
+                    (g / ((1.0 - e.slip) * r), g, g)
+                }
+            }
+        };
+        if self.config.solver.horizontal_forces_in_moment && driven_sum > 0.0 {
+            for j in [FRONT, REAR] {
+                e.traction_share[j] = driven_loads[j] / driven_sum;
+                e.traction[j] = pull * driven_loads[j] / driven_sum;
+            }
+        }
+        e
+    }
+
+    /// The coupled steady state (module docs, step 3) by the configured [`Coupling`]; Newton
+    /// falls back to the fixed point from the same warm start when it does not converge.
     fn solve_steady(
         &mut self,
         x_m: f64,
@@ -594,21 +899,56 @@ impl Plant {
         speed: SpeedSpec,
         warm: Warm,
     ) -> Result<Solved, SolveError> {
+        match self.config.solver.coupling {
+            Coupling::FixedPoint => self.solve_coupled(x_m, position_fraction, speed, warm, false),
+            Coupling::Newton => {
+                match self.solve_coupled(x_m, position_fraction, speed, warm, true) {
+                    Ok(s) => Ok(s),
+                    Err(_) => {
+                        let newton = self.stats;
+                        self.mb.reset_factorisation();
+                        let out = self.solve_coupled(x_m, position_fraction, speed, warm, false);
+                        self.stats.coupling_iterations += newton.coupling_iterations;
+                        self.stats.newton_iterations += newton.newton_iterations;
+                        self.stats.fell_back = true;
+                        out
+                    }
+                }
+            }
+        }
+    }
+
+    /// The coupled solve. `linearised` false: the plain fixed point (forces held during each
+    /// pose solve, re-evaluated at the new pose until they change by at most the tolerance).
+    /// `linearised` true: each pose solve sees the plough forces as linear functions of the
+    /// share-tip positions (analytic dH/dd, dV/dd, the surface slope under the tip; the
+    /// traction follows the draught), so Newton solves pose and forces together; the pass is
+    /// converged when the forces re-evaluated at the new pose differ from the linearised ones
+    /// there by at most the same tolerance.
+    fn solve_coupled(
+        &mut self,
+        x_m: f64,
+        position_fraction: f64,
+        speed: SpeedSpec,
+        warm: Warm,
+        linearised: bool,
+    ) -> Result<Solved, SolveError> {
+        self.stats = SolveStats::default();
         let Warm {
             mut q,
-            mut forces,
-            traction_n: mut traction,
+            forces: warm_forces,
+            traction_n: warm_traction,
+            ground_speed_mps: warm_speed,
         } = warm;
         let n = self.mb.body_count();
         let theta = self.config.hitch.lift_arm_angle_rad(position_fraction);
         let solver = self.config.solver;
         let w_total = self.mb.total_weight_n();
         let force_tol = solver.force_tolerance_rel * w_total;
-        let r = self.rolling_radius_m;
         // Speed used by the plough's speed term: ground speed.
-        let mut v = match speed {
+        let v0 = match speed {
             SpeedSpec::Ground(v) => v,
-            SpeedSpec::Wheel(_) => self.state.outputs.ground_speed_mps,
+            SpeedSpec::Wheel(_) => warm_speed,
         };
         // A far move of the hitch: restart the linkage from an exact assembly at the current
         // tractor pose, so Newton stays on the physical branch.
@@ -618,181 +958,137 @@ impl Plant {
             self.mb.reset_factorisation();
         }
         let mut loads = Loads::unloaded(x_m, theta);
-        let mut converged = false;
-        let mut result = None;
+        // The forces, traction and speed the next pose solve holds (fixed point), or the
+        // evaluation the forces are linearised about (Newton).
+        let mut forces = warm_forces;
+        let mut traction = warm_traction;
+        let mut v = v0;
+        let mut current = None;
+        let mut samples = None;
+        if linearised {
+            let kin = self.mb.kinematics(&q);
+            let s = self.wheel_samples(&kin);
+            current = Some(self.evaluate(&kin, &s.0, v0, speed, &warm_forces, true));
+            samples = Some(s);
+        }
+        let mut converged = None;
         for _ in 0..solver.max_coupling_iterations {
+            self.stats.coupling_iterations += 1;
             // Field under the wheels and the gauge wheel at the current pose (held during the
             // Newton solve; the wheels move micrometres in x within a step).
-            let kin = self.mb.kinematics(&q);
-            let axle_samples = [
-                self.sample(kin.axles[FRONT].x),
-                self.sample(kin.axles[REAR].x),
-            ];
+            let (axle_samples, gauge) = match samples.take() {
+                Some(s) => s,
+                None => self.wheel_samples(&self.mb.kinematics(&q)),
+            };
             for j in [FRONT, REAR] {
                 loads.wheel_surface_m[j] = axle_samples[j].surface_height_m;
             }
-            if let Some(g) = kin.gauge {
-                loads.gauge_surface_m = self.sample(g.x).surface_height_m;
+            if let Some(g) = gauge {
+                loads.gauge_surface_m = g;
+            }
+            if let Some(e) = &current {
+                for j in [FRONT, REAR] {
+                    loads.wheel_ref_x_m[j] = e.axle_x_m[j];
+                    loads.wheel_surface_slope[j] = if e.axle_loads[j] > 0.0 {
+                        self.surface_slope(e.axle_x_m[j], axle_samples[j].surface_height_m)
+                    } else {
+                        0.0
+                    };
+                }
+                forces = e.forces;
+                traction = e.traction;
+                v = e.v_out;
+                loads.speed_per_pull_mps_per_n = e.speed_per_pull_mps_per_n;
+                if solver.horizontal_forces_in_moment && e.traction_share.iter().any(|s| *s > 0.0) {
+                    loads.traction_split = Some(TractionSplit {
+                        pull_n: e.pull,
+                        driven: [self.tires[FRONT].driven, self.tires[REAR].driven],
+                    });
+                }
+                for i in 0..n {
+                    let s = &e.depth_slopes[i];
+                    loads.plough_response[i] = PloughResponse {
+                        dh_dd_n_per_m: s.dh_dd_n_per_m,
+                        dv_dd_n_per_m: s.dv_dd_n_per_m,
+                        dh_dv_n_s_per_m: s.dh_dv_n_s_per_m,
+                        dv_dv_n_s_per_m: s.dv_dv_n_s_per_m,
+                        tip_ref_m: [e.tips[i].x, e.tips[i].y],
+                        tip_surface_slope: e.tip_surface_slope[i],
+                    };
+                }
             }
             for (i, f) in forces.iter().enumerate().take(n) {
                 loads.plough_h_n[i] = f.horizontal_n;
                 loads.plough_v_n[i] = f.vertical_n;
             }
             loads.traction_n = traction;
-            self.mb.solve(
+            let q_before = q;
+            self.stats.newton_iterations += self.mb.solve(
                 &mut q,
                 &loads,
                 solver.tolerance_m,
                 solver.max_newton_iterations,
             )?;
-            // Depths and plough forces at the new pose.
-            let mut depths = [0.0; MAX_BODIES];
-            let mut new_forces = [BodyForce::default(); MAX_BODIES];
-            let mut h_sum = 0.0;
-            let mut v_sum = 0.0;
-            let kin = self.mb.kinematics(&q);
-            for i in 0..n {
-                let tip = kin.tips[i];
-                let fs = self.sample(tip.x);
-                depths[i] = fs.surface_height_m - tip.y;
-                new_forces[i] = self.body_force(i, &fs.soil, depths[i], v, &forces[i]);
-                h_sum += new_forces[i].horizontal_n;
-                v_sum += new_forces[i].vertical_n;
-            }
-            // Axle loads, mobility numbers, mu*, slip.
-            let mut axle_loads = [0.0; 2];
-            let mut bn = [0.0; 2];
-            let mut sum = CurveSum {
-                big_a: 0.0,
-                r0: 0.0,
-                k: 0.0,
-                c: self.traction.c,
-            };
-            let mut driven_loads = [0.0; 2];
-            let mut non_driven_rr = 0.0;
-            let rear_sample = axle_samples[REAR];
-            for j in [FRONT, REAR] {
-                let t = &self.tires[j];
-                let defl = self
-                    .mb
-                    .deflection_at(j, kin.axles[j].y, loads.wheel_surface_m[j]);
-                let f_n = self.mb.tire_force_for(j, defl);
-                axle_loads[j] = f_n;
-                let b = mobility_number(
-                    axle_samples[j].soil.cone_index_kpa,
-                    t.width_m,
-                    t.diameter_m,
-                    f_n / t.tire_count,
-                    defl,
-                    t.section_height_m,
-                );
-                if t.driven {
-                    bn[j] = b;
-                    driven_loads[j] = f_n;
-                    if f_n > 0.0 && b.is_finite() && b > 0.0 {
-                        let c = &self.traction;
-                        sum.big_a += f_n * c.a * (1.0 - (-c.b * b).exp());
-                        sum.r0 += f_n * (-1.0 / b);
-                        sum.k += f_n * c.e / b.sqrt();
-                    }
-                } else if self.config.tractor.rolling_resistance && b.is_finite() && b > 0.0 {
-                    non_driven_rr += mrr(&self.traction, b, 0.0) * f_n;
+            // Everything at the new pose (the wheel surfaces as held in the solve).
+            let e = match current {
+                // Newton did not move and the speed is settled: the same evaluation.
+                Some(e) if q == q_before && e.v_out == e.v_in => {
+                    samples = Some((axle_samples, gauge));
+                    e
                 }
-            }
-            let demand = PullDemand {
-                plough_horizontal_n: h_sum,
-                non_driven_rolling_resistance_n: non_driven_rr,
-                ..PullDemand::default()
-            };
-            let (mu_star, pull, driven_sum) = match traction_demand(&demand, &driven_loads) {
-                TractionDemand::Ratio {
-                    mu_star,
-                    pull_n,
-                    driven_normal_n,
-                    ..
-                } => (mu_star, pull_n, driven_normal_n),
-                TractionDemand::NoDrivenLoad { pull_n, .. } => (f64::INFINITY, pull_n, 0.0),
-            };
-            let slip_sol = if sum.big_a > 0.0 && driven_sum > 0.0 {
-                let s = CurveSum {
-                    big_a: sum.big_a / driven_sum,
-                    r0: sum.r0 / driven_sum,
-                    k: sum.k / driven_sum,
-                    c: sum.c,
-                };
-                combined_slip(&s, mu_star)
-            } else {
-                None
-            };
-            let traction_limited = slip_sol.is_none();
-            let slip = slip_sol.map_or(1.0, |(s, _)| s);
-            let (omega, ground, v_force) = match speed {
-                SpeedSpec::Wheel(w) => {
-                    let g = crate::slip::ground_speed_mps(slip, w, r);
-                    // When limited, hold the plough speed term (no steady motion exists).
-                    (w, g, if traction_limited { v } else { g })
+                // Newton: everything at the new pose, the wheel surfaces too (kept for the
+                // next pass).
+                Some(_) => {
+                    let kin = self.mb.kinematics(&q);
+                    let s = self.wheel_samples(&kin);
+                    let e = self.evaluate(&kin, &s.0, v, speed, &forces, true);
+                    samples = Some(s);
+                    e
                 }
-                SpeedSpec::Ground(g) => {
-                    if traction_limited {
-                        (g / r, 0.0, g)
-                    } else {
-                        (g / ((1.0 - slip) * r), g, g)
-                    }
+                // Fixed point: the wheel surfaces as held in the solve.
+                None => {
+                    let kin = self.mb.kinematics(&q);
+                    self.evaluate(&kin, &axle_samples, v, speed, &forces, false)
                 }
             };
-            let mut new_traction = [0.0; 2];
-            if solver.horizontal_forces_in_moment && driven_sum > 0.0 {
-                for j in [FRONT, REAR] {
-                    new_traction[j] = pull * driven_loads[j] / driven_sum;
-                }
-            }
-            let mut change: f64 = (v_force - v).abs() * w_total;
+            // What the pose solve balanced: the held (or linearised) forces at the new pose.
+            let held = self.mb.frozen_loads(&q, &loads);
+            let mut change: f64 = (e.v_out - e.v_in).abs() * w_total;
             for i in 0..n {
                 change = change
-                    .max((new_forces[i].horizontal_n - forces[i].horizontal_n).abs())
-                    .max((new_forces[i].vertical_n - forces[i].vertical_n).abs());
+                    .max((e.forces[i].horizontal_n - held.plough_h_n[i]).abs())
+                    .max((e.forces[i].vertical_n - held.plough_v_n[i]).abs());
             }
             for j in [FRONT, REAR] {
-                change = change.max((new_traction[j] - traction[j]).abs());
+                change = change.max((e.traction[j] - held.traction_n[j]).abs());
             }
-            forces = new_forces;
-            traction = new_traction;
-            v = v_force;
+            forces = e.forces;
+            traction = e.traction;
+            v = e.v_out;
             if change <= force_tol {
-                converged = true;
-                let mean_depth = depths[..n].iter().map(|d| d.max(0.0)).sum::<f64>() / n as f64;
-                result = Some(Outputs {
-                    depths,
-                    mean_depth,
-                    axle_loads,
-                    bn,
-                    mu_star: if mu_star.is_finite() { mu_star } else { 0.0 },
-                    slip,
-                    omega,
-                    ground,
-                    traction_limited,
-                    h_sum,
-                    v_sum,
-                    rear_sample,
-                });
+                converged = Some((e, held));
                 break;
             }
-        }
-        let o = match (converged, result) {
-            (true, Some(o)) => o,
-            _ => {
-                return Err(SolveError::NotConverged {
-                    iterations: solver.max_coupling_iterations,
-                    residual_m: f64::NAN,
-                });
+            if linearised {
+                current = Some(e);
             }
+        }
+        let Some((e, held)) = converged else {
+            return Err(SolveError::NotConverged {
+                iterations: solver.max_coupling_iterations,
+                residual_m: f64::NAN,
+            });
         };
-        // Loads consistent with the final pose for the multipliers.
-        let reac = self.mb.reactions(&q, &loads)?;
+        let _ = v;
+        // The multipliers with the loads the final pose balances.
+        let reac = self.mb.reactions(&q, &held)?;
         let draft = reac.draft_n();
         let left = self.config.hitch.left_pin_fraction;
+        let r = self.rolling_radius_m;
         let mut coordinates = [0.0; NQ];
         coordinates.copy_from_slice(q.as_slice());
+        let depths = e.depths;
+        let mean_depth = depths[..n].iter().map(|d| d.max(0.0)).sum::<f64>() / n as f64;
         let outputs = PlantOutputs {
             draft_n: draft,
             draft_left_n: draft * left,
@@ -800,26 +1096,30 @@ impl Plant {
             lower_link_vertical_n: -reac.lower_link_on_tractor_n[1],
             top_link_horizontal_n: reac.top_link_on_tractor_n[0],
             lift_arm_torque_nm: reac.lift_arm_torque_nm,
-            plough_horizontal_n: o.h_sum,
-            plough_vertical_n: o.v_sum,
-            wheel_speed_mps: crate::slip::wheel_speed_mps(o.omega, r),
-            ground_speed_mps: o.ground,
-            slip: o.slip,
-            mu_star: o.mu_star,
+            plough_horizontal_n: e.h_sum,
+            plough_vertical_n: e.v_sum,
+            wheel_speed_mps: crate::slip::wheel_speed_mps(e.omega, r),
+            ground_speed_mps: e.ground,
+            slip: e.slip,
+            mu_star: if e.mu_star.is_finite() {
+                e.mu_star
+            } else {
+                0.0
+            },
             body_count: n,
-            depths_m: o.depths,
-            mean_depth_m: o.mean_depth,
-            axle_loads_n: o.axle_loads,
+            depths_m: depths,
+            mean_depth_m: mean_depth,
+            axle_loads_n: e.axle_loads,
             driven_axles: [self.tires[FRONT].driven, self.tires[REAR].driven],
-            mobility_numbers: o.bn.map(|b| if b.is_finite() { b } else { 0.0 }),
+            mobility_numbers: e.bn.map(|b| if b.is_finite() { b } else { 0.0 }),
             distance_m: x_m,
             hitch_position_fraction: position_fraction,
             lift_arm_angle_rad: theta,
             pose: Pose { coordinates },
-            field: o.rear_sample,
+            field: e.rear_sample,
             flags: PlantFlags {
-                raised: o.depths[..n].iter().all(|d| *d <= 0.0),
-                traction_limited: o.traction_limited,
+                raised: depths[..n].iter().all(|d| *d <= 0.0),
+                traction_limited: e.traction_limited,
                 solver_not_converged: false,
                 end_of_field: x_m >= self.field_length_m,
             },
@@ -830,31 +1130,49 @@ impl Plant {
                 residual_m: f64::NAN,
             });
         }
-        let _ = G_MPS2;
         Ok(Solved {
             warm: Warm {
                 q,
                 forces,
                 traction_n: traction,
+                ground_speed_mps: e.ground,
             },
             outputs,
         })
     }
 }
 
-/// Intermediate results of the converged coupling pass.
-struct Outputs {
+/// Everything one coupling pass evaluates at a pose.
+#[derive(Debug, Clone, Copy)]
+struct Eval {
+    /// Share-tip positions [m].
+    tips: [Vector2<f64>; MAX_BODIES],
+    /// Surface slope under each share tip (0 unless asked for or out of the soil).
+    tip_surface_slope: [f64; MAX_BODIES],
     depths: [f64; MAX_BODIES],
-    mean_depth: f64,
+    forces: [BodyForce; MAX_BODIES],
+    depth_slopes: [ForceSlopes; MAX_BODIES],
+    h_sum: f64,
+    v_sum: f64,
     axle_loads: [f64; 2],
     bn: [f64; 2],
     mu_star: f64,
     slip: f64,
+    traction_limited: bool,
     omega: f64,
     ground: f64,
-    traction_limited: bool,
-    h_sum: f64,
-    v_sum: f64,
+    /// Speed the plough forces were evaluated at [m/s].
+    v_in: f64,
+    /// Speed this evaluation gives for the plough's speed term [m/s].
+    v_out: f64,
+    traction: [f64; 2],
+    traction_share: [f64; 2],
+    /// Pull demand on the driven axles [N].
+    pull: f64,
+    /// Axle-centre x, front and rear [m].
+    axle_x_m: [f64; 2],
+    /// d(plough speed)/d(pull) through the slip [m/s per N] (0 when the speed is held).
+    speed_per_pull_mps_per_n: f64,
     rear_sample: FieldSample,
 }
 

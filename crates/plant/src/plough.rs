@@ -162,6 +162,13 @@ struct Wedge {
     ca: f64,
     /// gamma v^2 / g \[Pa\].
     k: f64,
+    /// gamma / 2 \[N/m^3\] (d p / d depth).
+    half_gamma: f64,
+    /// Working depth d \[m\].
+    depth_m: f64,
+    /// Speed v \[m/s\] and gamma / g \[kg/m^3 per ... : N s^2/m^4\] (dk/dv = 2 v gamma / g).
+    speed_mps: f64,
+    gamma_over_g: f64,
     /// d w \[m^2\].
     dw: f64,
     /// alpha + delta + phi \[rad\].
@@ -197,6 +204,10 @@ impl Wedge {
             c: finite_nonneg(soil.cohesion_pa),
             ca: finite_nonneg(soil.adhesion_pa),
             k: gamma * v * v / G_MPS2,
+            half_gamma: 0.5 * gamma,
+            depth_m,
+            speed_mps: v,
+            gamma_over_g: gamma / G_MPS2,
             dw: depth_m * finite_nonneg(body.width_m),
         }
     }
@@ -336,6 +347,57 @@ impl Wedge {
             BodyForce::default()
         }
     }
+
+    /// dH/d(depth) and dV/d(depth) at failure angle x = cot(beta), width `width_m`. At the
+    /// minimising beta dF/dbeta = 0, so the total derivative is the partial one at fixed beta
+    /// (envelope theorem): F = d w N(x, d) / D(x) with N linear in p = gamma d / 2 + q gives
+    /// dF/dd = w (N + d (gamma / 2) (x + cot alpha)) / D.
+    ///
+    /// The speed enters only through k = gamma v^2 / g in N: dF/dv = d w (2 v gamma / g)
+    /// (1 + x cot(beta + phi)) / ((x + cot alpha) D).
+    fn force_slopes(&self, x: f64, body: &BodyGeometry, force: &BodyForce) -> ForceSlopes {
+        let w = finite_nonneg(body.width_m);
+        let (n, _, d, _) = self.parts(x);
+        let f = self.force(x);
+        let (df_dd, df_dv) = if f > 0.0 {
+            let y = (x - self.tp) / (1.0 + x * self.tp);
+            (
+                w * (n + self.depth_m * self.half_gamma * (x + self.ka)) / d,
+                self.dw * 2.0 * self.speed_mps * self.gamma_over_g * (1.0 + x * y)
+                    / ((x + self.ka) * d),
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        let landside = clamp_finite(body.landside_fraction, 0.0, 0.9);
+        let (dh_dd, dh_dv) = if force.horizontal_n > 0.0 {
+            (
+                (df_dd * self.sad + self.ca * w * self.ka) / (1.0 - landside),
+                df_dv * self.sad / (1.0 - landside),
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        let out = ForceSlopes {
+            dh_dd_n_per_m: dh_dd,
+            dv_dd_n_per_m: df_dd * self.cad - self.ca * w,
+            dh_dv_n_s_per_m: dh_dv,
+            dv_dv_n_s_per_m: df_dv * self.cad,
+        };
+        if [
+            out.dh_dd_n_per_m,
+            out.dv_dd_n_per_m,
+            out.dh_dv_n_s_per_m,
+            out.dv_dv_n_s_per_m,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+        {
+            out
+        } else {
+            ForceSlopes::default()
+        }
+    }
 }
 
 fn clamp_finite(v: f64, lo: f64, hi: f64) -> f64 {
@@ -394,6 +456,69 @@ pub fn mckyes_body_force_warm(
             let beta = w.minimise_cold();
             w.body_force(1.0 / beta.tan(), beta, body)
         }
+    }
+}
+
+/// Derivatives of a body's forces with respect to its working depth and the speed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ForceSlopes {
+    /// dH/d(depth) \[N/m\].
+    pub dh_dd_n_per_m: f64,
+    /// dV/d(depth) \[N/m\].
+    pub dv_dd_n_per_m: f64,
+    /// dH/d(speed) \[N s/m\].
+    pub dh_dv_n_s_per_m: f64,
+    /// dV/d(speed) \[N s/m\].
+    pub dv_dv_n_s_per_m: f64,
+}
+
+/// [`mckyes_body_force_warm`] and, at the same failure angle, the derivatives of H and V with
+/// respect to the depth and the speed (analytic, envelope theorem: at the minimising beta the
+/// failure angle's own change does not enter to first order). Zero derivatives out of the soil.
+pub fn mckyes_body_force_warm_with_slopes(
+    soil: &Soil,
+    body: &BodyGeometry,
+    depth_m: f64,
+    speed_mps: f64,
+    beta_guess_rad: f64,
+) -> (BodyForce, ForceSlopes) {
+    if !(depth_m > 0.0 && depth_m.is_finite()) {
+        return (BodyForce::default(), ForceSlopes::default());
+    }
+    let w = Wedge::new(soil, body, depth_m, speed_mps);
+    let x0 = 1.0 / beta_guess_rad.tan();
+    let (x, beta) = match w.minimise_warm(x0) {
+        Some(x) => (x, (1.0 / x).atan()),
+        None => {
+            let beta = w.minimise_cold();
+            (1.0 / beta.tan(), beta)
+        }
+    };
+    let f = w.body_force(x, beta, body);
+    let slopes = w.force_slopes(x, body, &f);
+    (f, slopes)
+}
+
+/// Derivatives of the D497 mouldboard draft (see [`asabe_d497_draft_n`]) with respect to the
+/// depth (linear: D / depth) and the speed (D (B + 2 C S) 3.6 / (A + B S + C S^2), S km/h),
+/// as [`ForceSlopes`] (V = 0). Zero out of the soil.
+pub fn asabe_d497_slopes(draft_n: f64, speed_mps: f64, depth_m: f64) -> ForceSlopes {
+    let k = D497Coefficients::MOULDBOARD;
+    if !(depth_m > 0.0 && depth_m.is_finite() && draft_n.is_finite() && draft_n > 0.0) {
+        return ForceSlopes::default();
+    }
+    let s_kmh = if speed_mps.is_finite() {
+        speed_mps.abs() * 3.6
+    } else {
+        0.0
+    };
+    let poly = k.a + k.b * s_kmh + k.c * s_kmh * s_kmh;
+    let dv = draft_n * (k.b + 2.0 * k.c * s_kmh) * 3.6 / poly * speed_mps.signum();
+    ForceSlopes {
+        dh_dd_n_per_m: draft_n / depth_m,
+        dv_dd_n_per_m: 0.0,
+        dh_dv_n_s_per_m: if dv.is_finite() { dv } else { 0.0 },
+        dv_dv_n_s_per_m: 0.0,
     }
 }
 

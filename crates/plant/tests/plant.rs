@@ -2,9 +2,12 @@
 //! the ASABE D497 cross-check, traction limit, determinism, non-convergence, config errors.
 
 use hitchbench_plant::G_MPS2;
+use hitchbench_plant::config::Coupling;
 use hitchbench_plant::config::{ConfigError, PlantConfig};
 use hitchbench_plant::field::FieldProfile;
-use hitchbench_plant::multibody::{Coords, Loads, Multibody, NQ, PLOUGH};
+use hitchbench_plant::multibody::{
+    Coords, Loads, Multibody, NQ, PLOUGH, PloughResponse, TractionSplit,
+};
 use hitchbench_plant::plant::{HitchInput, OperatingHitch, Plant, PlantInputs, PlantOutputs};
 
 const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
@@ -46,6 +49,39 @@ fn working_state(cfg: &PlantConfig) -> (Multibody, Coords, Loads) {
 
 fn check_jacobian(cfg: &PlantConfig) {
     let (mb, q, loads) = working_state(cfg);
+    check_jacobian_at(&mb, &q, &loads);
+    // With the Newton coupling's pose-dependent loads: linear plough response about tip
+    // positions 5 mm off the pose, sloped surfaces, traction split and speed feedback.
+    let mut lin = loads;
+    let kin = mb.kinematics(&q);
+    for i in 0..mb.body_count() {
+        lin.plough_response[i] = PloughResponse {
+            dh_dd_n_per_m: 40_000.0 + 1_000.0 * i as f64,
+            dv_dd_n_per_m: 12_000.0 - 500.0 * i as f64,
+            tip_ref_m: [kin.tips[i].x + 0.005, kin.tips[i].y - 0.005],
+            tip_surface_slope: 0.06 - 0.02 * i as f64,
+            dh_dv_n_s_per_m: 900.0,
+            dv_dv_n_s_per_m: 300.0,
+        };
+    }
+    lin.wheel_surface_slope = [0.05, -0.03];
+    lin.wheel_ref_x_m = [kin.axles[0].x - 0.01, kin.axles[1].x + 0.01];
+    lin.speed_per_pull_mps_per_n = -4e-6;
+    if cfg.solver.horizontal_forces_in_moment {
+        lin.traction_split = Some(TractionSplit {
+            pull_n: 31_000.0,
+            driven: [true, true],
+        });
+    }
+    check_jacobian_at(&mb, &q, &lin);
+    // Frozen at the pose, the loads give the same residual.
+    let frozen = mb.frozen_loads(&q, &lin);
+    let d = (mb.residual(&q, &frozen) - mb.residual(&q, &lin)).amax();
+    assert!(d < 1e-15, "frozen loads change the residual by {d}");
+}
+
+fn check_jacobian_at(mb: &Multibody, q: &Coords, loads: &Loads) {
+    let (q, loads) = (*q, *loads);
     assert!(mb.gauge_force_n(&q, &loads) > 0.0, "gauge wheel in contact");
     let jac = mb.jacobian(&q, &loads);
     let h = 1e-6;
@@ -479,5 +515,75 @@ fn undulation_pitches_the_tractor_and_ends_the_field() {
         pmax - pmin > 0.5_f64.to_radians(),
         "pitch range {}",
         pmax - pmin
+    );
+}
+
+/// The Newton coupling (plough-force derivatives in the pose Jacobian, extrapolated warm
+/// start) converges to the same steps as the plain fixed point over the undulating field
+/// (10 m x 0.10 m sine): depths within 1e-6 m (2e-6 m at the hitch jump), draught within 1e-4 relative (0.1 N near zero), speed within
+/// 1e-6 m/s, over 20 m of ploughing with a hitch move; and it needs far fewer passes and
+/// Newton iterations. Tolerances: both stop at force changes of 1e-7 of the weight (~0.01 N),
+/// so their answers differ by the order of that over the pose stiffness (micrometres).
+#[test]
+fn newton_coupling_matches_the_fixed_point_in_fewer_iterations() {
+    let field_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../bench-configs/fields/undulating.toml");
+    let run = |coupling: Coupling| {
+        let mut cfg = default_config();
+        cfg.solver.coupling = coupling;
+        let field = FieldProfile::from_toml_path(&field_path).expect("field file");
+        let mut plant = Plant::new(cfg, field).expect("plant");
+        let omega = kmh(7.0) / plant.rolling_radius_m();
+        let (mut passes, mut newton) = (0u64, 0u64);
+        let mut outs = Vec::new();
+        for k in 0..1100 {
+            let hitch = if k < 600 { 0.2 } else { 0.3 };
+            let out = plant.step(
+                &PlantInputs {
+                    hitch: HitchInput::Measured(hitch),
+                    wheel_angular_speed_rad_s: omega,
+                },
+                0.01,
+            );
+            let st = plant.last_solve_stats();
+            assert!(!out.flags.solver_not_converged, "step {k}");
+            assert!(!st.fell_back, "step {k}");
+            passes += u64::from(st.coupling_iterations);
+            newton += u64::from(st.newton_iterations);
+            outs.push(out);
+        }
+        (outs, passes, newton)
+    };
+    let (fixed, fp_passes, fp_newton) = run(Coupling::FixedPoint);
+    let (newton, nt_passes, nt_newton) = run(Coupling::Newton);
+    assert!(fixed.iter().any(|o| !o.flags.raised));
+    let mut worst_depth: f64 = 0.0;
+    for (k, (a, b)) in fixed.iter().zip(&newton).enumerate() {
+        for (da, db) in a.depths().iter().zip(b.depths()) {
+            // The step of the hitch jump (both restart from an assembly and stop at the force
+            // tolerance from different sides) differs most: 1.6e-6 m measured.
+            let tol = if k == 600 { 2e-6 } else { 1e-6 };
+            assert!((da - db).abs() < tol, "step {k}: depth {da} vs {db}");
+            worst_depth = worst_depth.max((da - db).abs());
+        }
+        // 1e-4 relative (1.3e-5 measured at the hitch jump), at least 0.1 N near zero draught.
+        assert!(
+            (a.draft_n - b.draft_n).abs() < (1e-4 * a.draft_n.abs()).max(0.1),
+            "step {k}: draft {} vs {}",
+            a.draft_n,
+            b.draft_n
+        );
+        assert!(
+            (a.ground_speed_mps - b.ground_speed_mps).abs() < 1e-6,
+            "step {k}"
+        );
+        assert!((a.distance_m - b.distance_m).abs() < 1e-6, "step {k}");
+        assert!((a.slip - b.slip).abs() < 1e-6, "step {k}");
+    }
+    assert!(worst_depth > 0.0, "two methods, two round-off paths");
+    // Measured: about 1.3 passes and 3.4 Newton iterations per step against 6 and 18.
+    assert!(
+        2 * nt_passes < fp_passes && 3 * nt_newton < fp_newton,
+        "Newton {nt_passes} passes / {nt_newton} iterations, fixed point {fp_passes} / {fp_newton}"
     );
 }

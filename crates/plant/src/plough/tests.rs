@@ -264,3 +264,77 @@ fn warm_newton_derivatives_match_finite_differences() {
         }
     }
 }
+
+/// The analytic depth and speed derivatives match central differences of the cold
+/// (golden-section) force, which re-minimises beta at each point (so the envelope argument is
+/// tested too).
+#[test]
+fn force_slopes_match_finite_differences() {
+    let mut loam = Soil::loam();
+    loam.bulk_unit_weight_n_m3 = 15_500.0;
+    for (soil, body) in [
+        (check_soil(), check_body()),
+        (loam, BodyGeometry::mouldboard_default()),
+    ] {
+        for depth in [0.05, 0.16, 0.25, 0.32] {
+            for v in [0.0, 1.9, 3.5] {
+                let (f, s) = mckyes_body_force_warm_with_slopes(&soil, &body, depth, v, 0.7);
+                assert_eq!(f, mckyes_body_force_warm(&soil, &body, depth, v, 0.7));
+                let h = 1e-5;
+                let fd = |a: BodyForce, b: BodyForce| {
+                    (
+                        (a.horizontal_n - b.horizontal_n) / (2.0 * h),
+                        (a.vertical_n - b.vertical_n) / (2.0 * h),
+                    )
+                };
+                let (dh_dd, dv_dd) = fd(
+                    mckyes_body_force(&soil, &body, depth + h, v),
+                    mckyes_body_force(&soil, &body, depth - h, v),
+                );
+                let (dh_dv, dv_dv) = fd(
+                    mckyes_body_force(&soil, &body, depth, v + h),
+                    mckyes_body_force(&soil, &body, depth, v - h),
+                );
+                let ctx = format!("{depth} m, {v} m/s: {s:?} vs {dh_dd} {dv_dd} {dh_dv} {dv_dv}");
+                assert!(within(s.dh_dd_n_per_m, dh_dd, 1e-5), "{ctx}");
+                assert!(
+                    (s.dv_dd_n_per_m - dv_dd).abs() <= 1e-5 * dh_dd.abs(),
+                    "{ctx}"
+                );
+                // Speed: relative to dH/dd times 1 m/s per m (the scale the solver sees).
+                assert!(
+                    (s.dh_dv_n_s_per_m - dh_dv).abs() <= 1e-5 * dh_dd.abs(),
+                    "{ctx}"
+                );
+                assert!(
+                    (s.dv_dv_n_s_per_m - dv_dv).abs() <= 1e-5 * dh_dd.abs(),
+                    "{ctx}"
+                );
+                if v > 0.0 {
+                    assert!(s.dh_dv_n_s_per_m > 0.0, "{ctx}");
+                }
+            }
+        }
+    }
+    let (f, s) = mckyes_body_force_warm_with_slopes(&check_soil(), &check_body(), -0.01, 2.0, 0.7);
+    assert_eq!((f, s), (BodyForce::default(), ForceSlopes::default()));
+    // D497: linear in depth, quadratic in speed.
+    let d497 = |v: f64, d: f64| asabe_d497_draft_n(SoilTexture::Medium, v, 0.4, d);
+    let (v, d) = (2.0, 0.2);
+    let s = asabe_d497_slopes(d497(v, d), v, d);
+    let h = 1e-4;
+    assert!(within(
+        s.dh_dd_n_per_m,
+        (d497(v, d + h) - d497(v, d - h)) / (2.0 * h),
+        1e-9
+    ));
+    assert!(within(
+        s.dh_dv_n_s_per_m,
+        (d497(v + h, d) - d497(v - h, d)) / (2.0 * h),
+        1e-7
+    ));
+    assert_eq!(
+        asabe_d497_slopes(d497(v, d), v, 0.0),
+        ForceSlopes::default()
+    );
+}

@@ -952,6 +952,16 @@ impl Multibody {
     /// ([`Loads::traction_split`]) evaluated at `q` into `traction_n` and dropped. What a
     /// solve with `loads` balanced at `q`; unchanged loads when both are off.
     pub fn frozen_loads(&self, q: &Coords, loads: &Loads) -> Loads {
+        if loads.traction_split.is_none()
+            && loads.speed_per_pull_mps_per_n == 0.0
+            && loads
+                .plough_response
+                .iter()
+                .all(|r| *r == PloughResponse::default())
+        {
+            // Already constant (e.g. frozen before): nothing depends on the pose.
+            return *loads;
+        }
         let kin = self.kinematics(q);
         let mut out = *loads;
         let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();

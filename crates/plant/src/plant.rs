@@ -250,6 +250,8 @@ pub struct Plant {
     /// The pose and ground speed [m/s] before the last accepted step and that step's dt [s]
     /// (for the Newton warm start's extrapolation); None after a failed step.
     history: Option<(Coords, f64, f64)>,
+    /// The step being solved starts from a settled pose (see [`Plant::solve_steady`]).
+    settled: bool,
     config: PlantConfig,
     field: FieldProfile,
     mb: Multibody,
@@ -366,6 +368,7 @@ impl Plant {
             force_memo: [None; MAX_BODIES],
             stats: SolveStats::default(),
             history: None,
+            settled: false,
             actuator: HitchActuator::new(config.actuator, initial_position),
             body: config.plough.body_geometry(),
             traction: config.traction,
@@ -443,10 +446,11 @@ impl Plant {
         for b in 0..6 {
             warm.q[3 * b] += dx;
         }
+        self.settled = false;
         if self.config.solver.coupling == Coupling::Newton
             && let Some((q_prev, v_prev, dt_prev)) = self.history
         {
-            self.extrapolate(&mut warm, &q_prev, v_prev, dt / dt_prev);
+            self.settled = !self.extrapolate(&mut warm, &q_prev, v_prev, dt / dt_prev);
         }
         let last = (self.state.warm.q, self.state.warm.ground_speed_mps);
         match self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm) {
@@ -475,7 +479,8 @@ impl Plant {
     /// order in dt. Skipped when the last step moved the pose by less than
     /// [`EXTRAPOLATE_MIN_M`]: a steady state stays bit-stable (and the plough-force memo
     /// applies) instead of drifting on round-off.
-    fn extrapolate(&self, warm: &mut Warm, q_prev: &Coords, v_prev: f64, ratio: f64) {
+    /// Returns whether it extrapolated (false: the last step left the pose settled).
+    fn extrapolate(&self, warm: &mut Warm, q_prev: &Coords, v_prev: f64, ratio: f64) -> bool {
         let last = &self.state.warm;
         let q_last = &last.q;
         let mut delta = [0.0; NQ];
@@ -495,7 +500,7 @@ impl Plant {
             0.0
         };
         if moved.is_nan() || moved <= EXTRAPOLATE_MIN_M || ratio == 0.0 {
-            return;
+            return false;
         }
         for (c, d) in delta.iter().enumerate() {
             warm.q[c] += ratio * d;
@@ -504,6 +509,7 @@ impl Plant {
         if v.is_finite() {
             warm.ground_speed_mps = v;
         }
+        true
     }
 
     /// Steady state at one operating point: hitch at a mean depth or position, the given
@@ -902,6 +908,18 @@ impl Plant {
         match self.config.solver.coupling {
             Coupling::FixedPoint => self.solve_coupled(x_m, position_fraction, speed, warm, false),
             Coupling::Newton => {
+                if std::mem::take(&mut self.settled) {
+                    // Settled (steady ploughing, flat field): one pass with the forces held
+                    // confirms the state at the cost of the old fixed point's single pass;
+                    // Newton only when it does not.
+                    let budget = self.config.solver.max_coupling_iterations;
+                    self.config.solver.max_coupling_iterations = 1;
+                    let one = self.solve_coupled(x_m, position_fraction, speed, warm, false);
+                    self.config.solver.max_coupling_iterations = budget;
+                    if let Ok(s) = one {
+                        return Ok(s);
+                    }
+                }
                 match self.solve_coupled(x_m, position_fraction, speed, warm, true) {
                     Ok(s) => Ok(s),
                     Err(_) => {

@@ -216,6 +216,22 @@ struct Warm {
     ground_speed_mps: f64,
 }
 
+/// A Newton step result further than this from its warm start in any coordinate (m or rad,
+/// x taken relative to the rear axle) is re-solved by the fixed point: a 10 ms step moves the
+/// pose by millimetres (1-3 mm/step on the undulating field, < 5 mrad at the fastest hitch).
+const NEWTON_JUMP_LIMIT: f64 = 0.05;
+
+/// Largest coordinate change between two poses (x relative to body 0's x).
+fn max_pose_change(a: &Coords, b: &Coords) -> f64 {
+    let mut m: f64 = 0.0;
+    for body in 0..6 {
+        let c = 3 * body;
+        let dx = (a[c] - a[0]) - (b[c] - b[0]);
+        m = m.max(dx.abs()).max((a[c + 1] - b[c + 1]).abs()).max((a[c + 2] - b[c + 2]).abs());
+    }
+    if m.is_nan() { f64::INFINITY } else { m }
+}
+
 /// The converged state carried from step to step.
 #[derive(Debug, Clone, Copy)]
 struct State {
@@ -453,7 +469,19 @@ impl Plant {
             self.settled = !self.extrapolate(&mut warm, &q_prev, v_prev, dt / dt_prev);
         }
         let last = (self.state.warm.q, self.state.warm.ground_speed_mps);
-        match self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm) {
+        let mut result = self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm);
+        if self.config.solver.coupling == Coupling::Newton
+            && let Ok(solved) = &result
+            && max_pose_change(&solved.warm.q, &warm.q) > NEWTON_JUMP_LIMIT
+        {
+            // Newton can land on a far, unphysical root of the coupled system (seen in heavy
+            // clay: the plough pitched with its rear bodies 2 m deep). A step moves the pose
+            // by millimetres; the fixed point from the same start decides.
+            self.mb.reset_factorisation();
+            result = self.solve_coupled(distance, position, SpeedSpec::Wheel(omega), warm, false);
+            self.stats.fell_back = true;
+        }
+        match result {
             Ok(solved) => {
                 self.accept(solved);
                 self.history = (dt > 0.0).then_some((last.0, last.1, dt));

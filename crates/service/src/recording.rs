@@ -352,6 +352,11 @@ pub fn ecu_state_schema() -> serde_json::Value {
     })
 }
 
+/// Initial payload buffer of a `/plant/state` record [bytes] (measured ~1 510).
+const PLANT_STATE_CAPACITY: usize = 2048;
+/// Initial payload buffer of an `/ecu/state` record [bytes] (measured ~410).
+const ECU_STATE_CAPACITY: usize = 512;
+
 /// The run's channels on a [`RecordHandle`].
 #[derive(Debug, Clone)]
 pub struct RunChannels {
@@ -490,7 +495,9 @@ impl RunChannels {
         let Some(channel) = self.plant_state else {
             return;
         };
-        if let Ok(payload) = serde_json::to_vec(s) {
+        // One allocation of about the payload's size (~1.5 kB) instead of a chain of doublings.
+        let mut payload = Vec::with_capacity(PLANT_STATE_CAPACITY);
+        if serde_json::to_writer(&mut payload, s).is_ok() {
             self.put(Record::Json {
                 channel,
                 log_time_ns,
@@ -501,9 +508,11 @@ impl RunChannels {
 
     /// `/ecu/state` (ignored when not registered).
     pub fn ecu_state(&self, log_time_ns: u64, s: &EcuState) {
-        if let Some(ch) = self.ecu_state
-            && let Ok(payload) = serde_json::to_vec(s)
-        {
+        let Some(ch) = self.ecu_state else {
+            return;
+        };
+        let mut payload = Vec::with_capacity(ECU_STATE_CAPACITY);
+        if serde_json::to_writer(&mut payload, s).is_ok() {
             self.put(Record::Json {
                 channel: ch,
                 log_time_ns,

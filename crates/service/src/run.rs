@@ -216,7 +216,15 @@ struct Ctx<'a> {
     last_progress: Instant,
     latency: Histogram<u64>,
     ecu_timeouts: u64,
+    /// Distance and simulated time when the tractor last made [`STALL_DISTANCE_M`] of progress.
+    progress_mark: (f64, f64),
 }
+
+/// A run ends as `stalled` when the tractor travels less than this ...
+const STALL_DISTANCE_M: f64 = 0.05;
+/// ... in this much simulated time (wheel spin at the traction limit, a plough stuck in the
+/// ground): a battery or tuning run must end, whatever the controller does.
+const STALL_TIME_S: f64 = 30.0;
 
 impl Ctx<'_> {
     /// Log time of simulated time `t_s` (lockstep) or now (real time).
@@ -254,6 +262,23 @@ impl Ctx<'_> {
         }
         if self.stop.load(Ordering::Relaxed) {
             return Some("stopped by signal".to_string());
+        }
+        let d = out.outputs.distance_m;
+        if d - self.progress_mark.0 >= STALL_DISTANCE_M || self.cfg.run.wheel_speed_mps <= 0.0 {
+            self.progress_mark = (d, out.t_s);
+        } else if out.t_s - self.progress_mark.1 > STALL_TIME_S {
+            let why = format!(
+                "stalled: {:.3} m travelled in the last {STALL_TIME_S} s at {d:.2} m (slip {:.2}{})",
+                d - self.progress_mark.0,
+                out.outputs.slip,
+                if out.outputs.flags.traction_limited {
+                    ", traction-limited"
+                } else {
+                    ""
+                }
+            );
+            self.ch.event(log, RunEvent::new(EventKind::Fault, why.clone()));
+            return Some(why);
         }
         end_reason(self.cfg, out)
     }
@@ -372,6 +397,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
             }
         })?,
         ecu_timeouts: 0,
+        progress_mark: (0.0, 0.0),
     };
     ctx.ch.event(
         ctx.log_ns(0.0),

@@ -17,7 +17,7 @@ use std::future::Future;
 use std::time::SystemTime;
 
 pub use memory::{MemoryBus, MemoryNode};
-pub use socketcan::{SocketCanBus, SocketCanOptions};
+pub use socketcan::{SocketCanBus, SocketCanOptions, SocketCanTx, TxAttempt};
 
 /// Something that happened on a bus.
 #[derive(Debug, Clone, PartialEq)]

@@ -311,27 +311,7 @@ impl SocketCanBus {
     }
 
     fn write_raw(&self, frame: &Frame) -> std::io::Result<()> {
-        let mut cf: libc::can_frame = unsafe { std::mem::zeroed() };
-        cf.can_id = if frame.is_extended() {
-            frame.id() | CAN_EFF_FLAG
-        } else {
-            frame.id()
-        };
-        cf.can_dlc = frame.len() as u8;
-        cf.data = *frame.data8();
-        // SAFETY: write(2) of a fully initialised can_frame.
-        let n = unsafe {
-            libc::write(
-                self.fd.as_raw_fd(),
-                (&cf as *const libc::can_frame).cast(),
-                std::mem::size_of::<libc::can_frame>(),
-            )
-        };
-        if n < 0 {
-            Err(std::io::Error::last_os_error())
-        } else {
-            Ok(())
-        }
+        write_frame(self.fd.as_raw_fd(), frame)
     }
 
     async fn wait_up(&self) -> Result<BusEvent, BusError> {
@@ -348,6 +328,31 @@ impl SocketCanBus {
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
+    }
+}
+
+/// One `write(2)` of a classic CAN frame on `fd`.
+fn write_frame(fd: i32, frame: &Frame) -> std::io::Result<()> {
+    let mut cf: libc::can_frame = unsafe { std::mem::zeroed() };
+    cf.can_id = if frame.is_extended() {
+        frame.id() | CAN_EFF_FLAG
+    } else {
+        frame.id()
+    };
+    cf.can_dlc = frame.len() as u8;
+    cf.data = *frame.data8();
+    // SAFETY: write(2) of a fully initialised can_frame.
+    let n = unsafe {
+        libc::write(
+            fd,
+            (&cf as *const libc::can_frame).cast(),
+            std::mem::size_of::<libc::can_frame>(),
+        )
+    };
+    if n < 0 {
+        Err(std::io::Error::last_os_error())
+    } else {
+        Ok(())
     }
 }
 
@@ -483,5 +488,139 @@ impl Bus for SocketCanBus {
 
     fn tx_policy(&self) -> &TxPolicy {
         &self.policy
+    }
+}
+
+/// What one [`SocketCanTx::try_send`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TxAttempt {
+    /// The kernel took the frame.
+    Sent,
+    /// The socket's send buffer is full (EAGAIN): wait with [`SocketCanTx::wait_writable`].
+    SocketFull,
+    /// The interface's transmit queue is full (ENOBUFS): back off briefly and retry (polling
+    /// does not report this condition).
+    DeviceQueueFull,
+}
+
+/// A transmit-only SocketCAN socket for a thread that times its own writes (replay): no async
+/// runtime, non-blocking `write(2)` (the caller decides how to wait and sees every retry), a
+/// large send buffer, no receive queue (the filter drops every frame, so the kernel does no
+/// delivery work for it). The same [`TxPolicy`] as [`SocketCanBus`]: virtual interfaces only,
+/// others with `allow_tx`.
+#[derive(Debug)]
+pub struct SocketCanTx {
+    iface: String,
+    sock: CanSocket,
+    policy: TxPolicy,
+    kind: InterfaceKind,
+}
+
+impl SocketCanTx {
+    /// Opens `iface` for transmitting; asks for `sndbuf_bytes` of send buffer
+    /// (SO_SNDBUFFORCE when permitted, else SO_SNDBUF, capped by `net.core.wmem_max`).
+    /// Errors name the interface and the fix; never panics.
+    pub fn open(iface: &str, allow_tx: bool, sndbuf_bytes: usize) -> Result<SocketCanTx, BusError> {
+        kernel_has_can().map_err(|e| map_open_error(iface, "socket(AF_CAN)", e))?;
+        let sock = CanSocket::open(iface).map_err(|e| map_open_error(iface, "open", e))?;
+        let io = |op: &'static str| move |e: std::io::Error| map_open_error(iface, op, e);
+        sock.set_nonblocking(true).map_err(io("set_nonblocking"))?;
+        sock.set_filter_drop_all().map_err(io("CAN_RAW_FILTER"))?;
+        let raw = sock.as_raw_fd();
+        let want = i32::try_from(sndbuf_bytes).unwrap_or(i32::MAX);
+        if set_int_opt(raw, libc::SO_SNDBUFFORCE, want).is_err() {
+            set_int_opt(raw, libc::SO_SNDBUF, want).map_err(io("SO_SNDBUF"))?;
+        }
+        let kind = interface_kind(iface);
+        let policy = TxPolicy::decide(iface, kind, allow_tx);
+        Ok(SocketCanTx {
+            iface: iface.to_string(),
+            sock,
+            policy,
+            kind,
+        })
+    }
+
+    /// The interface name.
+    pub fn name(&self) -> &str {
+        &self.iface
+    }
+
+    /// Virtual or physical, as detected at open.
+    pub fn kind(&self) -> InterfaceKind {
+        self.kind
+    }
+
+    /// The transmit rule decided at open.
+    pub fn tx_policy(&self) -> &TxPolicy {
+        &self.policy
+    }
+
+    /// The effective send buffer size the kernel granted (bytes).
+    pub fn sndbuf_bytes(&self) -> Option<usize> {
+        let mut v: i32 = 0;
+        let mut len = std::mem::size_of::<i32>() as libc::socklen_t;
+        // SAFETY: getsockopt into a live c_int with its size.
+        let r = unsafe {
+            libc::getsockopt(
+                self.sock.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_SNDBUF,
+                (&mut v as *mut i32).cast(),
+                &mut len,
+            )
+        };
+        (r == 0).then_some(v as usize)
+    }
+
+    /// One non-blocking `write(2)`. A full queue is reported, never dropped silently;
+    /// a refused transmission is [`BusError::TxRefused`], a downed or removed interface
+    /// [`BusError::InterfaceDown`].
+    pub fn try_send(&self, frame: &Frame) -> Result<TxAttempt, BusError> {
+        self.policy.check(&self.iface)?;
+        match write_frame(self.sock.as_raw_fd(), frame) {
+            Ok(()) => Ok(TxAttempt::Sent),
+            Err(e) => match e.raw_os_error() {
+                Some(libc::EAGAIN) => Ok(TxAttempt::SocketFull),
+                Some(libc::ENOBUFS) => Ok(TxAttempt::DeviceQueueFull),
+                Some(libc::EINTR) => Ok(TxAttempt::SocketFull),
+                Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO) => {
+                    Err(BusError::InterfaceDown {
+                        iface: self.iface.clone(),
+                        detail: e.to_string(),
+                    })
+                }
+                _ => Err(BusError::Io {
+                    iface: self.iface.clone(),
+                    op: "write",
+                    source: e,
+                }),
+            },
+        }
+    }
+
+    /// Waits up to `timeout` until the socket can take a frame (`poll(POLLOUT)`); `true` when
+    /// it can. An interrupted poll returns `false` (the caller retries).
+    pub fn wait_writable(&self, timeout: Duration) -> Result<bool, BusError> {
+        let mut pfd = libc::pollfd {
+            fd: self.sock.as_raw_fd(),
+            events: libc::POLLOUT,
+            revents: 0,
+        };
+        let ms = i32::try_from(timeout.as_millis()).unwrap_or(i32::MAX);
+        // SAFETY: poll on one live pollfd.
+        let r = unsafe { libc::poll(&mut pfd, 1, ms) };
+        if r < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.raw_os_error() == Some(libc::EINTR) {
+                return Ok(false);
+            }
+            return Err(BusError::Io {
+                iface: self.iface.clone(),
+                op: "poll writable",
+                source: e,
+            });
+        }
+        Ok(r > 0 && pfd.revents & libc::POLLOUT != 0)
     }
 }

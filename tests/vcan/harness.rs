@@ -208,6 +208,17 @@ impl Background {
         Ok(())
     }
 
+    /// Sends `signal` (e.g. `libc::SIGINT`) without waiting.
+    pub fn signal(&mut self, signal: libc::c_int) -> anyhow::Result<()> {
+        let child = self.child.as_mut().context("process already reaped")?;
+        let pid = libc::pid_t::try_from(child.id()).context("pid out of range")?;
+        // SAFETY: kill(2) on our own child's pid, which we have not reaped yet.
+        if unsafe { libc::kill(pid, signal) } != 0 {
+            bail!("kill({pid}, {signal}): {}", std::io::Error::last_os_error());
+        }
+        Ok(())
+    }
+
     /// Sends SIGINT (programs like candump flush and exit cleanly) and waits up to `timeout`,
     /// then SIGKILL.
     pub fn interrupt_and_wait(
@@ -649,6 +660,22 @@ fn run_native(case: Case, iface: NativeIface) -> Result<()> {
     }
 }
 
+/// The case's own lines of the inner libtest-mimic run's stdout, without its framing
+/// (`running 1 test`, `test NAME ... ` before the case's first line, `ok`, `test result:`).
+fn case_output<'a>(out: &'a str, case: &str) -> Vec<&'a str> {
+    let prefix = format!("test {case} ... ");
+    out.lines()
+        .map(|l| l.strip_prefix(prefix.as_str()).unwrap_or(l))
+        .filter(|l| {
+            let t = l.trim();
+            !(t.is_empty()
+                || t == "ok"
+                || t.starts_with("running ")
+                || t.starts_with("test result:"))
+        })
+        .collect()
+}
+
 /// Re-executes this binary in the test VM for this one case.
 fn run_in_vm(case: Case, why_not_native: &str) -> Result<()> {
     let script = repo_root().join("tests/vm/run-in-vm.sh");
@@ -728,6 +755,11 @@ fn run_in_vm(case: Case, why_not_native: &str) -> Result<()> {
                 case.name,
                 exe.display()
             );
+            // The case's own output (figures it reports, e.g. replay timing), without the
+            // inner libtest's framing; shown like any test output (nextest --no-capture).
+            for line in case_output(&out, case.name) {
+                println!("  [vm] {line}");
+            }
             println!("{summary}");
             Ok(())
         }

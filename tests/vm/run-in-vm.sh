@@ -202,7 +202,7 @@ cat "$ctl/stderr.fifo" >&2 5>&- 6>&- &
 relay_pids="$relay_pids $!"
 
 start_ns="$(date +%s%N)"
-"$qemu" "${args[@]}" </dev/null 5>&- 6>&- &
+${HITCHBENCH_VM_NICE:+nice -n "$HITCHBENCH_VM_NICE"} "$qemu" "${args[@]}" </dev/null 5>&- 6>&- &
 qemu_pid=$!
 
 timed_out=0

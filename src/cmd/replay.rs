@@ -1,18 +1,28 @@
 //! `hitchbench replay REC.mcap --iface IF [--speed X] [--loop N] [--from S --to S]
 //! [--only tx|rx] [--pgn P]... [--source SA]... [--record OUT] [--allow-tx] [--partial]
-//! [--dry-run]`: retransmits recorded frames with the recording's timing.
+//! [--spin-us US] [--dry-run]`: retransmits recorded frames with the recording's timing.
 //!
 //! The schedule (absolute deadlines from the recorded log times) comes from the sans-IO
 //! [`hitchbench_record::replay::schedule`]; this module is the I/O edge: a dedicated thread
-//! sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` until `start + deadline`, sends
-//! on the SocketCAN interface, reads the clock again and keeps the `(deadline, actual)` pair;
-//! the timing error (p50, p99, max) is printed at the end. The CAN layer's transmit rule holds:
-//! virtual interfaces only, others with `--allow-tx`.
+//! (SCHED_FIFO where permitted, a warning where not; timer slack 1 ns) sleeps with
+//! `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` until `--spin-us` (default 500 us) before
+//! `start + deadline`, spins on CLOCK_MONOTONIC for the rest, then writes the frame with one
+//! non-blocking `write(2)` on a transmit-only socket ([`SocketCanTx`]: 1 MiB SO_SNDBUF, receives
+//! nothing; a full queue is retried and counted, never dropped). The timing error of a frame
+//! is the clock read right after the accepted write returned minus its deadline; the deadlines
+//! stay absolute, so a late frame does not delay the ones after it. At the end it prints p50,
+//! p99, max and min of that error and where it came from (wake-up vs write, sleep overshoot,
+//! stalls seen while spinning, retries). SIGINT/SIGTERM stop the replay before the next frame:
+//! the `--record` file is finalised, the statistics of the frames sent so far and "sent N of M"
+//! are printed, exit status 0 (a second signal exits at once with 130). The CAN layer's
+//! transmit rule holds: virtual interfaces only, others with `--allow-tx`.
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
-use hitchbench_can::bus::{SocketCanBus, SocketCanOptions};
-use hitchbench_can::{Bus, Frame};
+use hitchbench_can::Frame;
+use hitchbench_can::bus::{SocketCanTx, TxAttempt};
 use hitchbench_record::replay::{ReplayOptions, Schedule, TimingStats, schedule};
 use hitchbench_record::{
     CanDirection, CanFrameRecord, EventKind, RecordedCanFrame, Recorder, RecorderOptions, RunEvent,
@@ -67,6 +77,10 @@ pub struct Args {
     /// Use the readable part of a truncated or damaged recording.
     #[arg(long)]
     pub partial: bool,
+    /// Spin on the clock for the last N microseconds before each deadline instead of
+    /// sleeping (a timer wake-up is late by the kernel's wake-up latency; 0 = sleep only).
+    #[arg(long, default_value_t = 500, value_name = "US")]
+    pub spin_us: u32,
     /// Print the schedule (deadline and candump text per frame) without sending.
     #[arg(long)]
     pub dry_run: bool,
@@ -117,25 +131,76 @@ fn monotonic_ns() -> u64 {
 }
 
 /// Sleeps until CLOCK_MONOTONIC reads `t_ns` (absolute: no drift from the sleep's own cost).
+/// Returns early (the caller re-checks) when a signal interrupts the sleep.
 fn sleep_until_ns(t_ns: u64) {
     let ts = libc::timespec {
         tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
     };
+    // SAFETY: clock_nanosleep reads a live timespec; the remainder pointer may be null with
+    // TIMER_ABSTIME.
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
+}
+
+/// The longest single sleep: a stop request (SIGINT/SIGTERM, handled on another thread) is
+/// seen at least this often even across a long gap in the recording.
+const MAX_SLEEP_NS: u64 = 50_000_000;
+
+/// What one wait for a deadline saw.
+#[derive(Debug, Clone, Copy, Default)]
+struct Waited {
+    /// The deadline came (`false`: a stop request came first).
+    reached: bool,
+    /// How late the last sleep (to the spin point) returned, ns (0 if it did not sleep there).
+    sleep_late_ns: u64,
+    /// The largest gap between two clock reads while spinning, ns: the thread (or the whole
+    /// virtual CPU) was not running for that long.
+    max_spin_gap_ns: u64,
+}
+
+/// Waits until CLOCK_MONOTONIC reads `deadline_ns`: sleeps (absolute) to `spin_ns` before it,
+/// then spins on the clock, because a timer wake-up is late by the kernel's and the
+/// hypervisor's wake-up latency while a running thread sees the deadline pass at once.
+/// Stops early when `stop` is set.
+fn wait_until(deadline_ns: u64, spin_ns: u64, stop: &AtomicBool) -> Waited {
+    let mut w = Waited::default();
+    let sleep_to = deadline_ns.saturating_sub(spin_ns);
     loop {
-        // SAFETY: clock_nanosleep reads a live timespec; the remainder pointer may be null
-        // with TIMER_ABSTIME.
-        let r = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if r != libc::EINTR {
-            return;
+        if stop.load(Ordering::Relaxed) {
+            return w;
         }
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            w.reached = true;
+            return w;
+        }
+        if now < sleep_to {
+            let target = sleep_to.min(now + MAX_SLEEP_NS);
+            sleep_until_ns(target);
+            if target == sleep_to {
+                w.sleep_late_ns = monotonic_ns().saturating_sub(sleep_to);
+            }
+            continue;
+        }
+        let mut prev = now;
+        loop {
+            std::hint::spin_loop();
+            let t = monotonic_ns();
+            w.max_spin_gap_ns = w.max_spin_gap_ns.max(t.saturating_sub(prev));
+            prev = t;
+            if t >= deadline_ns {
+                break;
+            }
+        }
+        w.reached = true;
+        return w;
     }
 }
 
@@ -145,48 +210,95 @@ fn wall_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// Best effort: SCHED_FIFO for the sending thread (works as root / with CAP_SYS_NICE), which
-/// keeps other load from delaying a wake-up.
-fn try_realtime_priority() {
+/// SCHED_FIFO for the sending thread (as root / with CAP_SYS_NICE), which keeps other load on
+/// the machine from delaying a wake-up or a send; a warning where it is refused. Timer slack
+/// 1 ns either way (the default 50 us is added to every sleep of a SCHED_OTHER thread).
+fn try_realtime_priority() -> bool {
     let param = libc::sched_param { sched_priority: 50 };
     // SAFETY: sched_setscheduler on the calling thread (pid 0) with a live sched_param.
     let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    // SAFETY: prctl with integer arguments only. 1 ns timer slack: wake-ups as precise as the
-    // timer allows even where SCHED_FIFO is refused (default slack is 50 us).
+    let err = std::io::Error::last_os_error();
+    // SAFETY: prctl with integer arguments only.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
     if r == 0 {
         tracing::debug!("replay thread runs SCHED_FIFO 50");
+        true
     } else {
-        tracing::debug!("replay thread stays SCHED_OTHER (no permission for SCHED_FIFO)");
+        tracing::warn!(
+            "replay thread stays SCHED_OTHER ({err}): other load can delay frames; run as root \
+             or give the binary CAP_SYS_NICE (`sudo setcap cap_sys_nice+ep hitchbench`) for \
+             SCHED_FIFO"
+        );
+        false
     }
 }
 
+/// One sent frame's clock readings (CLOCK_MONOTONIC, ns).
+#[derive(Debug, Clone, Copy)]
+struct Sent {
+    deadline: u64,
+    /// When the wait for the deadline ended.
+    woke: u64,
+    /// When the `write(2)` that the kernel accepted returned.
+    written: u64,
+    /// Writes refused for a full queue before that one.
+    retries: u32,
+    waited: Waited,
+}
+
 struct Outcome {
-    sent: usize,
-    pairs: Vec<(u64, u64)>,
+    sent: Vec<Sent>,
+    scheduled: usize,
+    interrupted: bool,
     elapsed_s: f64,
+    realtime: bool,
+    sndbuf_bytes: Option<usize>,
     recorded: Option<(PathBuf, u64)>,
+}
+
+/// Writes `frame`, retrying while a queue is full (never dropping it): a full socket buffer
+/// waits for POLLOUT, a full device queue (ENOBUFS, not pollable) backs off 20 us .. 1 ms.
+/// `Ok(None)` when `stop` was set while the queue stayed full (a real bus without
+/// acknowledgement can stay full forever; Ctrl-C must still end the replay).
+fn send_frame(tx: &SocketCanTx, frame: &Frame, stop: &AtomicBool) -> Result<Option<(u64, u32)>> {
+    let mut retries = 0u32;
+    let mut backoff_ns = 20_000u64;
+    loop {
+        match tx.try_send(frame)? {
+            TxAttempt::Sent => return Ok(Some((monotonic_ns(), retries))),
+            TxAttempt::SocketFull => {
+                tx.wait_writable(std::time::Duration::from_millis(10))?;
+            }
+            TxAttempt::DeviceQueueFull => {
+                sleep_until_ns(monotonic_ns() + backoff_ns);
+                backoff_ns = (backoff_ns * 2).min(1_000_000);
+            }
+        }
+        retries = retries.saturating_add(1);
+        if stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+    }
+}
+
+/// How the replay thread sends.
+struct TxSettings {
+    allow_tx: bool,
+    spin_ns: u64,
+    sndbuf_bytes: usize,
 }
 
 fn transmit(
     iface: &str,
-    allow_tx: bool,
+    settings: &TxSettings,
     record: Option<PathBuf>,
     recorded: &[RecordedCanFrame],
     plan: &Schedule,
     frames: &[Option<Frame>],
+    stop: &AtomicBool,
 ) -> Result<Outcome> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the replay thread's runtime")?;
-    let _guard = rt.enter();
-    let opts = SocketCanOptions {
-        allow_tx,
-        ..SocketCanOptions::default()
-    };
-    let bus = SocketCanBus::open(iface, &opts)?;
-    bus.tx_policy().check(iface)?;
+    let tx = SocketCanTx::open(iface, settings.allow_tx, settings.sndbuf_bytes)?;
+    tx.tx_policy().check(iface)?;
     let recorder = match &record {
         Some(path) => {
             let info = RunInfo {
@@ -207,8 +319,14 @@ fn transmit(
     if let Some((rec, _)) = &recorder {
         rec.try_record_event(wall_ns(), RunEvent::new(EventKind::Start, "replay started"));
     }
-    try_realtime_priority();
-    let mut pairs = Vec::with_capacity(plan.frames.len());
+    let realtime = try_realtime_priority();
+    let scheduled = plan
+        .frames
+        .iter()
+        .filter(|s| matches!(frames.get(s.index), Some(Some(_))))
+        .count();
+    let mut sent = Vec::with_capacity(scheduled);
+    let mut interrupted = false;
     // A short lead so the first deadline is not already past when the loop starts.
     let t0 = monotonic_ns() + 20_000_000;
     for s in &plan.frames {
@@ -216,10 +334,23 @@ fn transmit(
             continue;
         };
         let deadline = t0 + s.deadline_ns;
-        sleep_until_ns(deadline);
-        rt.block_on(bus.send(frame))?;
-        let actual = monotonic_ns();
-        pairs.push((deadline, actual));
+        let waited = wait_until(deadline, settings.spin_ns, stop);
+        if !waited.reached {
+            interrupted = true;
+            break;
+        }
+        let woke = monotonic_ns();
+        let Some((written, retries)) = send_frame(&tx, frame, stop)? else {
+            interrupted = true;
+            break;
+        };
+        sent.push(Sent {
+            deadline,
+            woke,
+            written,
+            retries,
+            waited,
+        });
         if let (Some((rec, id)), Some(orig)) = (&recorder, recorded.get(s.index)) {
             rec.try_record_can(CanDirection::Tx, *id, wall_ns(), orig.frame);
         }
@@ -227,24 +358,39 @@ fn transmit(
     let elapsed_s = (monotonic_ns().saturating_sub(t0)) as f64 * 1e-9;
     let recorded_out = match recorder {
         Some((rec, _)) => {
-            rec.try_record_event(
-                wall_ns(),
-                RunEvent::new(
-                    EventKind::Stop,
-                    format!("replay sent {} frames", pairs.len()),
-                ),
-            );
+            let what = if interrupted {
+                format!(
+                    "replay interrupted after {} of {scheduled} frames",
+                    sent.len()
+                )
+            } else {
+                format!("replay sent {} frames", sent.len())
+            };
+            rec.try_record_event(wall_ns(), RunEvent::new(EventKind::Stop, what));
             let st = rec.finish()?;
             record.map(|p| (p, st.dropped_records))
         }
         None => None,
     };
     Ok(Outcome {
-        sent: pairs.len(),
-        pairs,
+        sent,
+        scheduled,
+        interrupted,
         elapsed_s,
+        realtime,
+        sndbuf_bytes: tx.sndbuf_bytes(),
         recorded: recorded_out,
     })
+}
+
+fn us(st: &TimingStats) -> String {
+    format!(
+        "p50 {:.1} us, p99 {:.1} us, max {:.1} us, min {:.1} us",
+        st.p50_s * 1e6,
+        st.p99_s * 1e6,
+        st.max_s * 1e6,
+        st.min_s * 1e6
+    )
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -302,29 +448,104 @@ pub fn run(args: Args) -> Result<()> {
     let Some(iface) = args.iface.clone() else {
         bail!("replay needs --iface IF (a CAN interface, e.g. vcan0), or --dry-run");
     };
-    let allow_tx = args.allow_tx;
+    let settings = TxSettings {
+        allow_tx: args.allow_tx,
+        spin_ns: u64::from(args.spin_us) * 1000,
+        sndbuf_bytes: 1 << 20,
+    };
     let record = args.record.clone();
+    // SIGINT/SIGTERM: the replay thread stops before its next frame, the recording is
+    // finalised and the statistics of what was sent are printed (exit 0). A second signal
+    // while that happens ends the process at once (exit 130).
+    let stop = Arc::new(AtomicBool::new(false));
+    let signal = Arc::new(AtomicUsize::new(0));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())
+            .context("installing the signal handler")?;
+        signal_hook::flag::register_usize(sig, signal.clone(), sig as usize)
+            .context("installing the signal handler")?;
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    let thread_stop = stop.clone();
     let handle = std::thread::Builder::new()
         .name("hitchbench-replay".into())
-        .spawn(move || transmit(&iface, allow_tx, record, &recorded, &plan, &frames))
+        .spawn(move || {
+            transmit(
+                &iface,
+                &settings,
+                record,
+                &recorded,
+                &plan,
+                &frames,
+                &thread_stop,
+            )
+        })
         .context("starting the replay thread")?;
     let out = handle
         .join()
         .map_err(|_| anyhow::anyhow!("the replay thread panicked"))??;
     let iface = args.iface.as_deref().unwrap_or_default();
-    println!(
-        "replayed {} frames on {iface} in {:.3} s (speed {}, {} loop(s))",
-        out.sent, out.elapsed_s, args.speed, args.loops
-    );
-    if let Some(st) = TimingStats::from_pairs(&out.pairs) {
+    if out.interrupted {
+        let name = match signal.load(Ordering::Relaxed) as i32 {
+            signal_hook::consts::SIGTERM => "SIGTERM",
+            _ => "SIGINT",
+        };
         println!(
-            "timing error vs schedule: p50 {:.1} us, p99 {:.1} us, max {:.1} us, min {:.1} us ({} frames)",
-            st.p50_s * 1e6,
-            st.p99_s * 1e6,
-            st.max_s * 1e6,
-            st.min_s * 1e6,
+            "replay interrupted by {name}: sent {} of {} frames on {iface} in {:.3} s (speed {}, {} loop(s))",
+            out.sent.len(),
+            out.scheduled,
+            out.elapsed_s,
+            args.speed,
+            args.loops
+        );
+    } else {
+        println!(
+            "replayed {} of {} frames on {iface} in {:.3} s (speed {}, {} loop(s))",
+            out.sent.len(),
+            out.scheduled,
+            out.elapsed_s,
+            args.speed,
+            args.loops
+        );
+    }
+    let pairs: Vec<(u64, u64)> = out.sent.iter().map(|s| (s.deadline, s.written)).collect();
+    if let Some(st) = TimingStats::from_pairs(&pairs) {
+        println!(
+            "timing error vs schedule: {} ({} frames)",
+            us(&st),
             st.count
         );
+        // Where the error comes from: the wait (deadline -> wake-up) and the write (wake-up ->
+        // the accepted write(2) returned).
+        let wake: Vec<(u64, u64)> = out.sent.iter().map(|s| (s.deadline, s.woke)).collect();
+        let write: Vec<(u64, u64)> = out.sent.iter().map(|s| (s.woke, s.written)).collect();
+        let retries: u64 = out.sent.iter().map(|s| u64::from(s.retries)).sum();
+        if let (Some(w), Some(x)) = (
+            TimingStats::from_pairs(&wake),
+            TimingStats::from_pairs(&write),
+        ) {
+            let late = |f: fn(&Waited) -> u64| -> Vec<(u64, u64)> {
+                out.sent.iter().map(|s| (0, f(&s.waited))).collect()
+            };
+            let sleep = TimingStats::from_pairs(&late(|w| w.sleep_late_ns));
+            let gap = TimingStats::from_pairs(&late(|w| w.max_spin_gap_ns));
+            println!(
+                "  wake-up: {}; write: {}; sleep overshoot p99 {:.1} us, max {:.1} us; longest stall while spinning p99 {:.1} us, max {:.1} us; {retries} write retries (queue full); {}, spin {} us, SO_SNDBUF {}",
+                us(&w),
+                us(&x),
+                sleep.map_or(0.0, |s| s.p99_s * 1e6),
+                sleep.map_or(0.0, |s| s.max_s * 1e6),
+                gap.map_or(0.0, |s| s.p99_s * 1e6),
+                gap.map_or(0.0, |s| s.max_s * 1e6),
+                if out.realtime {
+                    "SCHED_FIFO"
+                } else {
+                    "SCHED_OTHER"
+                },
+                args.spin_us,
+                out.sndbuf_bytes.map_or("?".into(), |b| b.to_string())
+            );
+        }
     }
     if let Some((p, dropped)) = &out.recorded {
         println!(

@@ -202,7 +202,11 @@ fn write_json(path: &Path, r: &BatteryResults) -> Result<()> {
 }
 
 /// The score columns of the table: (header, value, format as).
-type Column = (&'static str, fn(&hitchbench_service::scores::Scores) -> f64, u8);
+type Column = (
+    &'static str,
+    fn(&hitchbench_service::scores::Scores) -> f64,
+    u8,
+);
 
 const COLUMNS: &[Column] = &[
     ("depth_rms_cm", |s| s.depth_rms_error_m * 100.0, 2),
@@ -252,7 +256,13 @@ pub fn print_results(r: &BatteryResults, json: bool, csv: bool) -> Result<()> {
             .map(|v| format!("{} {:.1}s>{:.1}s", v.rule, v.value_s, v.limit_s))
             .collect::<Vec<_>>()
             .join("; ");
-        rows.push(row(j.point.to_string(), j.field.clone(), j.cost, &j.scores, viol));
+        rows.push(row(
+            j.point.to_string(),
+            j.field.clone(),
+            j.cost,
+            &j.scores,
+            viol,
+        ));
     }
     let totals: &[PointTotals] = &r.totals;
     for t in totals {

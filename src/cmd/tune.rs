@@ -56,8 +56,7 @@ pub fn run(args: Args) -> Result<()> {
         )
         .with_extension("")
     });
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("creating {}", out_dir.display()))?;
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let opts = TuneOptions {
         params,
         budget: args.budget,
@@ -120,13 +119,19 @@ pub fn run(args: Args) -> Result<()> {
     std::fs::write(&preset_path, header + &outcome.tuned.to_toml_string())
         .with_context(|| format!("writing {}", preset_path.display()))?;
     let hist_json = out_dir.join("history.json");
-    std::fs::write(&hist_json, serde_json::to_string_pretty(&outcome.history)? + "\n")
-        .with_context(|| format!("writing {}", hist_json.display()))?;
+    std::fs::write(
+        &hist_json,
+        serde_json::to_string_pretty(&outcome.history)? + "\n",
+    )
+    .with_context(|| format!("writing {}", hist_json.display()))?;
     let hist_csv = out_dir.join("history.csv");
     write_history_csv(&hist_csv, &outcome.history, &outcome.params)?;
     let outcome_json = out_dir.join("outcome.json");
-    std::fs::write(&outcome_json, serde_json::to_string_pretty(&outcome)? + "\n")
-        .with_context(|| format!("writing {}", outcome_json.display()))?;
+    std::fs::write(
+        &outcome_json,
+        serde_json::to_string_pretty(&outcome)? + "\n",
+    )
+    .with_context(|| format!("writing {}", outcome_json.display()))?;
 
     if args.json {
         println!("{}", serde_json::to_string(&outcome)?);
@@ -154,10 +159,7 @@ pub fn run(args: Args) -> Result<()> {
     writeln!(
         out,
         "  best:   objective {:.4} (cost {:.4}, {} violations) at evaluation {}",
-        outcome.best.objective,
-        outcome.best.cost,
-        outcome.best.violations,
-        outcome.best.evaluation
+        outcome.best.objective, outcome.best.cost, outcome.best.violations, outcome.best.evaluation
     )?;
     for (k, v) in &outcome.best.params {
         let was = outcome.preset.params.get(k).copied().unwrap_or(f64::NAN);
@@ -186,18 +188,19 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn write_history_csv(path: &Path, history: &[Evaluation], params: &[ParamBound]) -> Result<()> {
-    let mut w = csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
     let mut header = vec!["evaluation".to_string()];
     header.extend(params.iter().map(|p| p.name.to_string()));
     header.extend(["cost", "violations", "objective", "best_objective"].map(String::from));
     w.write_record(&header)?;
     for e in history {
         let mut row = vec![e.evaluation.to_string()];
-        row.extend(
-            params
-                .iter()
-                .map(|p| e.params.get(p.name).map_or(String::new(), |v| v.to_string())),
-        );
+        row.extend(params.iter().map(|p| {
+            e.params
+                .get(p.name)
+                .map_or(String::new(), |v| v.to_string())
+        }));
         row.extend([
             e.cost.to_string(),
             e.violations.to_string(),

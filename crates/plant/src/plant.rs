@@ -227,7 +227,10 @@ fn max_pose_change(a: &Coords, b: &Coords) -> f64 {
     for body in 0..6 {
         let c = 3 * body;
         let dx = (a[c] - a[0]) - (b[c] - b[0]);
-        m = m.max(dx.abs()).max((a[c + 1] - b[c + 1]).abs()).max((a[c + 2] - b[c + 2]).abs());
+        m = m
+            .max(dx.abs())
+            .max((a[c + 1] - b[c + 1]).abs())
+            .max((a[c + 2] - b[c + 2]).abs());
     }
     if m.is_nan() { f64::INFINITY } else { m }
 }

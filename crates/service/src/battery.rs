@@ -195,7 +195,10 @@ impl Battery {
             Some(run) => {
                 let p = dir.join(run.get_ref());
                 RunConfig::from_file(&p).map_err(|e| {
-                    invalid(Some(run.span()), format!("battery.run = {}: {e}", p.display()))
+                    invalid(
+                        Some(run.span()),
+                        format!("battery.run = {}: {e}", p.display()),
+                    )
                 })?
             }
             None => RunConfig::embedded_default().map_err(|e| BatteryError::Config {
@@ -236,9 +239,27 @@ impl Battery {
                 }
                 Ok::<(), BatteryError>(())
             };
-            set(&s.settle_s, "scores.settle_s", 0.0, 600.0, &mut scores.settle_s)?;
-            set(&s.slip_limit, "scores.slip_limit", 0.0, 1.0, &mut scores.slip_limit)?;
-            set(&s.depth_band, "scores.depth_band", 0.001, 1.0, &mut scores.depth_band)?;
+            set(
+                &s.settle_s,
+                "scores.settle_s",
+                0.0,
+                600.0,
+                &mut scores.settle_s,
+            )?;
+            set(
+                &s.slip_limit,
+                "scores.slip_limit",
+                0.0,
+                1.0,
+                &mut scores.slip_limit,
+            )?;
+            set(
+                &s.depth_band,
+                "scores.depth_band",
+                0.001,
+                1.0,
+                &mut scores.depth_band,
+            )?;
             set(
                 &s.depth_outside_band_max_s,
                 "scores.depth_outside_band_max_s",
@@ -314,7 +335,10 @@ impl Battery {
             if let Some(v) = &f.target_depth_m {
                 cfg.run.target_depth_m = range(v, "target_depth_m", 0.01, 0.6)?;
             }
-            cfg.name = format!("{}-{name}", raw.battery.name.as_deref().unwrap_or("battery"));
+            cfg.name = format!(
+                "{}-{name}",
+                raw.battery.name.as_deref().unwrap_or("battery")
+            );
             let field = BatteryField {
                 name: name.clone(),
                 tests: f.tests.clone(),
@@ -329,10 +353,7 @@ impl Battery {
                     context: format!("{} (field `{name}` operator)", at(Some(f.name.span()))),
                     source: Box::new(source),
                 })?;
-            field_hashes.push((
-                name,
-                hex(&Sha256::digest(&field.cfg.field_source.bytes)),
-            ));
+            field_hashes.push((name, hex(&Sha256::digest(&field.cfg.field_source.bytes))));
             fields.push(field);
         }
         Ok(Battery {
@@ -366,13 +387,16 @@ impl Battery {
 
     /// The index of the field `name`, or an error listing the names.
     pub fn field_index(&self, name: &str) -> Result<usize, BatteryError> {
-        self.fields.iter().position(|f| f.name == name).ok_or_else(|| {
-            BatteryError::Params(format!(
-                "no field `{name}` in battery {} (fields: {})",
-                self.path.display(),
-                self.field_names().join(", ")
-            ))
-        })
+        self.fields
+            .iter()
+            .position(|f| f.name == name)
+            .ok_or_else(|| {
+                BatteryError::Params(format!(
+                    "no field `{name}` in battery {} (fields: {})",
+                    self.path.display(),
+                    self.field_names().join(", ")
+                ))
+            })
     }
 
     /// Field names in order.
@@ -820,7 +844,10 @@ pub fn aggregate(runs: &[Scores], widths_m: &[f64]) -> Scores {
         scored_s: t,
         scored_distance_m: runs.iter().map(|s| s.scored_distance_m).sum(),
         depth_rms_error_m: w(&|s| s.depth_rms_error_m.powi(2)).sqrt(),
-        depth_max_deviation_m: runs.iter().map(|s| s.depth_max_deviation_m).fold(0.0, f64::max),
+        depth_max_deviation_m: runs
+            .iter()
+            .map(|s| s.depth_max_deviation_m)
+            .fold(0.0, f64::max),
         depth_outside_band_s: runs.iter().map(|s| s.depth_outside_band_s).sum(),
         depth_outside_band_longest_s: runs
             .iter()

@@ -9,15 +9,15 @@
 //! * [`clock`]: absolute-deadline schedule, lateness statistics, real-time thread set-up.
 //! * [`recording`], [`summary`]: what a run records and reports.
 
+pub mod battery;
 pub mod clock;
 pub mod config;
 pub mod node;
 pub mod recording;
 pub mod run;
 pub mod scores;
-pub mod battery;
-pub mod tune;
 pub mod summary;
+pub mod tune;
 
 pub use config::{ConfigError, Overrides, RunConfig, RunSettings};
 pub use node::{NodeEvent, NodeSettings, PlantNode};

@@ -277,7 +277,8 @@ impl Ctx<'_> {
                     ""
                 }
             );
-            self.ch.event(log, RunEvent::new(EventKind::Fault, why.clone()));
+            self.ch
+                .event(log, RunEvent::new(EventKind::Fault, why.clone()));
             return Some(why);
         }
         end_reason(self.cfg, out)
@@ -478,7 +479,10 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let ecu_timeouts = ctx.ecu_timeouts;
     let scores = ctx.scores.finish();
     drop(ctx);
-    let stats = recorder.map(Recorder::finish).transpose()?.unwrap_or_default();
+    let stats = recorder
+        .map(Recorder::finish)
+        .transpose()?
+        .unwrap_or_default();
     summary.name = cfg.name.clone();
     summary.clock_mode = opts.clock.as_str().to_string();
     summary.interface = interface;

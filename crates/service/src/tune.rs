@@ -48,7 +48,9 @@ impl ParamBound {
     /// range.
     pub fn parse(s: &str) -> Result<ParamBound, BatteryError> {
         let (name, range) = s.split_once('=').ok_or_else(|| {
-            BatteryError::Params(format!("`{s}`: expected NAME=LO..HI (e.g. draft_gain_per_ref=0.1..2)"))
+            BatteryError::Params(format!(
+                "`{s}`: expected NAME=LO..HI (e.g. draft_gain_per_ref=0.1..2)"
+            ))
         })?;
         let name = name.trim();
         let spec = EcuParams::tunable()
@@ -61,15 +63,22 @@ impl ParamBound {
                 ))
             })?;
         let (lo, hi) = range.split_once("..").ok_or_else(|| {
-            BatteryError::Params(format!("`{s}`: expected NAME=LO..HI (e.g. {name}={}..{})", spec.min, spec.max))
+            BatteryError::Params(format!(
+                "`{s}`: expected NAME=LO..HI (e.g. {name}={}..{})",
+                spec.min, spec.max
+            ))
         })?;
         let num = |t: &str| {
-            t.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                BatteryError::Params(format!("`{s}`: `{}` is not a number", t.trim()))
-            })
+            t.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| {
+                    BatteryError::Params(format!("`{s}`: `{}` is not a number", t.trim()))
+                })
         };
         let (lo, hi) = (num(lo)?, num(hi)?);
-        if !(lo < hi) {
+        if lo >= hi {
             return Err(BatteryError::Params(format!(
                 "`{s}`: the lower bound must be below the upper"
             )));
@@ -198,7 +207,11 @@ impl Search<'_> {
         let mut m = BTreeMap::new();
         let mut box_penalty = 0.0;
         for (b, &x) in self.opts.params.iter().zip(u) {
-            let c = if x.is_finite() { x.clamp(0.0, 1.0) } else { 0.5 };
+            let c = if x.is_finite() {
+                x.clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
             box_penalty += if x.is_finite() { (x - c).powi(2) } else { 1.0 };
             m.insert(b.name.to_string(), b.lo + c * (b.hi - b.lo));
         }
@@ -252,7 +265,11 @@ impl CostFunction for Cost<'_, '_> {
 
     fn cost(&self, u: &Self::Param) -> Result<f64, argmin::core::Error> {
         let this = self.0;
-        let spent = this.state.lock().map(|s| s.history.len()).unwrap_or(usize::MAX);
+        let spent = this
+            .state
+            .lock()
+            .map(|s| s.history.len())
+            .unwrap_or(usize::MAX);
         if spent >= this.opts.budget {
             return Err(argmin::core::Error::msg(BUDGET_SPENT));
         }
@@ -314,7 +331,11 @@ pub fn tune(
         let mut v = x0.clone();
         let step: f64 = rng.random_range(0.15..0.35);
         if let Some(x) = v.get_mut(i) {
-            *x = if *x + step <= 1.0 { *x + step } else { *x - step };
+            *x = if *x + step <= 1.0 {
+                *x + step
+            } else {
+                *x - step
+            };
         }
         simplex.push(v);
     }
@@ -337,7 +358,9 @@ pub fn tune(
         Err(e) if e.to_string() == STOPPED => STOPPED.to_string(),
         Err(e) => {
             let failure = search.state.lock().ok().and_then(|mut s| s.failure.take());
-            return Err(failure.unwrap_or_else(|| BatteryError::Params(format!("Nelder-Mead: {e}"))));
+            return Err(
+                failure.unwrap_or_else(|| BatteryError::Params(format!("Nelder-Mead: {e}")))
+            );
         }
     };
     let history = search

@@ -1,0 +1,411 @@
+//! End-to-end tests of `hitchbench battery`, `merge` and `tune` through the built binary, on
+//! the short test battery (tests/data/battery-short.toml: three fields of 60-140 m) and, for
+//! the robustness of the standard fields, on bench-configs/battery.toml.
+//!
+//! Recordings are checked with Python's `mcap` (crates/record/tests/py/check_recording.py).
+
+mod replay_common;
+
+use replay_common::{python, run, run_ok};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn short() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/battery-short.toml")
+        .display()
+        .to_string()
+}
+
+fn json(s: &str) -> Value {
+    serde_json::from_str(s).unwrap_or_else(|e| panic!("not JSON ({e}): {s}"))
+}
+
+fn read_json(p: &Path) -> Value {
+    json(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+}
+
+/// Results without what may differ between two runs of the same jobs (wall time, recording
+/// path, the slice a file came from).
+fn comparable(v: &Value) -> Value {
+    let mut v = v.clone();
+    if let Some(rs) = v["results"].as_array_mut() {
+        for r in rs {
+            if let Some(o) = r.as_object_mut() {
+                o.remove("wall_time_s");
+                o.remove("recording");
+            }
+        }
+    }
+    if let Some(o) = v.as_object_mut() {
+        o.remove("shard");
+    }
+    v
+}
+
+#[test]
+fn shards_merged_equal_the_unsharded_run_over_a_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n).display().to_string();
+    let grid = "draft_gain_per_ref=0.25..0.75:2";
+    let b = short();
+    let all = json(&run_ok(&[
+        "battery",
+        "--battery",
+        &b,
+        "--grid",
+        grid,
+        "--no-record",
+        "--json",
+    ]));
+    // 3 fields x 2 grid points.
+    assert_eq!(all["jobs_total"], 6);
+    assert_eq!(all["results"].as_array().unwrap().len(), 6);
+    assert_eq!(all["totals"].as_array().unwrap().len(), 2);
+    let mut files = Vec::new();
+    for i in 0..4 {
+        let f = d(&format!("shard-{i}.json"));
+        let shard = format!("{i}/4");
+        run_ok(&[
+            "battery",
+            "--battery",
+            &b,
+            "--grid",
+            grid,
+            "--no-record",
+            "--shard",
+            &shard,
+            "--results",
+            &f,
+        ]);
+        let part = read_json(Path::new(&f));
+        let jobs: Vec<u64> = part["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["job"].as_u64().unwrap())
+            .collect();
+        assert!(jobs.iter().all(|j| j % 4 == i), "shard {i}: jobs {jobs:?}");
+        assert!(part["totals"].as_array().unwrap().is_empty());
+        files.push(f);
+    }
+    let merged_path = d("merged.json");
+    let mut args = vec!["merge", "--out", merged_path.as_str()];
+    args.extend(files.iter().map(String::as_str));
+    run_ok(&args);
+    let merged = read_json(Path::new(&merged_path));
+    assert_eq!(comparable(&merged), comparable(&all));
+    // The grid's two points differ (the parameter acts).
+    let t = all["totals"].as_array().unwrap();
+    assert_ne!(t[0]["cost"], t[1]["cost"]);
+
+    // A slice left out is an error naming the missing jobs.
+    let out = run(&["merge", files[0].as_str(), files[1].as_str()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("jobs missing") && err.contains("2, 3"),
+        "{err}"
+    );
+}
+
+#[test]
+fn battery_writes_one_readable_mcap_per_run_and_a_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("rec");
+    let results = dir.path().join("r.json");
+    let table = run_ok(&[
+        "battery",
+        "--battery",
+        &short(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+    ]);
+    for f in [
+        "uniform-loam",
+        "patchy-clay",
+        "dry-to-wet",
+        "TOTAL (3 fields)",
+    ] {
+        assert!(table.contains(f), "{table}");
+    }
+    let r = read_json(&results);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 3, "{files:?}");
+    for (f, res) in files.iter().zip(r["results"].as_array().unwrap()) {
+        assert_eq!(res["recording"], f.display().to_string());
+        let out = Command::new(python())
+            .arg(
+                Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("crates/record/tests/py/check_recording.py"),
+            )
+            .arg("full")
+            .arg(f)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let c = json(&String::from_utf8_lossy(&out.stdout));
+        assert_eq!(c["invalid_count"], 0, "{}", c["invalid"]);
+        assert_eq!(
+            c["statistics"]["channel_message_counts"],
+            c["messages_per_topic"]
+        );
+        assert!(c["messages_per_topic"]["/plant/state"].as_u64().unwrap() > 1000);
+    }
+    // The CSV table has a header and one row per field plus the total.
+    let csv = run_ok(&["battery", "--battery", &short(), "--no-record", "--csv"]);
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 5, "{csv}");
+    assert!(
+        lines[0].starts_with("point,field,cost,depth_rms_cm"),
+        "{csv}"
+    );
+}
+
+#[test]
+fn tuning_lowers_the_cost_and_a_seed_repeats_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let tune = |seed: &str, out: &Path| {
+        json(&run_ok(&[
+            "tune",
+            "--battery",
+            &short(),
+            "--params",
+            "draft_gain_per_ref=0.05..2,slip_gain_per_slip=0.5..5",
+            "--budget",
+            "12",
+            "--seed",
+            seed,
+            "--holdout",
+            "dry-to-wet",
+            "--out-dir",
+            out.to_str().unwrap(),
+            "--json",
+        ]))
+    };
+    let a = tune("3", &dir.path().join("a"));
+    let b = tune("3", &dir.path().join("b"));
+    assert_eq!(
+        a["history"], b["history"],
+        "the same seed must give the same search"
+    );
+    assert_eq!(a["history"].as_array().unwrap().len(), 12);
+    assert_eq!(
+        a["fields"],
+        serde_json::json!(["uniform-loam", "patchy-clay"])
+    );
+    assert_eq!(a["holdout"]["field"], "dry-to-wet");
+    let best = a["best"]["objective"].as_f64().unwrap();
+    let preset = a["preset"]["objective"].as_f64().unwrap();
+    assert!(
+        best < preset,
+        "tuned {best} not below the preset's {preset}"
+    );
+    // best_objective never rises along the history.
+    let h: Vec<f64> = a["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["best_objective"].as_f64().unwrap())
+        .collect();
+    assert!(h.windows(2).all(|w| w[1] <= w[0]), "{h:?}");
+    // The preset is the first evaluation: the battery's own parameters.
+    assert_eq!(a["preset"]["params"]["draft_gain_per_ref"], 0.5);
+    // The written preset, run through the battery's training fields, scores the tuned cost.
+    let tuned = dir.path().join("a/tuned.toml");
+    let battery = short();
+    let cost = |ecu: Option<&Path>| {
+        let mut args = vec![
+            "battery",
+            "--battery",
+            battery.as_str(),
+            "--no-record",
+            "--json",
+        ];
+        let p;
+        if let Some(e) = ecu {
+            p = e.display().to_string();
+            args.extend(["--ecu-config", p.as_str()]);
+        }
+        let r = json(&run_ok(&args));
+        r["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["field"] != "dry-to-wet")
+            .map(|r| {
+                r["cost"].as_f64().unwrap()
+                    + 10.0 * r["violations"].as_array().unwrap().len() as f64
+            })
+            .sum::<f64>()
+    };
+    let with_tuned = cost(Some(&tuned));
+    let with_default = cost(None);
+    assert!(
+        (with_tuned - best).abs() < 1e-9 * best.abs().max(1.0),
+        "tuned.toml gives {with_tuned}, the search said {best}"
+    );
+    assert!(with_tuned < with_default, "{with_tuned} vs {with_default}");
+    // History files: CSV with one row per evaluation.
+    let csv = std::fs::read_to_string(dir.path().join("a/history.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 13);
+    assert!(csv.starts_with("evaluation,draft_gain_per_ref,slip_gain_per_slip,cost"));
+}
+
+#[test]
+fn bad_parameters_get_errors_listing_the_valid_names() {
+    let b = short();
+    let err = |args: &[&str]| {
+        let out = run(args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let e = err(&["tune", "--battery", &b, "--params", "draft_gain=0..1"]);
+    assert!(
+        e.contains("`draft_gain` is not a tunable ECU parameter")
+            && e.contains("draft_gain_per_ref (0 ..= 10")
+            && e.contains("slip_gain_per_slip"),
+        "{e}"
+    );
+    let e = err(&[
+        "tune",
+        "--battery",
+        &b,
+        "--params",
+        "draft_gain_per_ref=1..0.5",
+    ]);
+    assert!(e.contains("lower bound must be below the upper"), "{e}");
+    let e = err(&[
+        "tune",
+        "--battery",
+        &b,
+        "--params",
+        "draft_gain_per_ref=0..20",
+    ]);
+    assert!(
+        e.contains("outside the range of draft_gain_per_ref: 0 ..= 10"),
+        "{e}"
+    );
+    let e = err(&[
+        "tune",
+        "--battery",
+        &b,
+        "--params",
+        "draft_gain_per_ref=0..x",
+    ]);
+    assert!(e.contains("`x` is not a number"), "{e}");
+    let e = err(&[
+        "tune",
+        "--battery",
+        &b,
+        "--params",
+        "draft_gain_per_ref=0..1",
+        "--holdout",
+        "moon",
+    ]);
+    assert!(
+        e.contains("no field `moon`") && e.contains("uniform-loam, patchy-clay"),
+        "{e}"
+    );
+    let e = err(&[
+        "tune",
+        "--battery",
+        &b,
+        "--params",
+        "draft_gain_per_ref=0..1,slip_gain_per_slip=0..2",
+        "--budget",
+        "2",
+    ]);
+    assert!(e.contains("at least 3 evaluations"), "{e}");
+    let e = err(&[
+        "battery",
+        "--battery",
+        &b,
+        "--grid",
+        "nope=0..1:3",
+        "--no-record",
+    ]);
+    assert!(e.contains("valid names"), "{e}");
+    let e = err(&["battery", "--battery", &b, "--shard", "4/4", "--no-record"]);
+    assert!(e.contains("expected I/N"), "{e}");
+}
+
+#[test]
+fn battery_file_errors_name_file_line_and_key() {
+    let text = std::fs::read_to_string(short()).unwrap();
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let case = |name: &str, from: &str, to: &str| {
+        assert!(text.contains(from), "{from}");
+        // Written next to the original so its relative paths hold.
+        let p = base.join(format!(".{name}-{}.toml", std::process::id()));
+        std::fs::write(&p, text.replacen(from, to, 1)).unwrap();
+        let out = run(&["battery", "--battery", p.to_str().unwrap(), "--no-record"]);
+        let _ = std::fs::remove_file(&p);
+        assert!(!out.status.success());
+        (p, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (p, e) = case("unknown", "settle_s = 3.0", "settle = 3.0");
+    assert!(
+        e.contains(&format!("{}:", p.display())) && e.contains("unknown field `settle`"),
+        "{e}"
+    );
+    let (_, e) = case("range", "distance_m = 60.0", "distance_m = -5.0");
+    assert!(
+        e.contains(":15:14:") && e.contains("`distance_m` = -5"),
+        "{e}"
+    );
+    let (_, e) = case(
+        "operator",
+        "position_setpoint = 0.244, slip_limit = 0.15 }\n\n[[field]]\nname = \"patchy-clay\"",
+        "position_setpoint = 1.5, slip_limit = 0.15 }\n\n[[field]]\nname = \"patchy-clay\"",
+    );
+    assert!(e.contains("position_setpoint") && e.contains("1.5"), "{e}");
+    let (_, e) = case(
+        "field",
+        "battery/uniform-loam.toml",
+        "battery/no-such-field.toml",
+    );
+    assert!(e.contains("no-such-field.toml"), "{e}");
+}
+
+/// The standard battery's heavy fields once broke the plant's Newton coupling (a spurious
+/// root with the plough 2 m deep and the tractor stopped): every field must reach its
+/// distance with a plausible depth.
+#[test]
+fn the_standard_battery_fields_run_to_their_distance() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let b = root.join("bench-configs/battery.toml");
+    let r = json(&run_ok(&[
+        "battery",
+        "--battery",
+        b.to_str().unwrap(),
+        "--no-record",
+        "--json",
+    ]));
+    let results = r["results"].as_array().unwrap();
+    assert_eq!(results.len(), 6);
+    for res in results {
+        assert!(
+            res["end_reason"]
+                .as_str()
+                .unwrap()
+                .starts_with("distance 1000 m"),
+            "{}: {}",
+            res["field"],
+            res["end_reason"]
+        );
+        let dev = res["scores"]["depth_max_deviation_m"].as_f64().unwrap();
+        assert!(dev < 0.26, "{}: depth deviation {dev} m", res["field"]);
+    }
+}

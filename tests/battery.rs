@@ -409,3 +409,81 @@ fn the_standard_battery_fields_run_to_their_distance() {
         assert!(dev < 0.26, "{}: depth deviation {dev} m", res["field"]);
     }
 }
+
+/// The cluster examples run as their schedulers would run them: the Slurm array's script per
+/// task (SLURM_ARRAY_TASK_ID/COUNT) and the Kubernetes Job's entry point per pod
+/// (JOB_COMPLETION_INDEX, SHARD_COUNT); the merged slices equal the unsharded run.
+#[test]
+fn the_slurm_and_kubernetes_examples_slice_and_merge_to_the_whole_run() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let grid = "slip_gain_per_slip=1..3:2";
+    let all = json(&run_ok(&[
+        "battery",
+        "--battery",
+        &short(),
+        "--grid",
+        grid,
+        "--no-record",
+        "--json",
+    ]));
+    let manifest =
+        std::fs::read_to_string(root.join("deploy/kubernetes/battery-grid-job.yaml")).unwrap();
+    let completions = manifest
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("completions:"))
+        .and_then(|v| v.split('#').next())
+        .map(|v| v.trim().to_string())
+        .unwrap();
+    assert!(
+        manifest.contains(&format!(
+            "- name: SHARD_COUNT\n              value: \"{completions}\""
+        )),
+        "SHARD_COUNT must equal completions ({completions})"
+    );
+    for (name, script, vars) in [
+        (
+            "slurm",
+            root.join("deploy/slurm/battery-grid.sbatch"),
+            ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT"],
+        ),
+        (
+            "kubernetes",
+            root.join("deploy/run-shard.sh"),
+            ["JOB_COMPLETION_INDEX", "SHARD_COUNT"],
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let n = 3;
+        for i in 0..n {
+            let out = Command::new("bash")
+                .arg(&script)
+                .current_dir(root)
+                .env(vars[0], i.to_string())
+                .env(vars[1], n.to_string())
+                .env("SLURM_SUBMIT_DIR", root)
+                .env("HITCHBENCH", env!("CARGO_BIN_EXE_hitchbench"))
+                .env("BATTERY", short())
+                .env("GRID", grid)
+                .env("RESULTS_DIR", dir.path())
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{name} slice {i}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let mut args = vec!["merge".to_string(), "--json".to_string()];
+        for i in 0..n {
+            args.push(
+                dir.path()
+                    .join(format!("shard-{i}.json"))
+                    .display()
+                    .to_string(),
+            );
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let merged = json(&run_ok(&args));
+        assert_eq!(comparable(&merged), comparable(&all), "{name}");
+    }
+}

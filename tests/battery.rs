@@ -266,79 +266,60 @@ fn tuning_lowers_the_cost_and_a_seed_repeats_it() {
 #[test]
 fn bad_parameters_get_errors_listing_the_valid_names() {
     let b = short();
-    let err = |args: &[&str]| {
-        let out = run(args);
-        assert!(!out.status.success(), "{args:?} succeeded");
-        String::from_utf8_lossy(&out.stderr).into_owned()
+    let tune = |params: &str, extra: &[&str]| {
+        let mut a = vec!["tune", "--battery", b.as_str(), "--params", params];
+        a.extend_from_slice(extra);
+        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
     };
-    let e = err(&["tune", "--battery", &b, "--params", "draft_gain=0..1"]);
-    assert!(
-        e.contains("`draft_gain` is not a tunable ECU parameter")
-            && e.contains("draft_gain_per_ref (0 ..= 10")
-            && e.contains("slip_gain_per_slip"),
-        "{e}"
-    );
-    let e = err(&[
-        "tune",
-        "--battery",
-        &b,
-        "--params",
-        "draft_gain_per_ref=1..0.5",
-    ]);
-    assert!(e.contains("lower bound must be below the upper"), "{e}");
-    let e = err(&[
-        "tune",
-        "--battery",
-        &b,
-        "--params",
-        "draft_gain_per_ref=0..20",
-    ]);
-    assert!(
-        e.contains("outside the range of draft_gain_per_ref: 0 ..= 10"),
-        "{e}"
-    );
-    let e = err(&[
-        "tune",
-        "--battery",
-        &b,
-        "--params",
-        "draft_gain_per_ref=0..x",
-    ]);
-    assert!(e.contains("`x` is not a number"), "{e}");
-    let e = err(&[
-        "tune",
-        "--battery",
-        &b,
-        "--params",
-        "draft_gain_per_ref=0..1",
-        "--holdout",
-        "moon",
-    ]);
-    assert!(
-        e.contains("no field `moon`") && e.contains("uniform-loam, patchy-clay"),
-        "{e}"
-    );
-    let e = err(&[
-        "tune",
-        "--battery",
-        &b,
-        "--params",
-        "draft_gain_per_ref=0..1,slip_gain_per_slip=0..2",
-        "--budget",
-        "2",
-    ]);
-    assert!(e.contains("at least 3 evaluations"), "{e}");
-    let e = err(&[
-        "battery",
-        "--battery",
-        &b,
-        "--grid",
-        "nope=0..1:3",
-        "--no-record",
-    ]);
-    assert!(e.contains("valid names"), "{e}");
-    let e = err(&["battery", "--battery", &b, "--shard", "4/4", "--no-record"]);
-    assert!(e.contains("expected I/N"), "{e}");
+    let battery = |extra: &[&str]| {
+        let mut a = vec!["battery", "--battery", b.as_str(), "--no-record"];
+        a.extend_from_slice(extra);
+        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            tune("draft_gain=0..1", &[]),
+            vec![
+                "`draft_gain` is not a tunable ECU parameter",
+                "draft_gain_per_ref (0 ..= 10",
+                "slip_gain_per_slip",
+            ],
+        ),
+        (
+            tune("draft_gain_per_ref=1..0.5", &[]),
+            vec!["lower bound must be below the upper"],
+        ),
+        (
+            tune("draft_gain_per_ref=0..20", &[]),
+            vec!["outside the range of draft_gain_per_ref: 0 ..= 10"],
+        ),
+        (
+            tune("draft_gain_per_ref=0..x", &[]),
+            vec!["`x` is not a number"],
+        ),
+        (
+            tune("draft_gain_per_ref=0..1", &["--holdout", "moon"]),
+            vec!["no field `moon`", "uniform-loam, patchy-clay"],
+        ),
+        (
+            tune(
+                "draft_gain_per_ref=0..1,slip_gain_per_slip=0..2",
+                &["--budget", "2"],
+            ),
+            vec!["at least 3 evaluations"],
+        ),
+        (battery(&["--grid", "nope=0..1:3"]), vec!["valid names"]),
+        (battery(&["--shard", "4/4"]), vec!["expected I/N"]),
+    ];
+    for (args, expected) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = run(&args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let e = String::from_utf8_lossy(&out.stderr);
+        for x in expected {
+            assert!(e.contains(x), "{args:?}: `{x}` not in: {e}");
+        }
+    }
 }
 
 #[test]

@@ -12,8 +12,9 @@ use std::sync::Arc;
 /// The battery used when `--battery` is not given.
 pub const DEFAULT_BATTERY: &str = "bench-configs/battery.toml";
 
+/// The arguments `battery` and `tune` share: which battery, which preset, how many threads.
 #[derive(Debug, clap::Args)]
-pub struct Args {
+pub struct BatterySel {
     /// Battery file.
     #[arg(long, default_value = DEFAULT_BATTERY)]
     pub battery: PathBuf,
@@ -23,6 +24,29 @@ pub struct Args {
     /// Runs in parallel (default: the machine's cores).
     #[arg(long)]
     pub jobs: Option<usize>,
+}
+
+impl BatterySel {
+    /// Loads the battery with `--ecu-config` applied; checks `--jobs`.
+    pub fn load(&self) -> Result<Battery> {
+        if self.jobs == Some(0) {
+            bail!("--jobs 0: at least one");
+        }
+        load_battery(&self.battery, self.ecu_config.as_ref())
+    }
+
+    /// Worker threads: `--jobs` or the machine's cores.
+    pub fn threads(&self) -> usize {
+        self.jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub sel: BatterySel,
     /// Print the results as JSON on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -82,12 +106,6 @@ pub fn load_battery(path: &Path, ecu_config: Option<&PathBuf>) -> Result<Battery
     Ok(b)
 }
 
-/// Worker threads: `--jobs` or the machine's cores.
-pub fn threads(n: Option<usize>) -> usize {
-    n.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1)
-}
-
 /// A job progress bar on stderr when it is a terminal.
 pub fn job_bar(total: usize, what: &str) -> Option<indicatif::ProgressBar> {
     if !std::io::stderr().is_terminal() {
@@ -103,8 +121,7 @@ pub fn job_bar(total: usize, what: &str) -> Option<indicatif::ProgressBar> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    check_jobs(args.jobs)?;
-    let battery = load_battery(&args.battery, args.ecu_config.as_ref())?;
+    let battery = args.sel.load()?;
     let grid = match &args.grid {
         Some(g) => Grid::parse(g)?,
         None => Grid::default(),
@@ -132,7 +149,7 @@ pub fn run(args: Args) -> Result<()> {
     let bar = job_bar(jobs.len(), "runs");
     let b = bar.clone();
     let opts = JobOptions {
-        jobs: threads(args.jobs),
+        jobs: args.sel.threads(),
         out_dir: out_dir.clone(),
         version: env!("CARGO_PKG_VERSION").to_string(),
         git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
@@ -334,14 +351,6 @@ pub fn print_results(r: &BatteryResults, json: bool, csv: bool) -> Result<()> {
             "(a slice: totals come from `hitchbench merge` of all {} slices)",
             r.shard.count
         );
-    }
-    Ok(())
-}
-
-/// `bail!` helper for arguments checked here.
-pub fn check_jobs(n: Option<usize>) -> Result<()> {
-    if n == Some(0) {
-        bail!("--jobs 0: at least one");
     }
     Ok(())
 }

@@ -7,7 +7,7 @@ use hitchbench_service::tune::{Evaluation, ParamBound, TuneOptions, tune};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use super::battery::{DEFAULT_BATTERY, check_jobs, job_bar, load_battery, threads};
+use super::battery::{BatterySel, job_bar};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -23,15 +23,8 @@ pub struct Args {
     /// A field left out of the tuning and scored at the end.
     #[arg(long, value_name = "FIELD")]
     pub holdout: Option<String>,
-    /// Battery file.
-    #[arg(long, default_value = DEFAULT_BATTERY)]
-    pub battery: PathBuf,
-    /// ECU preset to start from (default: the battery's).
-    #[arg(long)]
-    pub ecu_config: Option<PathBuf>,
-    /// Runs in parallel (default: the machine's cores).
-    #[arg(long)]
-    pub jobs: Option<usize>,
+    #[command(flatten)]
+    pub sel: BatterySel,
     /// Output folder: tuned.toml, history.json, history.csv, outcome.json
     /// (default recordings/tune-<battery>-<UTC>).
     #[arg(long)]
@@ -42,8 +35,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    check_jobs(args.jobs)?;
-    let battery = load_battery(&args.battery, args.ecu_config.as_ref())?;
+    let battery = args.sel.load()?;
     let params = ParamBound::parse_list(&args.params)?;
     if let Some(h) = &args.holdout {
         battery.field_index(h)?;
@@ -63,7 +55,7 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         holdout: args.holdout.clone(),
         jobs: JobOptions {
-            jobs: threads(args.jobs),
+            jobs: args.sel.threads(),
             out_dir: None,
             version: env!("CARGO_PKG_VERSION").to_string(),
             git_revision: env!("HITCHBENCH_GIT_REV").to_string(),

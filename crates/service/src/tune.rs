@@ -10,7 +10,9 @@
 //!
 //! The objective of an evaluation is the sum of the training fields' costs plus
 //! `violation_penalty` per hard violation. Every evaluation counts against `budget` (the
-//! initial simplex too); the best evaluation seen is the result. A held-out field, not used in
+//! initial simplex too); the best evaluation seen is the result. When Nelder-Mead converges
+//! (simplex spread below 1e-9) before the budget is spent, it restarts from the best point
+//! with a fresh seeded simplex; a point evaluated before is taken from a memo, not run again. A held-out field, not used in
 //! the search, is scored at the end with the preset and with the result.
 
 use crate::battery::{Battery, BatteryError, Job, JobOptions, JobResult, run_jobs};
@@ -20,7 +22,7 @@ use hitchbench_ecu::{EcuConfig, EcuParams};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Mutex;
 use std::sync::atomic::Ordering;
 
@@ -170,7 +172,8 @@ pub struct TuneOutcome {
     pub seed: u64,
     /// Budget.
     pub budget: usize,
-    /// Why the search ended (`budget`, `converged`, `stopped by signal`).
+    /// Why the search ended (`budget (R restarts)`, `converged after R restarts`, `stopped
+    /// by signal`).
     pub ended: String,
     /// The preset's evaluation (the first).
     pub preset: Evaluation,
@@ -196,13 +199,51 @@ struct Search<'a> {
 #[derive(Default)]
 struct SearchState {
     history: Vec<Evaluation>,
+    /// Normalised point (bits) -> objective: a point seen before is not run again.
+    memo: HashMap<Vec<u64>, f64>,
+    /// Normalised point of each history entry.
+    points: Vec<Vec<f64>>,
     failure: Option<BatteryError>,
+}
+
+/// The simplex around `x`: `x`, then one seeded step of 0.15-0.35 per axis (towards the
+/// inside of the unit box).
+fn simplex(x: &[f64], rng: &mut StdRng) -> Vec<Vec<f64>> {
+    let mut s = vec![x.to_vec()];
+    for i in 0..x.len() {
+        let mut v = x.to_vec();
+        let step: f64 = rng.random_range(0.15..0.35);
+        if let Some(c) = v.get_mut(i) {
+            *c = if *c + step <= 1.0 {
+                *c + step
+            } else {
+                *c - step
+            };
+        }
+        s.push(v);
+    }
+    s
 }
 
 const BUDGET_SPENT: &str = "evaluation budget spent";
 const STOPPED: &str = "stopped by signal";
 
 impl Search<'_> {
+    fn evaluations(&self) -> usize {
+        self.state.lock().map_or(0, |s| s.history.len())
+    }
+
+    /// The normalised point of the best evaluation so far.
+    fn best_u(&self) -> Option<Vec<f64>> {
+        let st = self.state.lock().ok()?;
+        let (k, _) = st
+            .history
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.objective.total_cmp(&b.1.objective))?;
+        st.points.get(k).cloned()
+    }
+
     fn point(&self, u: &[f64]) -> (BTreeMap<String, f64>, f64) {
         let mut m = BTreeMap::new();
         let mut box_penalty = 0.0;
@@ -252,6 +293,9 @@ impl Search<'_> {
         };
         (self.progress)(&e);
         st.history.push(e);
+        st.points.push(u.to_vec());
+        st.memo
+            .insert(u.iter().map(|x| x.to_bits()).collect(), objective);
         Ok(objective)
     }
 }
@@ -265,6 +309,15 @@ impl CostFunction for Cost<'_, '_> {
 
     fn cost(&self, u: &Self::Param) -> Result<f64, argmin::core::Error> {
         let this = self.0;
+        let key: Vec<u64> = u.iter().map(|x| x.to_bits()).collect();
+        if let Some(v) = this
+            .state
+            .lock()
+            .ok()
+            .and_then(|s| s.memo.get(&key).copied())
+        {
+            return Ok(v);
+        }
         let spent = this
             .state
             .lock()
@@ -326,19 +379,6 @@ pub fn tune(
         })
         .collect();
     let mut rng = StdRng::seed_from_u64(opts.seed);
-    let mut simplex = vec![x0.clone()];
-    for i in 0..n {
-        let mut v = x0.clone();
-        let step: f64 = rng.random_range(0.15..0.35);
-        if let Some(x) = v.get_mut(i) {
-            *x = if *x + step <= 1.0 {
-                *x + step
-            } else {
-                *x - step
-            };
-        }
-        simplex.push(v);
-    }
     let search = Search {
         battery,
         train: train.clone(),
@@ -346,21 +386,37 @@ pub fn tune(
         progress,
         state: Mutex::new(SearchState::default()),
     };
-    let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(1e-9)
-        .map_err(|e| BatteryError::Params(format!("Nelder-Mead: {e}")))?;
-    let run = Executor::new(Cost(&search), solver)
-        .configure(|s| s.max_iters(opts.budget as u64))
-        .run();
-    let ended = match &run {
-        Ok(_) => "converged".to_string(),
-        Err(e) if e.to_string() == BUDGET_SPENT => "budget".to_string(),
-        Err(e) if e.to_string() == STOPPED => STOPPED.to_string(),
-        Err(e) => {
-            let failure = search.state.lock().ok().and_then(|mut s| s.failure.take());
-            return Err(
-                failure.unwrap_or_else(|| BatteryError::Params(format!("Nelder-Mead: {e}")))
-            );
+    // Nelder-Mead from the preset; when it converges before the budget is spent, it restarts
+    // from the best point with a fresh seeded simplex (points seen before come from the memo,
+    // not from new runs), until the budget is spent or a restart finds nothing new.
+    let mut start = x0;
+    let mut restarts = 0usize;
+    let ended = loop {
+        let before = search.evaluations();
+        let solver = NelderMead::new(simplex(&start, &mut rng))
+            .with_sd_tolerance(1e-9)
+            .map_err(|e| BatteryError::Params(format!("Nelder-Mead: {e}")))?;
+        let run = Executor::new(Cost(&search), solver)
+            .configure(|s| s.max_iters(opts.budget as u64))
+            .run();
+        match &run {
+            Ok(_) => {
+                if search.evaluations() == before || restarts >= opts.budget {
+                    break format!("converged after {restarts} restarts");
+                }
+                restarts += 1;
+                start = search.best_u().unwrap_or(start);
+            }
+            Err(e) if e.to_string() == BUDGET_SPENT => {
+                break format!("budget ({restarts} restarts)");
+            }
+            Err(e) if e.to_string() == STOPPED => break STOPPED.to_string(),
+            Err(e) => {
+                let failure = search.state.lock().ok().and_then(|mut s| s.failure.take());
+                return Err(
+                    failure.unwrap_or_else(|| BatteryError::Params(format!("Nelder-Mead: {e}")))
+                );
+            }
         }
     };
     let history = search

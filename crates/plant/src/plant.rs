@@ -216,10 +216,14 @@ struct Warm {
     ground_speed_mps: f64,
 }
 
-/// A Newton step result further than this from its warm start in any coordinate (m or rad,
+/// A Newton step result further than this from the last step's pose in any coordinate (m or rad,
 /// x taken relative to the rear axle) is re-solved by the fixed point: a 10 ms step moves the
 /// pose by millimetres (1-3 mm/step on the undulating field, < 5 mrad at the fastest hitch).
 const NEWTON_JUMP_LIMIT: f64 = 0.05;
+
+/// The jump check applies to steps whose hitch position moves less than this [fraction of
+/// stroke] (the actuator's fastest rate moves it ~0.005 per 10 ms step).
+const HITCH_STEP_FOR_JUMP_CHECK: f64 = 0.02;
 
 /// Largest coordinate change between two poses (x relative to body 0's x).
 fn max_pose_change(a: &Coords, b: &Coords) -> f64 {
@@ -474,12 +478,14 @@ impl Plant {
         let last = (self.state.warm.q, self.state.warm.ground_speed_mps);
         let mut result = self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm);
         if self.config.solver.coupling == Coupling::Newton
+            && (position - prev.hitch_position_fraction).abs() < HITCH_STEP_FOR_JUMP_CHECK
             && let Ok(solved) = &result
-            && max_pose_change(&solved.warm.q, &warm.q) > NEWTON_JUMP_LIMIT
+            && max_pose_change(&solved.warm.q, &last.0) > NEWTON_JUMP_LIMIT
         {
             // Newton can land on a far, unphysical root of the coupled system (seen in heavy
-            // clay: the plough pitched with its rear bodies 2 m deep). A step moves the pose
-            // by millimetres; the fixed point from the same start decides.
+            // clay: the plough pitched with its rear bodies 2 m deep). With the hitch nearly
+            // still a step moves the pose by millimetres; the fixed point from the same start
+            // decides. (A jump of a measured hitch input may move it far: not checked.)
             self.mb.reset_factorisation();
             result = self.solve_coupled(distance, position, SpeedSpec::Wheel(omega), warm, false);
             self.stats.fell_back = true;

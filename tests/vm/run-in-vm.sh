@@ -201,29 +201,55 @@ relay_pids="$!"
 cat "$ctl/stderr.fifo" >&2 5>&- 6>&- &
 relay_pids="$relay_pids $!"
 
-start_ns="$(date +%s%N)"
-${HITCHBENCH_VM_NICE:+nice -n "$HITCHBENCH_VM_NICE"} "$qemu" "${args[@]}" </dev/null 5>&- 6>&- &
-qemu_pid=$!
-
-timed_out=0
+# A TCG boot very rarely stalls before the guest's init runs (seen once: 240 s at "Booting
+# from ROM.." on a loaded host, against ~6 s normally). Nothing of CMD has run then, so a boot
+# that shows no HITCHBENCH_VM_START within boot_timeout_s is killed and started once more,
+# within the same overall --timeout.
+boot_timeout_s="${HITCHBENCH_VM_BOOT_TIMEOUT_S:-90}"
+boot_failed=0
 deadline=$(($(date +%s) + timeout_s))
-booted_ns=""
-done_ns=""
-while kill -0 "$qemu_pid" 2>/dev/null; do
-  if [ "$verbose" = 1 ]; then
+attempt=1
+while :; do
+  start_ns="$(date +%s%N)"
+  ${HITCHBENCH_VM_NICE:+nice -n "$HITCHBENCH_VM_NICE"} "$qemu" "${args[@]}" </dev/null 5>&- 6>&- &
+  qemu_pid=$!
+  timed_out=0
+  boot_stuck=0
+  boot_deadline=$(($(date +%s) + boot_timeout_s))
+  booted_ns=""
+  done_ns=""
+  while kill -0 "$qemu_pid" 2>/dev/null; do
     if [ -z "$booted_ns" ] && grep -q "HITCHBENCH_VM_START" "$ctl/console.log" 2>/dev/null; then
       booted_ns="$(date +%s%N)"
     fi
-    if [ -z "$done_ns" ] && grep -q "HITCHBENCH_VM_EXIT" "$ctl/console.log" 2>/dev/null; then
+    if [ "$verbose" = 1 ] && [ -z "$done_ns" ] && grep -q "HITCHBENCH_VM_EXIT" "$ctl/console.log" 2>/dev/null; then
       done_ns="$(date +%s%N)"
     fi
-  fi
-  if [ "$(date +%s)" -ge "$deadline" ]; then
+    now="$(date +%s)"
+    if [ -z "$booted_ns" ] && [ "$now" -ge "$boot_deadline" ] && [ "$now" -lt "$deadline" ]; then
+      boot_stuck=1
+      kill -9 "$qemu_pid" 2>/dev/null || true
+      break
+    fi
+    if [ "$now" -ge "$deadline" ]; then
+      timed_out=1
+      kill -9 "$qemu_pid" 2>/dev/null || true
+      break
+    fi
+    sleep 0.1
+  done
+  if [ "$boot_stuck" = 1 ]; then
+    wait "$qemu_pid" 2>/dev/null || true
+    if [ "$attempt" -lt 2 ]; then
+      say "warning: the guest did not reach its init within ${boot_timeout_s} s (a stalled boot); starting it once more"
+      attempt=2
+      : >"$ctl/console.log"
+      continue
+    fi
     timed_out=1
-    kill -9 "$qemu_pid" 2>/dev/null || true
-    break
+    boot_failed=1
   fi
-  sleep 0.1
+  break
 done
 wait "$qemu_pid" 2>/dev/null && qemu_rc=0 || qemu_rc=$?
 qemu_pid=""
@@ -249,7 +275,11 @@ if [ "$verbose" = 1 ]; then
 fi
 
 if [ "$timed_out" = 1 ]; then
-  say "error: timeout: the VM ran longer than ${timeout_s} s and was killed (command: $*)"
+  if [ "$boot_failed" = 1 ]; then
+    say "error: timeout: the guest did not reach its init within ${boot_timeout_s} s, twice (HITCHBENCH_VM_BOOT_TIMEOUT_S; command: $*)"
+  else
+    say "error: timeout: the VM ran longer than ${timeout_s} s and was killed (command: $*)"
+  fi
   [ "$verbose" = 1 ] || show_console
   exit 124
 fi

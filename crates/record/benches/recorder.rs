@@ -21,6 +21,11 @@ use hitchbench_record::{
 };
 use serde::Serialize;
 
+/// The allocator of the `hitchbench` binary (src/main.rs): the queue hands payloads from the
+/// caller's thread to the writer's, where glibc malloc's arena lock made both wait.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const N: u64 = 200_000;
 
 /// ISOBUS-like traffic: a handful of PGNs with changing payloads.

@@ -468,3 +468,46 @@ fn the_slurm_and_kubernetes_examples_slice_and_merge_to_the_whole_run() {
         assert_eq!(comparable(&merged), comparable(&all), "{name}");
     }
 }
+
+/// A tractor that cannot move (mud of cone index 60 kPa: the driven wheels spin at the traction
+/// limit from the start) ends its run as `stalled` after 30 s of simulated time without
+/// progress, with a `fault` event in the recording, instead of running forever.
+#[test]
+fn a_tractor_that_cannot_move_ends_the_run_as_stalled() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("mud.toml"),
+        "length_m = 200.0\n[base]\ncone_index_kpa = 60.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("run.toml"),
+        format!(
+            "[plant]\nfile = \"{}\"\n[field]\nfile = \"mud.toml\"\n[can]\nmap = \"{}\"\n",
+            root.join("bench-configs/default.toml").display(),
+            root.join("bench-configs/can/isobus-map.toml").display()
+        ),
+    )
+    .unwrap();
+    let out = d.join("stall.mcap");
+    let r = json(&run_ok(&[
+        "run",
+        "--config",
+        d.join("run.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]));
+    let end = r["end_reason"].as_str().unwrap();
+    assert!(
+        end.starts_with("stalled:") && end.contains("traction-limited"),
+        "{end}"
+    );
+    assert!(r["distance_m"].as_f64().unwrap() < 0.05);
+    let t = r["sim_time_s"].as_f64().unwrap();
+    assert!((30.0..30.1).contains(&t), "{t}");
+    let inspect = run_ok(&["inspect", out.to_str().unwrap()]);
+    assert!(inspect.contains("stalled"), "{inspect}");
+}

@@ -48,7 +48,6 @@ pub fn run(args: Args) -> Result<()> {
         )
         .with_extension("")
     });
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let opts = TuneOptions {
         params,
         budget: args.budget,
@@ -85,6 +84,8 @@ pub fn run(args: Args) -> Result<()> {
         b.finish_and_clear();
     }
 
+    // Created once the tuning has run: a refused command leaves no folder behind.
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let preset_path = out_dir.join("tuned.toml");
     let header = format!(
         "# Tuned by `hitchbench tune` (hitchbench {}, {}) on battery {} ({}),\n\

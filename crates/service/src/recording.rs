@@ -163,6 +163,162 @@ impl PlantState {
     }
 }
 
+/// A JSON object written straight into a buffer, in the bytes `serde_json`'s compact writer
+/// gives for a struct with the same fields in the same order: keys are plain ASCII (no
+/// escapes), numbers as serde_json formats them (zmij's shortest round trip; non-finite as
+/// `null`). About twice as fast as serde_json for `/plant/state`, which is a third of a
+/// recorded run's CPU (measured with `hitchbench battery`).
+struct Obj<'a> {
+    out: &'a mut Vec<u8>,
+    first: bool,
+}
+
+impl<'a> Obj<'a> {
+    fn new(out: &'a mut Vec<u8>) -> Self {
+        out.push(b'{');
+        Obj { out, first: true }
+    }
+
+    fn key(&mut self, k: &str) {
+        if !std::mem::take(&mut self.first) {
+            self.out.push(b',');
+        }
+        self.out.push(b'"');
+        self.out.extend_from_slice(k.as_bytes());
+        self.out.extend_from_slice(b"\":");
+    }
+
+    fn num(out: &mut Vec<u8>, v: f64) {
+        if v.is_finite() {
+            out.extend_from_slice(zmij::Buffer::new().format_finite(v).as_bytes());
+        } else {
+            out.extend_from_slice(b"null");
+        }
+    }
+
+    fn f64(&mut self, k: &str, v: f64) {
+        self.key(k);
+        Self::num(self.out, v);
+    }
+
+    fn u64(&mut self, k: &str, v: u64) {
+        self.key(k);
+        self.out
+            .extend_from_slice(itoa::Buffer::new().format(v).as_bytes());
+    }
+
+    fn bool(&mut self, k: &str, v: bool) {
+        self.key(k);
+        self.out
+            .extend_from_slice(if v { b"true" } else { b"false" });
+    }
+
+    fn array(&mut self, k: &str, v: &[f64]) {
+        self.key(k);
+        self.out.push(b'[');
+        for (i, x) in v.iter().enumerate() {
+            if i > 0 {
+                self.out.push(b',');
+            }
+            Self::num(self.out, *x);
+        }
+        self.out.push(b']');
+    }
+
+    fn opt(&mut self, k: &str, v: Option<f64>) {
+        match v {
+            Some(x) => self.f64(k, x),
+            None => {
+                self.key(k);
+                self.out.extend_from_slice(b"null");
+            }
+        }
+    }
+
+    fn str(&mut self, k: &str, v: &str) {
+        self.key(k);
+        // Through serde_json: its escaping of the value.
+        if serde_json::to_writer(&mut *self.out, v).is_err() {
+            self.out.extend_from_slice(b"null");
+        }
+    }
+
+    fn bools(&mut self, k: &str, v: &[bool]) {
+        self.key(k);
+        self.out.push(b'[');
+        for (i, x) in v.iter().enumerate() {
+            if i > 0 {
+                self.out.push(b',');
+            }
+            self.out
+                .extend_from_slice(if *x { b"true" } else { b"false" });
+        }
+        self.out.push(b']');
+    }
+
+    fn object(&mut self, k: &str) -> Obj<'_> {
+        self.key(k);
+        Obj::new(self.out)
+    }
+}
+
+impl Drop for Obj<'_> {
+    fn drop(&mut self) {
+        self.out.push(b'}');
+    }
+}
+
+impl PlantState {
+    /// Appends the record's JSON to `out`: the same bytes as `serde_json::to_writer(out, self)`
+    /// (test `hand_written_plant_state_json_equals_serde_json`).
+    pub fn write_json(&self, out: &mut Vec<u8>) {
+        let mut o = Obj::new(out);
+        o.u64("step", self.step);
+        o.f64("t_s", self.t_s);
+        o.f64("distance_m", self.distance_m);
+        o.f64("hitch_command", self.hitch_command);
+        o.f64("hitch_position", self.hitch_position);
+        o.f64("lift_arm_angle_rad", self.lift_arm_angle_rad);
+        o.array("pose", &self.pose);
+        o.f64("draft_n", self.draft_n);
+        o.f64("draft_left_n", self.draft_left_n);
+        o.f64("draft_right_n", self.draft_right_n);
+        o.f64("lower_link_vertical_n", self.lower_link_vertical_n);
+        o.f64("top_link_horizontal_n", self.top_link_horizontal_n);
+        o.f64("lift_arm_torque_nm", self.lift_arm_torque_nm);
+        o.f64("plough_horizontal_n", self.plough_horizontal_n);
+        o.f64("plough_vertical_n", self.plough_vertical_n);
+        o.array("depths_m", &self.depths_m);
+        o.f64("mean_depth_m", self.mean_depth_m);
+        o.f64("wheel_speed_mps", self.wheel_speed_mps);
+        o.f64("ground_speed_mps", self.ground_speed_mps);
+        o.f64("slip", self.slip);
+        o.f64("mu_star", self.mu_star);
+        o.array("axle_loads_n", &self.axle_loads_n);
+        o.array("mobility_numbers", &self.mobility_numbers);
+        {
+            let f = &self.field;
+            let mut fo = o.object("field");
+            fo.f64("cone_index_kpa", f.cone_index_kpa);
+            fo.f64("bulk_unit_weight_n_m3", f.bulk_unit_weight_n_m3);
+            fo.f64("cohesion_pa", f.cohesion_pa);
+            fo.f64("friction_angle_deg", f.friction_angle_deg);
+            fo.f64("soil_metal_friction_deg", f.soil_metal_friction_deg);
+            fo.f64("adhesion_pa", f.adhesion_pa);
+            fo.f64("surface_height_m", f.surface_height_m);
+        }
+        {
+            let g = &self.flags;
+            let mut go = o.object("flags");
+            go.bool("raised", g.raised);
+            go.bool("traction_limited", g.traction_limited);
+            go.bool("solver_not_converged", g.solver_not_converged);
+            go.bool("end_of_field", g.end_of_field);
+            go.bool("ecu_timeout", g.ecu_timeout);
+        }
+    }
+}
+
 /// JSON schema of `/plant/state`.
 pub fn plant_state_schema() -> serde_json::Value {
     let num = json!({"type": "number"});
@@ -278,6 +434,27 @@ pub struct EcuState {
 }
 
 impl EcuState {
+    /// Appends the record's JSON to `out`: the same bytes as `serde_json::to_writer(out, self)`
+    /// (test `hand_written_ecu_state_json_equals_serde_json`).
+    pub fn write_json(&self, out: &mut Vec<u8>) {
+        let mut o = Obj::new(out);
+        o.f64("t_s", self.t_s);
+        o.opt("hitch_position_command", self.hitch_position_command);
+        o.str("state", self.state);
+        o.u64("exit_code", u64::from(self.exit_code));
+        o.bools("missing_inputs", &self.missing_inputs);
+        o.opt("target_position", self.target_position);
+        o.opt("draft_filtered_n", self.draft_filtered_n);
+        o.opt("draft_reference_n", self.draft_reference_n);
+        o.opt("learned_reference_n", self.learned_reference_n);
+        o.opt("draft_error_rel", self.draft_error_rel);
+        o.f64("draft_integral", self.draft_integral);
+        o.opt("slip", self.slip);
+        o.opt("slip_filtered", self.slip_filtered);
+        o.f64("slip_lift", self.slip_lift);
+        o.bool("slip_engaged", self.slip_engaged);
+    }
+
     /// From the controller's outputs.
     pub fn new(t_s: f64, o: &ControllerOutputs) -> Self {
         let d = &o.diagnostics;
@@ -497,13 +674,12 @@ impl RunChannels {
         };
         // One allocation of about the payload's size (~1.5 kB) instead of a chain of doublings.
         let mut payload = Vec::with_capacity(PLANT_STATE_CAPACITY);
-        if serde_json::to_writer(&mut payload, s).is_ok() {
-            self.put(Record::Json {
-                channel,
-                log_time_ns,
-                payload,
-            });
-        }
+        s.write_json(&mut payload);
+        self.put(Record::Json {
+            channel,
+            log_time_ns,
+            payload,
+        });
     }
 
     /// `/ecu/state` (ignored when not registered).
@@ -512,13 +688,12 @@ impl RunChannels {
             return;
         };
         let mut payload = Vec::with_capacity(ECU_STATE_CAPACITY);
-        if serde_json::to_writer(&mut payload, s).is_ok() {
-            self.put(Record::Json {
-                channel: ch,
-                log_time_ns,
-                payload,
-            });
-        }
+        s.write_json(&mut payload);
+        self.put(Record::Json {
+            channel: ch,
+            log_time_ns,
+            payload,
+        });
     }
 
     /// `/run/events`.
@@ -532,5 +707,98 @@ impl RunChannels {
             log_time_ns,
             timing,
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hitchbench_plant::config::PlantConfig;
+    use hitchbench_plant::field::FieldProfile;
+    use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs};
+
+    #[test]
+    fn hand_written_plant_state_json_equals_serde_json() {
+        let cfg = PlantConfig::from_toml_str(crate::config::DEFAULT_PLANT_TOML, "d").unwrap();
+        let field = FieldProfile::uniform(cfg.soil, 0.0, 100.0);
+        let mut plant = Plant::new(cfg, field).unwrap();
+        let mut checked = 0;
+        for k in 0..300u64 {
+            let o = plant.step(
+                &PlantInputs {
+                    hitch: HitchInput::Command(if k < 150 { 0.2 } else { 0.9 }),
+                    wheel_angular_speed_rad_s: 2.0,
+                },
+                0.01,
+            );
+            let mut s = PlantState::new(k, k as f64 * 0.01, 0.2, k % 7 == 0, &o);
+            if k == 299 {
+                // What serde_json writes as null, and numbers at the ends of the formats.
+                s.slip = f64::NAN;
+                s.mu_star = f64::INFINITY;
+                s.pose[0] = f64::NEG_INFINITY;
+                s.pose[1] = -0.0;
+                s.pose[2] = 1e-300;
+                s.pose[3] = 1.5e300;
+                s.pose[4] = 5e-324;
+                s.pose[5] = 123456789.0;
+                s.depths_m.clear();
+                s.step = u64::MAX;
+            }
+            let mut mine = Vec::new();
+            s.write_json(&mut mine);
+            let theirs = serde_json::to_vec(&s).unwrap();
+            assert_eq!(
+                String::from_utf8_lossy(&mine),
+                String::from_utf8_lossy(&theirs),
+                "step {k}"
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, 300);
+    }
+
+    #[test]
+    fn hand_written_ecu_state_json_equals_serde_json() {
+        let base = EcuState {
+            t_s: 12.34,
+            hitch_position_command: Some(0.30000000000000004),
+            state: "in_work",
+            exit_code: 40,
+            missing_inputs: [false, true, false, true],
+            target_position: None,
+            draft_filtered_n: Some(25_123.456_789),
+            draft_reference_n: Some(f64::NAN),
+            learned_reference_n: None,
+            draft_error_rel: Some(-0.0),
+            draft_integral: 1e-12,
+            slip: Some(0.1),
+            slip_filtered: None,
+            slip_lift: 0.0,
+            slip_engaged: true,
+        };
+        let variants = [
+            base.clone(),
+            EcuState {
+                state: "hold_stale",
+                hitch_position_command: None,
+                slip_engaged: false,
+                draft_integral: f64::INFINITY,
+                exit_code: 0,
+                ..base.clone()
+            },
+            EcuState {
+                state: "quote\"and\\backslash",
+                ..base
+            },
+        ];
+        for s in variants {
+            let mut mine = Vec::new();
+            s.write_json(&mut mine);
+            assert_eq!(
+                String::from_utf8_lossy(&mine),
+                String::from_utf8_lossy(&serde_json::to_vec(&s).unwrap())
+            );
+        }
     }
 }

@@ -466,12 +466,9 @@ impl BatteryField {
         origin: &str,
     ) -> Result<EcuConfig, EcuConfigError> {
         let mut e = *preset;
-        if let Some(op) = &self.operator {
-            e.apply_operator(op, text, origin, None)?;
-        } else {
-            // Still check the slip limit against the hysteresis of these parameters.
-            e.apply_operator(&OperatorToml::default(), text, origin, None)?;
-        }
+        // Without a table this still checks the slip limit against these parameters.
+        let none = OperatorToml::default();
+        e.apply_operator(self.operator.as_ref().unwrap_or(&none), text, origin, None)?;
         Ok(e)
     }
 }

@@ -209,20 +209,23 @@ impl<'a> Obj<'a> {
 
     fn bool(&mut self, k: &str, v: bool) {
         self.key(k);
-        self.out
-            .extend_from_slice(if v { b"true" } else { b"false" });
+        Self::boolean(self.out, v);
     }
 
-    fn array(&mut self, k: &str, v: &[f64]) {
+    fn list<T: Copy>(&mut self, k: &str, v: &[T], item: fn(&mut Vec<u8>, T)) {
         self.key(k);
         self.out.push(b'[');
         for (i, x) in v.iter().enumerate() {
             if i > 0 {
                 self.out.push(b',');
             }
-            Self::num(self.out, *x);
+            item(self.out, *x);
         }
         self.out.push(b']');
+    }
+
+    fn array(&mut self, k: &str, v: &[f64]) {
+        self.list(k, v, Self::num);
     }
 
     fn opt(&mut self, k: &str, v: Option<f64>) {
@@ -243,17 +246,12 @@ impl<'a> Obj<'a> {
         }
     }
 
+    fn boolean(out: &mut Vec<u8>, v: bool) {
+        out.extend_from_slice(if v { b"true" } else { b"false" });
+    }
+
     fn bools(&mut self, k: &str, v: &[bool]) {
-        self.key(k);
-        self.out.push(b'[');
-        for (i, x) in v.iter().enumerate() {
-            if i > 0 {
-                self.out.push(b',');
-            }
-            self.out
-                .extend_from_slice(if *x { b"true" } else { b"false" });
-        }
-        self.out.push(b']');
+        self.list(k, v, Self::boolean);
     }
 
     fn object(&mut self, k: &str) -> Obj<'_> {
@@ -609,6 +607,11 @@ impl RunChannels {
             decoded: Vec::new(),
             codec: codec.clone(),
         }
+    }
+
+    /// Whether anything is recorded (callers skip building records otherwise).
+    pub fn is_recorded(&self) -> bool {
+        self.handle.is_some()
     }
 
     /// The handle (`None` for an unrecorded run).

@@ -242,16 +242,18 @@ impl Ctx<'_> {
         for e in &out.events {
             self.ch.event(log, event_of(e));
         }
-        self.ch.plant_state(
-            log,
-            &PlantState::new(
-                out.index,
-                out.t_s,
-                out.hitch_command,
-                out.ecu_timeout,
-                &out.outputs,
-            ),
-        );
+        if self.ch.is_recorded() {
+            self.ch.plant_state(
+                log,
+                &PlantState::new(
+                    out.index,
+                    out.t_s,
+                    out.hitch_command,
+                    out.ecu_timeout,
+                    &out.outputs,
+                ),
+            );
+        }
         self.acc.step(&out.outputs, out.t_s);
         self.scores.step(&ScoreSample::of_step(out));
         if let Some(p) = &self.progress
@@ -525,7 +527,9 @@ fn pump_in_process(
             {
                 ctx.ch.frame(CanDirection::Rx, log, &answer, None);
                 node.on_frame(&answer, out.t_s);
-                if let Some(o) = e.last_outputs() {
+                if ctx.ch.is_recorded()
+                    && let Some(o) = e.last_outputs()
+                {
                     ctx.ch.ecu_state(log, &EcuState::new(out.t_s, o));
                 }
             }

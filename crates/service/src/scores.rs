@@ -264,35 +264,6 @@ impl ScoreSettings {
         }
         v
     }
-
-    /// Checks the ranges.
-    pub fn validate(&self) -> Result<(), String> {
-        let checks = [
-            ("target_depth_m", self.target_depth_m, 0.01, 0.6),
-            ("working_width_m", self.working_width_m, 0.1, 20.0),
-            ("settle_s", self.settle_s, 0.0, 600.0),
-            ("slip_limit", self.slip_limit, 0.0, 1.0),
-            ("depth_band", self.depth_band, 0.001, 1.0),
-            (
-                "depth_outside_band_max_s",
-                self.depth_outside_band_max_s,
-                0.0,
-                1e6,
-            ),
-            (
-                "traction_limited_max_s",
-                self.traction_limited_max_s,
-                0.0,
-                1e6,
-            ),
-        ];
-        for (k, v, lo, hi) in checks {
-            if !(v.is_finite() && v >= lo && v <= hi) {
-                return Err(format!("scores.{k} = {v}: expected {lo} ..= {hi}"));
-            }
-        }
-        Ok(())
-    }
 }
 
 /// The accumulator (one [`ScoreAcc::step`] per plant step).

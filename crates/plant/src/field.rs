@@ -517,6 +517,22 @@ impl FieldProfile {
         distance_m >= self.length_m
     }
 
+    /// Whether `parameter` may change along the field: false when no table column of it changes
+    /// and no variation of it other than a constant applies (a constant laid over a sine still
+    /// counts as varying: the answer errs on "varies").
+    pub fn may_vary(&self, parameter: Parameter) -> bool {
+        let i = parameter.index();
+        let varied = self.variations[i]
+            .iter()
+            .any(|v| !matches!(v, VariationKind::Constant { .. }));
+        let tabled = self.table.as_ref().is_some_and(|t| {
+            t.columns[i]
+                .as_ref()
+                .is_some_and(|c| c.windows(2).any(|w| w[0] != w[1]))
+        });
+        varied || tabled
+    }
+
     /// Where the profile came from (file name or "uniform").
     pub fn origin(&self) -> &str {
         &self.origin

@@ -19,6 +19,7 @@ use crate::run::{ClockMode, RunOptions, ServiceError, run};
 use crate::scores::{ScoreSettings, ScoreWeights, Scores, Violation};
 use hitchbench_ecu::config::{ConfigError as EcuConfigError, OperatorToml};
 use hitchbench_ecu::{EcuConfig, EcuParams};
+use hitchbench_plant::field::Parameter;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
@@ -429,6 +430,24 @@ impl Battery {
         Ok(cfg)
     }
 
+    /// A relative estimate of what field `i`'s run costs, for the order jobs are handed out in:
+    /// its plant steps (distance over wheel speed and step; the field's length without a
+    /// distance), times [`SURFACE_WORK_FACTOR`] when the surface height varies along the
+    /// field.
+    pub fn work_estimate(&self, i: usize) -> f64 {
+        let Some(f) = self.fields.get(i) else {
+            return 0.0;
+        };
+        let run = &f.cfg.run;
+        let distance_m = run.distance_m.unwrap_or_else(|| f.cfg.field.length_m());
+        let steps = distance_m / (run.wheel_speed_mps.max(0.1) * run.step_s);
+        if f.cfg.field.may_vary(Parameter::SurfaceHeightM) {
+            steps * SURFACE_WORK_FACTOR
+        } else {
+            steps
+        }
+    }
+
     /// The judge's settings for field `i` (its target depth, the plough's working width).
     pub fn score_settings(&self, i: usize) -> ScoreSettings {
         let mut s = self.scores;
@@ -600,6 +619,13 @@ impl Shard {
     }
 }
 
+/// How much more a plant step costs on a field whose surface height varies than on a flat one:
+/// every step then solves a new pose (Newton iterations) where a flat field's pose settles.
+/// Measured with `cargo run --release -p hitchbench-plant --example km_bench [-- --undulating]`:
+/// ~1 us per step flat, ~9.5 us undulating; the run loop, ECU and recording add about the same
+/// per step to both, so a whole run costs 2-5 times as much.
+pub const SURFACE_WORK_FACTOR: f64 = 3.0;
+
 /// One run of the battery: field `field` at grid point `point`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Job {
@@ -698,6 +724,13 @@ pub fn run_jobs(
             source,
         })?;
     }
+    // Longest first (stable, so equal estimates keep job order): a long run started last
+    // would leave the other threads idle at the end. Results stay in job order.
+    let mut order: Vec<usize> = (0..jobs.len()).collect();
+    order.sort_by(|&a, &b| {
+        let w = |k: usize| jobs.get(k).map_or(0.0, |j| battery.work_estimate(j.field));
+        w(b).total_cmp(&w(a))
+    });
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<JobResult, BatteryError>>>> =
@@ -707,7 +740,9 @@ pub fn run_jobs(
         for _ in 0..threads {
             s.spawn(|| {
                 loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&k) = order.get(next.fetch_add(1, Ordering::Relaxed)) else {
+                        break;
+                    };
                     let Some(job) = jobs.get(k) else { break };
                     if opts.stop.load(Ordering::Relaxed) {
                         break;
@@ -1008,6 +1043,28 @@ pub fn merge(parts: Vec<(String, BatteryResults)>) -> Result<BatteryResults, Bat
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_work_estimate_counts_steps_and_weights_a_varying_surface() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/battery.toml");
+        let b = Battery::from_file(&path).unwrap();
+        let by_name = |name: &str| {
+            let i = b.fields.iter().position(|f| f.name == name).unwrap();
+            (i, b.work_estimate(i))
+        };
+        // 1000 m at 2.5 m/s in 10 ms steps: 40 000 steps.
+        let (_, loam) = by_name("uniform-loam");
+        assert!((loam - 40_000.0).abs() < 1e-6, "{loam}");
+        // 1000 m at 2.2 m/s on the sine surface.
+        let (und_i, und) = by_name("undulating");
+        let steps = 1000.0 / (2.2 * 0.01);
+        assert!((und - steps * SURFACE_WORK_FACTOR).abs() < 1e-6, "{und}");
+        let longest = (0..b.fields.len())
+            .max_by(|&x, &y| b.work_estimate(x).total_cmp(&b.work_estimate(y)))
+            .unwrap();
+        assert_eq!(longest, und_i);
+        assert_eq!(b.work_estimate(b.fields.len()), 0.0);
+    }
 
     #[test]
     fn shards_partition_the_jobs() {

@@ -56,6 +56,10 @@ fn csv_interpolates_linearly_and_clamps() {
     assert_eq!(f.sample(-5.0).soil.cone_index_kpa, 1200.0);
     assert_eq!(f.sample(1e9).soil.cone_index_kpa, 800.0);
     assert!(f.is_past_end(30.0) && !f.is_past_end(29.9));
+    assert!(f.may_vary(Parameter::ConeIndexKpa) && f.may_vary(Parameter::SurfaceHeightM));
+    assert!(!f.may_vary(Parameter::CohesionPa));
+    let flat = FieldProfile::from_csv_str("distance_m,surface_height_m\n0,0.1\n10,0.1\n", "f.csv").unwrap();
+    assert!(!flat.may_vary(Parameter::SurfaceHeightM));
     // Sequential and random access give the same (deterministic) values.
     let seq: Vec<f64> = (0..3000)
         .map(|i| f.sample(i as f64 * 0.01).soil.cone_index_kpa)
@@ -116,6 +120,16 @@ value = 25
     assert_eq!(f.sample(49.9).soil.adhesion_pa, Soil::loam().adhesion_pa);
     assert_eq!(f.sample(50.0).soil.adhesion_pa, 5000.0);
     assert_eq!(f.sample(3.0).soil.friction_angle_deg, 25.0);
+    for (p, varies) in [
+        (Parameter::ConeIndexKpa, true),
+        (Parameter::SurfaceHeightM, true),
+        (Parameter::CohesionPa, true),
+        (Parameter::AdhesionPa, true),
+        (Parameter::FrictionAngleDeg, false),
+        (Parameter::BulkUnitWeightNM3, false),
+    ] {
+        assert_eq!(f.may_vary(p), varies, "{p:?}");
+    }
 }
 
 #[test]
@@ -123,6 +137,7 @@ fn uniform_profile() {
     let f = FieldProfile::uniform(Soil::loam(), 0.0, 100.0);
     assert_eq!(f.sample(50.0).soil, Soil::loam());
     assert_eq!(f.length_m(), 100.0);
+    assert!(!f.may_vary(Parameter::SurfaceHeightM));
 }
 
 // ---- one test per error rule --------------------------------------------------------------

@@ -144,6 +144,7 @@ pub fn run(args: Args) -> Result<()> {
         iface: args.iface,
         allow_tx: args.allow_tx,
         out: Some(out),
+        record_inline: false,
         scores: None,
         rt: RtOptions {
             fifo_priority: args.rt_fifo,

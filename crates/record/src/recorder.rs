@@ -1,8 +1,17 @@
-//! [`Recorder`]: a [`RecordingWriter`] on its own thread behind a bounded queue.
+//! [`Recorder`]: a [`RecordingWriter`] on its own thread behind a bounded queue, or (with
+//! [`RecorderOptions::inline`]) written on the recording threads themselves.
 //!
 //! The caller's side never blocks in `try_record*`: a full queue drops the record and counts it.
 //! The writer thread ends the current chunk at least every `flush_interval` of wall time (and on
 //! [`RecordHandle::flush`]), writing a `records_dropped` event whenever the drop count grew.
+//!
+//! Inline, every record is written by the thread that hands it over (under a mutex shared by the
+//! handles), chunks ending on the same wall-time interval. That costs the recording thread the
+//! writing but saves the queue, the hand-over of every payload to another core and its
+//! allocation there: the choice for runs that already keep every core busy (a battery's
+//! parallel jobs). Nothing is dropped inline. The clock is read every
+//! [`INLINE_CLOCK_EVERY`] records, so a chunk ends when records keep coming; the last records
+//! before a silence wait in the open chunk for the next record or [`Recorder::finish`].
 
 use std::collections::BTreeSet;
 use std::fs::File;
@@ -36,6 +45,8 @@ pub struct RecorderOptions {
     pub flush_interval: Duration,
     /// MCAP writer tuning.
     pub writer: WriterOptions,
+    /// Write on the recording threads instead of a writer thread (module docs).
+    pub inline: bool,
 }
 
 impl Default for RecorderOptions {
@@ -44,6 +55,7 @@ impl Default for RecorderOptions {
             queue_capacity: 65_536,
             flush_interval: Duration::from_millis(500),
             writer: WriterOptions::default(),
+            inline: false,
         }
     }
 }
@@ -135,10 +147,70 @@ struct Shared {
     topics: Mutex<BTreeSet<String>>,
 }
 
+/// Where a handle's commands go.
+#[derive(Clone)]
+enum Sink {
+    /// The writer thread's queue.
+    Queue(SyncSender<Command>),
+    /// The writer itself, written on the caller's thread.
+    Inline(Arc<Mutex<Inline>>),
+}
+
+/// An inline recorder's writer and the writer thread's bookkeeping.
+struct Inline {
+    /// `None` once finished.
+    writer: Option<RecordingWriter<BufWriter<File>>>,
+    /// The first write error: later records are dropped, [`Recorder::finish`] returns it.
+    failed: Option<RecordError>,
+    interval: Duration,
+    next_flush: Instant,
+    /// Commands since the clock was last read.
+    since_clock: usize,
+}
+
+impl Inline {
+    /// Handles `cmd` as the writer thread would. Err only once finished.
+    fn handle(&mut self, cmd: Command, shared: &Shared) -> Result<(), ()> {
+        let Some(writer) = self.writer.as_mut() else {
+            return Err(());
+        };
+        if self.failed.is_some() {
+            if matches!(cmd, Command::Record(_)) {
+                shared.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            return Ok(());
+        }
+        if let Err(e) = apply(writer, cmd) {
+            match e {
+                RecordError::Channel { .. } => tracing::error!("recorder: {e}"),
+                _ => {
+                    tracing::error!("{e}");
+                    self.failed = Some(e);
+                    return Ok(());
+                }
+            }
+        }
+        self.since_clock += 1;
+        if self.since_clock >= INLINE_CLOCK_EVERY {
+            self.since_clock = 0;
+            let now = Instant::now();
+            if now >= self.next_flush {
+                self.next_flush = now + self.interval;
+                let dropped = shared.dropped.load(Ordering::Relaxed);
+                if let Err(e) = writer.note_dropped(dropped).and_then(|()| writer.flush()) {
+                    tracing::error!("{e}");
+                    self.failed = Some(e);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A cloneable, `Send` handle to a running [`Recorder`]; every thread that records holds one.
 #[derive(Clone)]
 pub struct RecordHandle {
-    tx: SyncSender<Command>,
+    sink: Sink,
     shared: Arc<Shared>,
 }
 
@@ -160,7 +232,19 @@ impl RecordHandle {
     }
 
     fn send_blocking(&self, cmd: Command) -> Result<(), RecordError> {
-        self.tx.send(cmd).map_err(|_| self.stopped())
+        let sent = match &self.sink {
+            Sink::Queue(tx) => tx.send(cmd).is_ok(),
+            Sink::Inline(m) => self.inline(m, cmd),
+        };
+        if sent { Ok(()) } else { Err(self.stopped()) }
+    }
+
+    /// Hands `cmd` to an inline writer; false once finished.
+    fn inline(&self, m: &Mutex<Inline>, cmd: Command) -> bool {
+        m.lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .handle(cmd, &self.shared)
+            .is_ok()
     }
 
     fn reserve_topic(&self, topic: &str) -> Result<(), RecordError> {
@@ -287,26 +371,31 @@ impl RecordHandle {
     /// Queues `record` without blocking. Returns false (and counts a drop) if the queue is
     /// full or the writer has stopped.
     pub fn try_record(&self, record: Record) -> bool {
-        match self.tx.try_send(Command::Record(record)) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                false
-            }
+        let kept = match &self.sink {
+            Sink::Queue(tx) => match tx.try_send(Command::Record(record)) {
+                Ok(()) => true,
+                Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => false,
+            },
+            Sink::Inline(m) => self.inline(m, Command::Record(record)),
+        };
+        if !kept {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
         }
+        kept
     }
 
     /// Queues `record`, waiting for space: for virtual-time (lockstep) runs, where waiting
     /// costs no real-time deadline and every record must be kept. Returns false (and counts a
     /// drop) only if the writer has stopped.
     pub fn record_blocking(&self, record: Record) -> bool {
-        match self.tx.send(Command::Record(record)) {
-            Ok(()) => true,
-            Err(_) => {
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                false
-            }
+        let kept = match &self.sink {
+            Sink::Queue(tx) => tx.send(Command::Record(record)).is_ok(),
+            Sink::Inline(m) => self.inline(m, Command::Record(record)),
+        };
+        if !kept {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
         }
+        kept
     }
 
     /// [`Self::try_record`] of a CAN frame.
@@ -394,6 +483,8 @@ impl RecordHandle {
 pub struct Recorder {
     handle: RecordHandle,
     thread: Option<JoinHandle<Result<RecordingStats, RecordError>>>,
+    /// Not yet finished.
+    open: bool,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -413,7 +504,7 @@ impl std::ops::Deref for Recorder {
 
 impl Recorder {
     /// Creates `path` (and its parent folders), writes the header, metadata, configuration
-    /// attachment and built-in channels, and starts the writer thread.
+    /// attachment and built-in channels, and starts the writer thread (unless inline).
     pub fn create(
         path: &Path,
         options: &RecorderOptions,
@@ -437,7 +528,6 @@ impl Recorder {
             &options.writer,
             info,
         )?;
-        let (tx, rx) = sync_channel(options.queue_capacity.max(1));
         let shared = Arc::new(Shared {
             path: path.to_path_buf(),
             dropped: AtomicU64::new(0),
@@ -455,8 +545,26 @@ impl Recorder {
                 .collect(),
             ),
         });
-        let thread_shared = Arc::clone(&shared);
         let interval = options.flush_interval.max(Duration::from_millis(1));
+        if options.inline {
+            let inline = Inline {
+                writer: Some(writer),
+                failed: None,
+                interval,
+                next_flush: Instant::now() + interval,
+                since_clock: 0,
+            };
+            return Ok(Recorder {
+                handle: RecordHandle {
+                    sink: Sink::Inline(Arc::new(Mutex::new(inline))),
+                    shared,
+                },
+                thread: None,
+                open: true,
+            });
+        }
+        let (tx, rx) = sync_channel(options.queue_capacity.max(1));
+        let thread_shared = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("hitchbench-recorder".into())
             .spawn(move || writer_thread(rx, writer, &thread_shared, interval))
@@ -466,8 +574,12 @@ impl Recorder {
                 source,
             })?;
         Ok(Recorder {
-            handle: RecordHandle { tx, shared },
+            handle: RecordHandle {
+                sink: Sink::Queue(tx),
+                shared,
+            },
             thread: Some(thread),
+            open: true,
         })
     }
 
@@ -483,11 +595,31 @@ impl Recorder {
     }
 
     fn finish_inner(&mut self) -> Result<RecordingStats, RecordError> {
+        if !std::mem::take(&mut self.open) {
+            return Err(self.handle.stopped());
+        }
+        let tx = match &self.handle.sink {
+            Sink::Queue(tx) => tx,
+            Sink::Inline(m) => {
+                let (writer, failed) = {
+                    let mut g = m.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+                    (g.writer.take(), g.failed.take())
+                };
+                if let Some(e) = failed {
+                    return Err(e);
+                }
+                let Some(writer) = writer else {
+                    return Err(self.handle.stopped());
+                };
+                let dropped = self.handle.shared.dropped.load(Ordering::Relaxed);
+                return writer.finish(dropped).map(|(_, stats)| stats);
+            }
+        };
         let Some(thread) = self.thread.take() else {
             return Err(self.handle.stopped());
         };
         // If the thread already ended (after an error) the send fails; join tells why.
-        let _ = self.handle.tx.send(Command::Finish);
+        let _ = tx.send(Command::Finish);
         match thread.join() {
             Ok(res) => res,
             Err(_) => Err(RecordError::WriterStopped {
@@ -500,7 +632,7 @@ impl Recorder {
 
 impl Drop for Recorder {
     fn drop(&mut self) {
-        if self.thread.is_some() {
+        if self.open {
             match self.finish_inner() {
                 Ok(stats) => tracing::debug!(
                     path = %self.handle.shared.path.display(),
@@ -515,6 +647,10 @@ impl Drop for Recorder {
 
 /// Commands handled between two clock reads.
 const BATCH: usize = 1024;
+
+/// Commands an inline recorder handles between two clock reads (a clock read per record would
+/// cost ~3 % of a lockstep run; at 1 000 records/s this is 64 ms).
+const INLINE_CLOCK_EVERY: usize = 64;
 
 fn writer_thread(
     rx: Receiver<Command>,

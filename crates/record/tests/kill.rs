@@ -16,7 +16,8 @@ use hitchbench_record::{
 };
 
 const CHILD_ENV: &str = "HITCHBENCH_RECORD_KILL_CHILD";
-const TEST_NAME: &str = "sigkill_mid_run_loses_at_most_one_second_and_recover_rebuilds_the_file";
+/// Set (to anything) for a child recording inline.
+const INLINE_ENV: &str = "HITCHBENCH_RECORD_KILL_INLINE";
 
 fn unix_ns() -> u64 {
     SystemTime::now()
@@ -28,12 +29,11 @@ fn unix_ns() -> u64 {
 /// The child: records a frame every millisecond and a plant state every 10 ms, with the wall
 /// clock as log time, until it is killed (or 60 s pass).
 fn child(path: &str) {
-    let rec = Recorder::create(
-        std::path::Path::new(path),
-        &RecorderOptions::default(),
-        &run_info(),
-    )
-    .unwrap();
+    let opts = RecorderOptions {
+        inline: std::env::var_os(INLINE_ENV).is_some(),
+        ..RecorderOptions::default()
+    };
+    let rec = Recorder::create(std::path::Path::new(path), &opts, &run_info()).unwrap();
     let iface = rec.add_can_interface("vcan0").unwrap();
     let plant = rec
         .add_json_channel("/plant/state", "test.PlantState", plant_schema())
@@ -59,15 +59,37 @@ fn child(path: &str) {
 
 #[test]
 fn sigkill_mid_run_loses_at_most_one_second_and_recover_rebuilds_the_file() {
+    kill_and_check(
+        "sigkill_mid_run_loses_at_most_one_second_and_recover_rebuilds_the_file",
+        false,
+    );
+}
+
+/// The same for a recorder that writes on the recording thread (a battery's runs).
+#[test]
+fn sigkill_of_an_inline_recorder_loses_at_most_one_second_and_recover_rebuilds_the_file() {
+    kill_and_check(
+        "sigkill_of_an_inline_recorder_loses_at_most_one_second_and_recover_rebuilds_the_file",
+        true,
+    );
+}
+
+/// Runs the child (this test binary re-executed as `test_name`), kills it and checks what
+/// survives.
+fn kill_and_check(test_name: &str, inline: bool) {
     if let Ok(path) = std::env::var(CHILD_ENV) {
         child(&path);
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
-    let mut proc = Command::new(std::env::current_exe().unwrap())
-        .args([TEST_NAME, "--exact", "--nocapture", "--test-threads=1"])
-        .env(CHILD_ENV, &path)
+    let mut cmd = Command::new(std::env::current_exe().unwrap());
+    cmd.args([test_name, "--exact", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, &path);
+    if inline {
+        cmd.env(INLINE_ENV, "1");
+    }
+    let mut proc = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()

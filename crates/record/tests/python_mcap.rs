@@ -3,13 +3,25 @@
 mod common;
 
 use common::*;
-use hitchbench_record::RecordingReader;
+use hitchbench_record::{RecorderOptions, RecordingReader};
 
 #[test]
 fn python_mcap_reads_every_channel_and_payloads_validate_against_their_schemas() {
+    python_reads_in_full(&RecorderOptions::default());
+}
+
+#[test]
+fn python_mcap_reads_an_inline_recording_in_full() {
+    python_reads_in_full(&RecorderOptions {
+        inline: true,
+        ..RecorderOptions::default()
+    });
+}
+
+fn python_reads_in_full(opts: &RecorderOptions) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("py.mcap");
-    let (stats, c) = record_sample(&path, 400);
+    let (stats, c) = record_sample_with(&path, 400, opts);
     let py = py_check("full", &path);
     let channels = py["channels"].as_object().unwrap();
     let topics = [

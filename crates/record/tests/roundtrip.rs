@@ -164,6 +164,33 @@ fn two_identical_threaded_runs_give_identical_payloads() {
 }
 
 #[test]
+fn an_inline_recorder_records_what_the_writer_thread_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let pa = dir.path().join("threaded.mcap");
+    let pb = dir.path().join("inline.mcap");
+    let (sa, ca) = record_sample(&pa, 3000);
+    let inline = RecorderOptions {
+        inline: true,
+        ..RecorderOptions::default()
+    };
+    let (sb, cb) = record_sample_with(&pb, 3000, &inline);
+    assert_eq!(sb.dropped_records, 0);
+    assert_eq!(sa.messages_total, sb.messages_total);
+    assert_eq!((ca.rx, ca.plant, ca.decoded), (cb.rx, cb.plant, cb.decoded));
+    let read = |p: &std::path::Path| -> Vec<_> {
+        RecordingReader::open(p)
+            .unwrap()
+            .messages(&[])
+            .iter()
+            .map(|m| (m.topic.clone(), m.log_time_ns, m.data.clone()))
+            .collect()
+    };
+    let (ma, mb) = (read(&pa), read(&pb));
+    assert_eq!(ma.len() as u64, sb.messages_total);
+    assert_eq!(ma, mb);
+}
+
+#[test]
 fn a_full_queue_drops_and_counts_in_stats_events_and_metadata() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("drops.mcap");

@@ -27,6 +27,7 @@ fn main() {
             iface: None,
             allow_tx: false,
             out: Some(dir.path().join(format!("bench-{i}.mcap"))),
+            record_inline: false,
             scores: None,
             rt: RtOptions::default(),
             version: "bench".into(),

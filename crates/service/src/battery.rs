@@ -736,18 +736,18 @@ pub fn run_jobs(
     let results: Mutex<Vec<Option<Result<JobResult, BatteryError>>>> =
         Mutex::new((0..jobs.len()).map(|_| None).collect());
     let threads = opts.jobs.clamp(1, jobs.len().max(1));
+    // Jobs on every core: each records on its own thread (no writer thread competing for them).
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let inline = threads >= cores;
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| {
-                loop {
-                    let Some(&k) = order.get(next.fetch_add(1, Ordering::Relaxed)) else {
-                        break;
-                    };
+                while let Some(&k) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
                     let Some(job) = jobs.get(k) else { break };
                     if opts.stop.load(Ordering::Relaxed) {
                         break;
                     }
-                    let r = run_job(battery, job, &points(job.point), opts);
+                    let r = run_job(battery, job, &points(job.point), opts, inline);
                     let failed = r.is_err();
                     if let Ok(mut v) = results.lock()
                         && let Some(slot) = v.get_mut(k)
@@ -781,6 +781,7 @@ fn run_job(
     job: &Job,
     params: &BTreeMap<String, f64>,
     opts: &JobOptions,
+    inline: bool,
 ) -> Result<JobResult, BatteryError> {
     let field = battery
         .fields
@@ -802,6 +803,7 @@ fn run_job(
         iface: None,
         allow_tx: false,
         out,
+        record_inline: inline,
         scores: Some(settings),
         rt: Default::default(),
         version: opts.version.clone(),

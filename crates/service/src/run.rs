@@ -71,6 +71,9 @@ pub struct RunOptions {
     pub allow_tx: bool,
     /// Recording path; `None` = no recording (battery and tuning evaluations).
     pub out: Option<PathBuf>,
+    /// Write the recording on the run's own thread instead of a writer thread
+    /// ([`RecorderOptions::inline`]): for runs that already keep every core busy.
+    pub record_inline: bool,
     /// What the run's scores compare against; `None` = [`ScoreSettings`] defaults with the
     /// run's target depth and the plough's working width.
     pub scores: Option<ScoreSettings>,
@@ -351,7 +354,13 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     info.extra
         .insert("step_s".into(), cfg.run.step_s.to_string());
     let recorder = match &opts.out {
-        Some(path) => Some(Recorder::create(path, &RecorderOptions::default(), &info)?),
+        Some(path) => {
+            let ropts = RecorderOptions {
+                inline: opts.record_inline,
+                ..RecorderOptions::default()
+            };
+            Some(Recorder::create(path, &ropts, &info)?)
+        }
         None => None,
     };
     let ch = match &recorder {

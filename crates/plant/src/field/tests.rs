@@ -58,7 +58,8 @@ fn csv_interpolates_linearly_and_clamps() {
     assert!(f.is_past_end(30.0) && !f.is_past_end(29.9));
     assert!(f.may_vary(Parameter::ConeIndexKpa) && f.may_vary(Parameter::SurfaceHeightM));
     assert!(!f.may_vary(Parameter::CohesionPa));
-    let flat = FieldProfile::from_csv_str("distance_m,surface_height_m\n0,0.1\n10,0.1\n", "f.csv").unwrap();
+    let flat = FieldProfile::from_csv_str("distance_m,surface_height_m\n0,0.1\n10,0.1\n", "f.csv")
+        .unwrap();
     assert!(!flat.may_vary(Parameter::SurfaceHeightM));
     // Sequential and random access give the same (deterministic) values.
     let seq: Vec<f64> = (0..3000)

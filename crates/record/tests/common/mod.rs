@@ -118,7 +118,16 @@ pub struct SampleCounts {
 /// Records a sample run of `steps` 10 ms steps to `path`: per step one rx and one tx frame, a
 /// plant state, decoded signals; events at start and stop, timing every 100 steps.
 pub fn record_sample(path: &Path, steps: u32) -> (RecordingStats, SampleCounts) {
-    let rec = Recorder::create(path, &RecorderOptions::default(), &run_info()).unwrap();
+    record_sample_with(path, steps, &RecorderOptions::default())
+}
+
+/// [`record_sample`] with recorder options `opts`.
+pub fn record_sample_with(
+    path: &Path,
+    steps: u32,
+    opts: &RecorderOptions,
+) -> (RecordingStats, SampleCounts) {
+    let rec = Recorder::create(path, opts, &run_info()).unwrap();
     let iface = rec.add_can_interface("vcan0").unwrap();
     let plant = rec
         .add_json_channel("/plant/state", "test.PlantState", plant_schema())

@@ -1,8 +1,8 @@
 //! `hitchbench plant`: the plant service alone on a CAN interface, for a real or external ECU.
-use super::run::{load_config, out_path, print_report, progress, stop_flag};
-use anyhow::{Context, Result};
+use super::run::{Live, load_config, out_path, run_and_report};
+use anyhow::Result;
 use hitchbench_service::clock::RtOptions;
-use hitchbench_service::run::{ClockMode, RunOptions};
+use hitchbench_service::run::ClockMode;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -51,8 +51,7 @@ pub fn run(args: Args) -> Result<()> {
         true,
     )?;
     let out = out_path(args.out, &format!("{}-plant", cfg.name));
-    let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
-    let opts = RunOptions {
+    let live = Live {
         clock: if args.lockstep {
             ClockMode::Lockstep
         } else {
@@ -60,21 +59,10 @@ pub fn run(args: Args) -> Result<()> {
         },
         iface: Some(args.iface),
         allow_tx: args.allow_tx,
-        out: Some(out),
-        record_inline: false,
-        scores: None,
         rt: RtOptions {
             fifo_priority: args.rt_fifo,
             mlockall: args.mlockall,
         },
-        version: env!("CARGO_PKG_VERSION").to_string(),
-        git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
-        stop: stop_flag()?,
-        progress: bar.as_ref().map(|(f, _)| f.clone()),
     };
-    let report = hitchbench_service::run(&cfg, &opts).context("plant service failed")?;
-    if let Some((_, b)) = bar {
-        b.finish_and_clear();
-    }
-    print_report(&report, args.json)
+    run_and_report(&cfg, live, out, args.json, "plant service failed")
 }

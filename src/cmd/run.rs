@@ -133,9 +133,7 @@ pub fn run(args: Args) -> Result<()> {
         };
     }
     let out = out_path(args.out, &cfg.name);
-    let total = cfg.run.distance_m.or(Some(cfg.field.length_m()));
-    let bar = progress(total);
-    let opts = RunOptions {
+    let live = Live {
         clock: if args.realtime {
             ClockMode::Realtime
         } else {
@@ -143,23 +141,50 @@ pub fn run(args: Args) -> Result<()> {
         },
         iface: args.iface,
         allow_tx: args.allow_tx,
-        out: Some(out),
-        record_inline: false,
-        scores: None,
         rt: RtOptions {
             fifo_priority: args.rt_fifo,
             mlockall: args.mlockall,
         },
+    };
+    run_and_report(&cfg, live, out, args.json, "run failed")
+}
+
+/// How a recorded run meets the outside world: its clock, CAN interface and thread options.
+pub struct Live {
+    pub clock: ClockMode,
+    pub iface: Option<String>,
+    pub allow_tx: bool,
+    pub rt: RtOptions,
+}
+
+/// Runs `cfg` recorded to `out` with a progress bar, stopped by SIGINT/SIGTERM, and prints the
+/// report (`hitchbench run` and `hitchbench plant`); `failed` is the error's context.
+pub fn run_and_report(
+    cfg: &RunConfig,
+    live: Live,
+    out: PathBuf,
+    json: bool,
+    failed: &'static str,
+) -> Result<()> {
+    let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
+    let opts = RunOptions {
+        clock: live.clock,
+        iface: live.iface,
+        allow_tx: live.allow_tx,
+        out: Some(out),
+        record_inline: false,
+        scores: None,
+        rt: live.rt,
         version: env!("CARGO_PKG_VERSION").to_string(),
         git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
         stop: stop_flag()?,
         progress: bar.as_ref().map(|(f, _)| f.clone()),
     };
-    let report = hitchbench_service::run(&cfg, &opts).context("run failed")?;
+    let report = hitchbench_service::run(cfg, &opts).context(failed)?;
     if let Some((_, b)) = bar {
         b.finish_and_clear();
     }
-    print_report(&report, args.json)
+    print_report(&report, json)
 }
 
 /// Prints the summary (text on stdout, or one JSON object).

@@ -153,24 +153,35 @@ enum Sink {
     /// The writer thread's queue.
     Queue(SyncSender<Command>),
     /// The writer itself, written on the caller's thread.
-    Inline(Arc<Mutex<Inline>>),
+    Inline(Arc<Mutex<Writing>>),
 }
 
-/// An inline recorder's writer and the writer thread's bookkeeping.
-struct Inline {
+/// The writer and its bookkeeping: the writer thread's state, and an inline recorder's.
+struct Writing {
     /// `None` once finished.
     writer: Option<RecordingWriter<BufWriter<File>>>,
     /// The first write error: later records are dropped, [`Recorder::finish`] returns it.
     failed: Option<RecordError>,
     interval: Duration,
     next_flush: Instant,
-    /// Commands since the clock was last read.
+    /// Commands since the clock was last read (inline).
     since_clock: usize,
 }
 
-impl Inline {
-    /// Handles `cmd` as the writer thread would. Err only once finished.
-    fn handle(&mut self, cmd: Command, shared: &Shared) -> Result<(), ()> {
+impl Writing {
+    fn new(writer: RecordingWriter<BufWriter<File>>, interval: Duration) -> Self {
+        Writing {
+            writer: Some(writer),
+            failed: None,
+            interval,
+            next_flush: Instant::now() + interval,
+            since_clock: 0,
+        }
+    }
+
+    /// Writes `cmd` (a record after a write error is dropped and counted). Err only once
+    /// finished.
+    fn apply(&mut self, cmd: Command, shared: &Shared) -> Result<(), ()> {
         let Some(writer) = self.writer.as_mut() else {
             return Err(());
         };
@@ -182,28 +193,58 @@ impl Inline {
         }
         if let Err(e) = apply(writer, cmd) {
             match e {
+                // A bad registration or record is the caller's error: log it, keep going.
                 RecordError::Channel { .. } => tracing::error!("recorder: {e}"),
                 _ => {
-                    tracing::error!("{e}");
-                    self.failed = Some(e);
-                    return Ok(());
-                }
-            }
-        }
-        self.since_clock += 1;
-        if self.since_clock >= INLINE_CLOCK_EVERY {
-            self.since_clock = 0;
-            let now = Instant::now();
-            if now >= self.next_flush {
-                self.next_flush = now + self.interval;
-                let dropped = shared.dropped.load(Ordering::Relaxed);
-                if let Err(e) = writer.note_dropped(dropped).and_then(|()| writer.flush()) {
                     tracing::error!("{e}");
                     self.failed = Some(e);
                 }
             }
         }
         Ok(())
+    }
+
+    /// [`Self::apply`] on the recording thread, reading the clock every
+    /// [`INLINE_CLOCK_EVERY`] commands for the periodic chunk end.
+    fn apply_inline(&mut self, cmd: Command, shared: &Shared) -> Result<(), ()> {
+        self.apply(cmd, shared)?;
+        self.since_clock += 1;
+        if self.since_clock >= INLINE_CLOCK_EVERY {
+            self.since_clock = 0;
+            self.flush_if_due(Instant::now(), shared);
+        }
+        Ok(())
+    }
+
+    /// Ends the chunk (noting the drop count) if the flush interval has passed at `now`.
+    fn flush_if_due(&mut self, now: Instant, shared: &Shared) {
+        if now < self.next_flush {
+            return;
+        }
+        self.next_flush = now + self.interval;
+        if let (Some(writer), None) = (self.writer.as_mut(), &self.failed) {
+            let dropped = shared.dropped.load(Ordering::Relaxed);
+            if let Err(e) = writer.note_dropped(dropped).and_then(|()| writer.flush()) {
+                tracing::error!("{e}");
+                self.failed = Some(e);
+            }
+        }
+    }
+
+    /// Finalises the file, or returns the first write error.
+    fn finish(&mut self, shared: &Shared) -> Result<RecordingStats, RecordError> {
+        let writer = self.writer.take();
+        if let Some(e) = self.failed.take() {
+            return Err(e);
+        }
+        let Some(writer) = writer else {
+            return Err(RecordError::WriterStopped {
+                path: shared.path.clone(),
+                detail: "the recording was already finished".into(),
+            });
+        };
+        let (_, stats) = writer.finish(shared.dropped.load(Ordering::Relaxed))?;
+        Ok(stats)
     }
 }
 
@@ -240,10 +281,10 @@ impl RecordHandle {
     }
 
     /// Hands `cmd` to an inline writer; false once finished.
-    fn inline(&self, m: &Mutex<Inline>, cmd: Command) -> bool {
+    fn inline(&self, m: &Mutex<Writing>, cmd: Command) -> bool {
         m.lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner())
-            .handle(cmd, &self.shared)
+            .apply_inline(cmd, &self.shared)
             .is_ok()
     }
 
@@ -547,13 +588,7 @@ impl Recorder {
         });
         let interval = options.flush_interval.max(Duration::from_millis(1));
         if options.inline {
-            let inline = Inline {
-                writer: Some(writer),
-                failed: None,
-                interval,
-                next_flush: Instant::now() + interval,
-                since_clock: 0,
-            };
+            let inline = Writing::new(writer, interval);
             return Ok(Recorder {
                 handle: RecordHandle {
                     sink: Sink::Inline(Arc::new(Mutex::new(inline))),
@@ -601,18 +636,10 @@ impl Recorder {
         let tx = match &self.handle.sink {
             Sink::Queue(tx) => tx,
             Sink::Inline(m) => {
-                let (writer, failed) = {
-                    let mut g = m.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-                    (g.writer.take(), g.failed.take())
-                };
-                if let Some(e) = failed {
-                    return Err(e);
-                }
-                let Some(writer) = writer else {
-                    return Err(self.handle.stopped());
-                };
-                let dropped = self.handle.shared.dropped.load(Ordering::Relaxed);
-                return writer.finish(dropped).map(|(_, stats)| stats);
+                return m
+                    .lock()
+                    .unwrap_or_else(|poisoned| poisoned.into_inner())
+                    .finish(&self.handle.shared);
             }
         };
         let Some(thread) = self.thread.take() else {
@@ -654,25 +681,15 @@ const INLINE_CLOCK_EVERY: usize = 64;
 
 fn writer_thread(
     rx: Receiver<Command>,
-    mut writer: RecordingWriter<BufWriter<File>>,
+    writer: RecordingWriter<BufWriter<File>>,
     shared: &Shared,
     interval: Duration,
 ) -> Result<RecordingStats, RecordError> {
-    let mut failed: Option<RecordError> = None;
-    let mut next_flush = Instant::now() + interval;
+    let mut w = Writing::new(writer, interval);
     'outer: loop {
         let now = Instant::now();
-        if now >= next_flush {
-            if failed.is_none() {
-                let dropped = shared.dropped.load(Ordering::Relaxed);
-                if let Err(e) = writer.note_dropped(dropped).and_then(|()| writer.flush()) {
-                    tracing::error!("{e}");
-                    failed = Some(e);
-                }
-            }
-            next_flush = now + interval;
-        }
-        let first = match rx.recv_timeout(next_flush.saturating_duration_since(now)) {
+        w.flush_if_due(now, shared);
+        let first = match rx.recv_timeout(w.next_flush.saturating_duration_since(now)) {
             Ok(cmd) => cmd,
             Err(RecvTimeoutError::Timeout) => continue,
             Err(RecvTimeoutError::Disconnected) => break,
@@ -683,31 +700,15 @@ fn writer_thread(
             if matches!(c, Command::Finish) {
                 break 'outer;
             }
-            if failed.is_some() {
-                if matches!(c, Command::Record(_)) {
-                    shared.dropped.fetch_add(1, Ordering::Relaxed);
-                }
-            } else if let Err(e) = apply(&mut writer, c) {
-                match e {
-                    // A bad registration or record is the caller's error: log it, keep going.
-                    RecordError::Channel { .. } => tracing::error!("recorder: {e}"),
-                    _ => {
-                        tracing::error!("{e}");
-                        failed = Some(e);
-                    }
-                }
-            }
+            // The writer is only taken by `finish` below.
+            let _ = w.apply(c, shared);
             handled += 1;
             if handled < BATCH {
                 cmd = rx.try_recv().ok();
             }
         }
     }
-    if let Some(e) = failed {
-        return Err(e);
-    }
-    let (_, stats) = writer.finish(shared.dropped.load(Ordering::Relaxed))?;
-    Ok(stats)
+    w.finish(shared)
 }
 
 fn apply(w: &mut RecordingWriter<BufWriter<File>>, cmd: Command) -> Result<(), RecordError> {

@@ -161,7 +161,16 @@ fn battery_writes_one_readable_mcap_per_run_and_a_table() {
             c["statistics"]["channel_message_counts"],
             c["messages_per_topic"]
         );
-        assert!(c["messages_per_topic"]["/plant/state"].as_u64().unwrap() > 1000);
+        let topics = c["messages_per_topic"].as_object().unwrap();
+        assert!(topics["/plant/state"].as_u64().unwrap() > 1000);
+        // Raw frames both ways, the ECU's state; no decoded channels by default.
+        for t in ["/can/rx", "/can/tx", "/ecu/state"] {
+            assert!(topics[t].as_u64().unwrap() > 1000, "{t}: {topics:?}");
+        }
+        assert!(
+            !topics.keys().any(|t| t.starts_with("/can/decoded/")),
+            "{topics:?}"
+        );
     }
     // The CSV table has a header and one row per field plus the total.
     let csv = run_ok(&["battery", "--battery", &short(), "--no-record", "--csv"]);
@@ -170,6 +179,58 @@ fn battery_writes_one_readable_mcap_per_run_and_a_table() {
     assert!(
         lines[0].starts_with("point,field,cost,depth_rms_cm"),
         "{csv}"
+    );
+}
+
+/// `[battery] record_decoded = true` adds the decoded channels: one decoded record per
+/// received (ECU) frame, as Python's `mcap` counts them.
+#[test]
+fn record_decoded_adds_a_decoded_record_per_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let short_text = std::fs::read_to_string(short()).unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let text = short_text
+        .replace("[battery]\n", "[battery]\nrecord_decoded = true\n")
+        .replace("\"../../", &format!("\"{}/../../", data.display()));
+    assert!(text.contains("record_decoded = true"));
+    let battery = dir.path().join("decoded.toml");
+    std::fs::write(&battery, text).unwrap();
+    let out_dir = dir.path().join("rec");
+    let results = dir.path().join("r.json");
+    run_ok(&[
+        "battery",
+        "--battery",
+        battery.to_str().unwrap(),
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+    ]);
+    let r = read_json(&results);
+    let first = r["results"][0]["recording"].as_str().unwrap().to_string();
+    let out = Command::new(python())
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/record/tests/py/check_recording.py"),
+        )
+        .arg("full")
+        .arg(&first)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c = json(&String::from_utf8_lossy(&out.stdout));
+    assert_eq!(c["invalid_count"], 0, "{}", c["invalid"]);
+    let topics = c["messages_per_topic"].as_object().unwrap();
+    let rx = topics["/can/rx"].as_u64().unwrap();
+    assert!(rx > 1000);
+    // The ECU sends one message (the hitch command) in lockstep: every rx frame is decoded.
+    assert_eq!(
+        topics["/can/decoded/HitchPtoCommands"].as_u64(),
+        Some(rx),
+        "{topics:?}"
     );
 }
 

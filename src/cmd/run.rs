@@ -173,6 +173,7 @@ pub fn run_and_report(
         allow_tx: live.allow_tx,
         out: Some(out),
         record_inline: false,
+        record_decoded: true,
         scores: None,
         rt: live.rt,
         version: env!("CARGO_PKG_VERSION").to_string(),

@@ -28,6 +28,7 @@ fn main() {
             allow_tx: false,
             out: Some(dir.path().join(format!("bench-{i}.mcap"))),
             record_inline: false,
+            record_decoded: true,
             scores: None,
             rt: RtOptions::default(),
             version: "bench".into(),

@@ -113,6 +113,10 @@ pub struct Battery {
     pub weights: ScoreWeights,
     /// Added per hard violation to the objective `hitchbench tune` minimises.
     pub violation_penalty: f64,
+    /// Whether the recordings hold `/can/decoded/*` (`[battery] record_decoded`, default
+    /// false: with the emulated ECU on the in-memory bus every decoded signal is also in
+    /// `/plant/state` or `/ecu/state`, and the decoded channels cost ~15 % of a battery's CPU).
+    pub record_decoded: bool,
     /// The fields, in file order.
     pub fields: Vec<BatteryField>,
     text: Arc<String>,
@@ -137,6 +141,7 @@ struct RawHeader {
     name: Option<String>,
     run: Option<Spanned<String>>,
     ecu: Option<Spanned<String>>,
+    record_decoded: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -365,6 +370,7 @@ impl Battery {
             scores,
             weights,
             violation_penalty,
+            record_decoded: raw.battery.record_decoded.unwrap_or(false),
             fields,
             text: Arc::new(text.to_string()),
             field_hashes,
@@ -804,6 +810,7 @@ fn run_job(
         allow_tx: false,
         out,
         record_inline: inline,
+        record_decoded: battery.record_decoded,
         scores: Some(settings),
         rt: Default::default(),
         version: opts.version.clone(),

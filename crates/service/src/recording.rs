@@ -547,14 +547,18 @@ pub struct RunChannels {
 }
 
 impl RunChannels {
-    /// Registers the channels. `blocking` = wait for queue space (virtual time).
+    /// Registers the channels. `blocking` = wait for queue space (virtual time); `decoded` =
+    /// a `/can/decoded/<message>` channel per mapped message with signals (else frames are
+    /// recorded raw only).
     pub fn register(
         handle: RecordHandle,
         codec: &MappedCodec,
         iface: &str,
         ecu_state: bool,
         blocking: bool,
+        decoded: bool,
     ) -> Result<Self, RecordError> {
+        let want_decoded = decoded;
         let plant_state = handle.add_json_channel(
             TOPIC_PLANT_STATE,
             "hitchbench.PlantState",
@@ -571,7 +575,11 @@ impl RunChannels {
         };
         let iface = handle.add_can_interface(iface)?;
         let mut decoded = vec![None; codec.database().messages().len()];
-        for m in codec.messages() {
+        if !want_decoded {
+            // No decoded channels: `frame` then skips decoding altogether.
+            decoded.clear();
+        }
+        for m in codec.messages().iter().filter(|_| want_decoded) {
             let specs: Vec<SignalSpec> = m
                 .signals
                 .iter()
@@ -652,6 +660,9 @@ impl RunChannels {
                 log_time_ns,
                 frame: rec,
             });
+        }
+        if self.decoded.is_empty() {
+            return;
         }
         let mut values = [f64::NAN; 64];
         let mut n = 0usize;

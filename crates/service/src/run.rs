@@ -74,6 +74,9 @@ pub struct RunOptions {
     /// Write the recording on the run's own thread instead of a writer thread
     /// ([`RecorderOptions::inline`]): for runs that already keep every core busy.
     pub record_inline: bool,
+    /// Record `/can/decoded/<message>` channels next to the raw frames (battery runs may
+    /// leave them out: their signals are also in `/plant/state` and `/ecu/state`).
+    pub record_decoded: bool,
     /// What the run's scores compare against; `None` = [`ScoreSettings`] defaults with the
     /// run's target depth and the plough's working width.
     pub scores: Option<ScoreSettings>,
@@ -386,6 +389,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
                 &interface,
                 cfg.ecu.is_some(),
                 lockstep,
+                opts.record_decoded,
             )?
         }
         None => RunChannels::unrecorded(&cfg.codec),

@@ -293,8 +293,9 @@ fn checked(
     }
 }
 
-/// `origin:line:column` (1-based) of the start of `span` in `text`.
-fn locate(text: &str, origin: &str, span: Option<Range<usize>>) -> String {
+/// `origin:line:column` (1-based, the column in characters) of the start of `span` in `text`;
+/// `origin` alone without a span. The service's configuration files use it too.
+pub fn locate(text: &str, origin: &str, span: Option<Range<usize>>) -> String {
     let Some(span) = span else {
         return origin.to_owned();
     };

@@ -16,7 +16,6 @@ use hitchbench_plant::config::PlantConfig;
 use hitchbench_plant::field::FieldProfile;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::ops::Range;
 use std::path::{Path, PathBuf};
 use toml::Spanned;
 
@@ -212,18 +211,8 @@ struct RawCan {
     dbc: Option<PathBuf>,
 }
 
-/// `file:line:column` of byte `span.start` in `text`.
-pub fn locate(text: &str, origin: &str, span: Option<Range<usize>>) -> String {
-    match span {
-        Some(s) => {
-            let upto = text.get(..s.start.min(text.len())).unwrap_or("");
-            let line = upto.matches('\n').count() + 1;
-            let col = upto.rfind('\n').map_or(upto.len(), |i| upto.len() - i - 1) + 1;
-            format!("{origin}:{line}:{col}")
-        }
-        None => origin.to_string(),
-    }
-}
+/// `file:line:column` of byte `span.start` in `text` (the ECU configuration's helper).
+pub use hitchbench_ecu::config::locate;
 
 struct Range64 {
     key: &'static str,

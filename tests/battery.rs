@@ -110,6 +110,27 @@ fn shards_merged_equal_the_unsharded_run_over_a_grid() {
     );
 }
 
+/// Python's `mcap` reads `recording` in full (crates/record/tests/py/check_recording.py): its
+/// report, with no payload failing its schema.
+fn python_check(recording: &Path) -> serde_json::Value {
+    let out = Command::new(python())
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/record/tests/py/check_recording.py"),
+        )
+        .arg("full")
+        .arg(recording)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c = json(&String::from_utf8_lossy(&out.stdout));
+    assert_eq!(c["invalid_count"], 0, "{}", c["invalid"]);
+    c
+}
+
 #[test]
 fn battery_writes_one_readable_mcap_per_run_and_a_table() {
     let dir = tempfile::tempdir().unwrap();
@@ -141,22 +162,7 @@ fn battery_writes_one_readable_mcap_per_run_and_a_table() {
     assert_eq!(files.len(), 3, "{files:?}");
     for (f, res) in files.iter().zip(r["results"].as_array().unwrap()) {
         assert_eq!(res["recording"], f.display().to_string());
-        let out = Command::new(python())
-            .arg(
-                Path::new(env!("CARGO_MANIFEST_DIR"))
-                    .join("crates/record/tests/py/check_recording.py"),
-            )
-            .arg("full")
-            .arg(f)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let c = json(&String::from_utf8_lossy(&out.stdout));
-        assert_eq!(c["invalid_count"], 0, "{}", c["invalid"]);
+        let c = python_check(f);
         assert_eq!(
             c["statistics"]["channel_message_counts"],
             c["messages_per_topic"]
@@ -208,21 +214,7 @@ fn record_decoded_adds_a_decoded_record_per_frame() {
     ]);
     let r = read_json(&results);
     let first = r["results"][0]["recording"].as_str().unwrap().to_string();
-    let out = Command::new(python())
-        .arg(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/record/tests/py/check_recording.py"),
-        )
-        .arg("full")
-        .arg(&first)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let c = json(&String::from_utf8_lossy(&out.stdout));
-    assert_eq!(c["invalid_count"], 0, "{}", c["invalid"]);
+    let c = python_check(Path::new(&first));
     let topics = c["messages_per_topic"].as_object().unwrap();
     let rx = topics["/can/rx"].as_u64().unwrap();
     assert!(rx > 1000);

@@ -115,7 +115,7 @@ pub struct Battery {
     pub violation_penalty: f64,
     /// Whether the recordings hold `/can/decoded/*` (`[battery] record_decoded`, default
     /// false: with the emulated ECU on the in-memory bus every decoded signal is also in
-    /// `/plant/state` or `/ecu/state`, and the decoded channels cost ~15 % of a battery's CPU).
+    /// `/plant/state` or `/ecu/state`, and the decoded channels cost ~20 % of a battery's CPU).
     pub record_decoded: bool,
     /// The fields, in file order.
     pub fields: Vec<BatteryField>,

@@ -547,8 +547,8 @@ pub struct RunChannels {
 }
 
 impl RunChannels {
-    /// Registers the channels. `blocking` = wait for queue space (virtual time); `decoded` =
-    /// a `/can/decoded/<message>` channel per mapped message with signals (else frames are
+    /// Registers the channels. `blocking` = wait for queue space (virtual time);
+    /// `record_decoded` = a `/can/decoded/<message>` channel per mapped message with signals (else frames are
     /// recorded raw only).
     pub fn register(
         handle: RecordHandle,
@@ -556,9 +556,8 @@ impl RunChannels {
         iface: &str,
         ecu_state: bool,
         blocking: bool,
-        decoded: bool,
+        record_decoded: bool,
     ) -> Result<Self, RecordError> {
-        let want_decoded = decoded;
         let plant_state = handle.add_json_channel(
             TOPIC_PLANT_STATE,
             "hitchbench.PlantState",
@@ -575,11 +574,11 @@ impl RunChannels {
         };
         let iface = handle.add_can_interface(iface)?;
         let mut decoded = vec![None; codec.database().messages().len()];
-        if !want_decoded {
+        if !record_decoded {
             // No decoded channels: `frame` then skips decoding altogether.
             decoded.clear();
         }
-        for m in codec.messages().iter().filter(|_| want_decoded) {
+        for m in codec.messages().iter().filter(|_| record_decoded) {
             let specs: Vec<SignalSpec> = m
                 .signals
                 .iter()

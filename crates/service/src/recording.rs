@@ -548,8 +548,8 @@ pub struct RunChannels {
 
 impl RunChannels {
     /// Registers the channels. `blocking` = wait for queue space (virtual time);
-    /// `record_decoded` = a `/can/decoded/<message>` channel per mapped message with signals (else frames are
-    /// recorded raw only).
+    /// `record_decoded` = a `/can/decoded/<message>` channel per mapped message with signals
+    /// (else frames are recorded raw only).
     pub fn register(
         handle: RecordHandle,
         codec: &MappedCodec,

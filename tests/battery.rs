@@ -6,7 +6,7 @@
 
 mod replay_common;
 
-use replay_common::{python, run, run_ok};
+use replay_common::{hitchbench, python, run, run_ok};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -224,6 +224,77 @@ fn record_decoded_adds_a_decoded_record_per_frame() {
         Some(rx),
         "{topics:?}"
     );
+}
+
+/// SIGINT mid-battery: the running jobs stop at their next step, their recordings (written
+/// inline: one job per core) are finalised and read in full by Python's `mcap`, the jobs not
+/// started are skipped, and the results written are those of the stopped runs.
+#[test]
+fn sigint_mid_battery_finalises_every_recording_and_keeps_the_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("rec");
+    let results = dir.path().join("r.json");
+    let battery = Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs/battery.toml");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let child = hitchbench()
+        .args(["battery", "--battery"])
+        .arg(&battery)
+        .arg("--out-dir")
+        .arg(&out_dir)
+        .arg("--results")
+        .arg(&results)
+        .args(["--jobs", &cores.to_string()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first recording to grow past its header, then interrupt.
+    let t0 = std::time::Instant::now();
+    loop {
+        let grown = std::fs::read_dir(&out_dir).ok().is_some_and(|d| {
+            d.flatten()
+                .any(|e| e.metadata().is_ok_and(|m| m.len() > 100_000))
+        });
+        if grown {
+            break;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(30),
+            "no recording grew"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: plain kill(2) on our own child's pid.
+    let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{}: {stderr}", out.status);
+    let r = read_json(&results);
+    let done = r["results"].as_array().unwrap();
+    assert!(
+        !done.is_empty() && done.len() < 6,
+        "{} results: {stderr}",
+        done.len()
+    );
+    assert!(stderr.contains("stopped by signal"), "{stderr}");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), done.len(), "{files:?}");
+    for res in done {
+        let c = python_check(Path::new(res["recording"].as_str().unwrap()));
+        assert_eq!(
+            c["statistics"]["channel_message_counts"],
+            c["messages_per_topic"]
+        );
+        assert!(c["messages_per_topic"]["/plant/state"].as_u64().unwrap() > 0);
+        // A stopped run says so: its end reason is not the distance.
+        let end = res["end_reason"].as_str().unwrap();
+        assert!(!end.starts_with("distance"), "{}: {end}", res["field"]);
+    }
 }
 
 #[test]

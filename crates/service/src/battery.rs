@@ -732,9 +732,13 @@ pub fn run_jobs(
     }
     // Longest first (stable, so equal estimates keep job order): a long run started last
     // would leave the other threads idle at the end. Results stay in job order.
+    let per_field: Vec<f64> = (0..battery.fields.len())
+        .map(|i| battery.work_estimate(i))
+        .collect();
+    let estimate = |j: &Job| per_field.get(j.field).copied().unwrap_or(0.0);
     let mut order: Vec<usize> = (0..jobs.len()).collect();
     order.sort_by(|&a, &b| {
-        let w = |k: usize| jobs.get(k).map_or(0.0, |j| battery.work_estimate(j.field));
+        let w = |k: usize| jobs.get(k).map_or(0.0, estimate);
         w(b).total_cmp(&w(a))
     });
     let next = AtomicUsize::new(0);

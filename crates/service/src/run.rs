@@ -328,15 +328,13 @@ pub fn build_node(cfg: &RunConfig, lockstep: bool) -> Result<PlantNode, ServiceE
     )?)
 }
 
-/// Runs `cfg` as `opts` says, recording to `opts.out`. `emulate_ecu` = run the emulated ECU
-/// in this process (when `cfg.ecu` is set).
-pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError> {
-    let interface = opts.iface.clone().unwrap_or_else(|| "mem".to_string());
-    let lockstep = opts.clock == ClockMode::Lockstep;
+/// The recording's run metadata: build, interface, clock, the resolved configuration and the
+/// field files' hashes (built only for a recorded run).
+fn run_info(cfg: &RunConfig, opts: &RunOptions, interface: &str) -> RunInfo {
     let mut info = RunInfo {
         version: opts.version.clone(),
         git_revision: opts.git_revision.clone(),
-        interface: interface.clone(),
+        interface: interface.to_string(),
         clock_mode: opts.clock.as_str().to_string(),
         config_name: cfg.name.clone(),
         config_toml: Some(cfg.resolved_toml()),
@@ -356,13 +354,25 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     );
     info.extra
         .insert("step_s".into(), cfg.run.step_s.to_string());
+    info
+}
+
+/// Runs `cfg` as `opts` says, recording to `opts.out`. `emulate_ecu` = run the emulated ECU
+/// in this process (when `cfg.ecu` is set).
+pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError> {
+    let interface = opts.iface.clone().unwrap_or_else(|| "mem".to_string());
+    let lockstep = opts.clock == ClockMode::Lockstep;
     let recorder = match &opts.out {
         Some(path) => {
             let ropts = RecorderOptions {
                 inline: opts.record_inline,
                 ..RecorderOptions::default()
             };
-            Some(Recorder::create(path, &ropts, &info)?)
+            Some(Recorder::create(
+                path,
+                &ropts,
+                &run_info(cfg, opts, &interface),
+            )?)
         }
         None => None,
     };

@@ -1,8 +1,9 @@
 //! Deterministic JSON payload writers for the fixed records.
 //!
-//! The CAN frame writer is hand-written because `/can/*` carries the bulk of a recording (the
-//! benchmark target is 10^6 frames/s end to end): it writes the same bytes `serde_json` would for
-//! an object with the fields in schema order (checked by a test against `serde_json`), without
+//! Hand-written because these records carry the bulk of a recording (the benchmark target is
+//! 10^6 frames/s end to end): the CAN frame writer and [`JsonObject`] (for other fixed objects,
+//! the service's `/plant/state` and `/ecu/state`) write the same bytes `serde_json` would for
+//! an object with the fields in schema order (checked by tests against `serde_json`), without
 //! allocating. Everything else goes through `serde_json`, whose output for a given struct is
 //! stable (fields in declaration order).
 
@@ -10,6 +11,119 @@ use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 
 use crate::records::{CanFrameRecord, SignalSpec};
+
+/// A JSON object written straight into a buffer, in the bytes `serde_json`'s compact writer
+/// gives for a struct with the same fields in the same order: keys are plain ASCII (no
+/// escapes), numbers as serde_json formats them (zmij's shortest round trip; non-finite as
+/// `null`). About twice as fast as serde_json for `/plant/state`, which is a third of a
+/// recorded run's CPU (measured with `hitchbench battery`). `key` names must need no JSON escape.
+pub struct JsonObject<'a> {
+    out: &'a mut Vec<u8>,
+    first: bool,
+}
+
+impl<'a> JsonObject<'a> {
+    /// Opens an object (`{`) in `out`; dropping it closes the object.
+    pub fn new(out: &'a mut Vec<u8>) -> Self {
+        out.push(b'{');
+        JsonObject { out, first: true }
+    }
+
+    fn key(&mut self, k: &str) {
+        if !std::mem::take(&mut self.first) {
+            self.out.push(b',');
+        }
+        self.out.push(b'"');
+        self.out.extend_from_slice(k.as_bytes());
+        self.out.extend_from_slice(b"\":");
+    }
+
+    /// A number as serde_json writes it: shortest round trip; non-finite as `null`.
+    pub fn num(out: &mut Vec<u8>, v: f64) {
+        if v.is_finite() {
+            out.extend_from_slice(zmij::Buffer::new().format_finite(v).as_bytes());
+        } else {
+            out.extend_from_slice(b"null");
+        }
+    }
+
+    /// A number field.
+    pub fn f64(&mut self, k: &str, v: f64) {
+        self.key(k);
+        Self::num(self.out, v);
+    }
+
+    /// An unsigned integer field.
+    pub fn u64(&mut self, k: &str, v: u64) {
+        self.key(k);
+        self.out
+            .extend_from_slice(itoa::Buffer::new().format(v).as_bytes());
+    }
+
+    /// A boolean field.
+    pub fn bool(&mut self, k: &str, v: bool) {
+        self.key(k);
+        Self::boolean(self.out, v);
+    }
+
+    fn list<T: Copy>(&mut self, k: &str, v: &[T], item: fn(&mut Vec<u8>, T)) {
+        self.key(k);
+        self.out.push(b'[');
+        for (i, x) in v.iter().enumerate() {
+            if i > 0 {
+                self.out.push(b',');
+            }
+            item(self.out, *x);
+        }
+        self.out.push(b']');
+    }
+
+    /// An array of numbers.
+    pub fn array(&mut self, k: &str, v: &[f64]) {
+        self.list(k, v, Self::num);
+    }
+
+    /// A number or `null`.
+    pub fn opt(&mut self, k: &str, v: Option<f64>) {
+        match v {
+            Some(x) => self.f64(k, x),
+            None => {
+                self.key(k);
+                self.out.extend_from_slice(b"null");
+            }
+        }
+    }
+
+    /// A string field (serde_json's escaping).
+    pub fn str(&mut self, k: &str, v: &str) {
+        self.key(k);
+        // Through serde_json: its escaping of the value.
+        if serde_json::to_writer(&mut *self.out, v).is_err() {
+            self.out.extend_from_slice(b"null");
+        }
+    }
+
+    fn boolean(out: &mut Vec<u8>, v: bool) {
+        out.extend_from_slice(if v { b"true" } else { b"false" });
+    }
+
+    /// An array of booleans.
+    pub fn bools(&mut self, k: &str, v: &[bool]) {
+        self.list(k, v, Self::boolean);
+    }
+
+    /// A nested object (closed when the returned writer drops).
+    pub fn object(&mut self, k: &str) -> JsonObject<'_> {
+        self.key(k);
+        JsonObject::new(self.out)
+    }
+}
+
+impl Drop for JsonObject<'_> {
+    fn drop(&mut self) {
+        self.out.push(b'}');
+    }
+}
 
 /// Appends the JSON object of one CAN frame to `out`.
 ///
@@ -65,13 +179,8 @@ pub fn write_decoded(out: &mut Vec<u8>, keys_json: &[String], values: &[f64]) {
         out.extend_from_slice(key.as_bytes());
         out.push(b':');
         match values.get(i) {
-            Some(v) if v.is_finite() => {
-                // serde_json's float formatting (shortest round-trip); cannot fail on a Vec.
-                if serde_json::to_writer(&mut *out, v).is_err() {
-                    out.extend_from_slice(b"null");
-                }
-            }
-            _ => out.extend_from_slice(b"null"),
+            Some(v) => JsonObject::num(out, *v),
+            None => out.extend_from_slice(b"null"),
         }
     }
     out.push(b'}');

@@ -9,6 +9,7 @@
 use hitchbench_can::{Frame, MappedCodec};
 use hitchbench_ecu::ControllerOutputs;
 use hitchbench_plant::plant::PlantOutputs;
+use hitchbench_record::json::JsonObject;
 use hitchbench_record::records::TOPIC_ECU_STATE;
 use hitchbench_record::records::TOPIC_PLANT_STATE;
 use hitchbench_record::{
@@ -163,114 +164,11 @@ impl PlantState {
     }
 }
 
-/// A JSON object written straight into a buffer, in the bytes `serde_json`'s compact writer
-/// gives for a struct with the same fields in the same order: keys are plain ASCII (no
-/// escapes), numbers as serde_json formats them (zmij's shortest round trip; non-finite as
-/// `null`). About twice as fast as serde_json for `/plant/state`, which is a third of a
-/// recorded run's CPU (measured with `hitchbench battery`).
-struct Obj<'a> {
-    out: &'a mut Vec<u8>,
-    first: bool,
-}
-
-impl<'a> Obj<'a> {
-    fn new(out: &'a mut Vec<u8>) -> Self {
-        out.push(b'{');
-        Obj { out, first: true }
-    }
-
-    fn key(&mut self, k: &str) {
-        if !std::mem::take(&mut self.first) {
-            self.out.push(b',');
-        }
-        self.out.push(b'"');
-        self.out.extend_from_slice(k.as_bytes());
-        self.out.extend_from_slice(b"\":");
-    }
-
-    fn num(out: &mut Vec<u8>, v: f64) {
-        if v.is_finite() {
-            out.extend_from_slice(zmij::Buffer::new().format_finite(v).as_bytes());
-        } else {
-            out.extend_from_slice(b"null");
-        }
-    }
-
-    fn f64(&mut self, k: &str, v: f64) {
-        self.key(k);
-        Self::num(self.out, v);
-    }
-
-    fn u64(&mut self, k: &str, v: u64) {
-        self.key(k);
-        self.out
-            .extend_from_slice(itoa::Buffer::new().format(v).as_bytes());
-    }
-
-    fn bool(&mut self, k: &str, v: bool) {
-        self.key(k);
-        Self::boolean(self.out, v);
-    }
-
-    fn list<T: Copy>(&mut self, k: &str, v: &[T], item: fn(&mut Vec<u8>, T)) {
-        self.key(k);
-        self.out.push(b'[');
-        for (i, x) in v.iter().enumerate() {
-            if i > 0 {
-                self.out.push(b',');
-            }
-            item(self.out, *x);
-        }
-        self.out.push(b']');
-    }
-
-    fn array(&mut self, k: &str, v: &[f64]) {
-        self.list(k, v, Self::num);
-    }
-
-    fn opt(&mut self, k: &str, v: Option<f64>) {
-        match v {
-            Some(x) => self.f64(k, x),
-            None => {
-                self.key(k);
-                self.out.extend_from_slice(b"null");
-            }
-        }
-    }
-
-    fn str(&mut self, k: &str, v: &str) {
-        self.key(k);
-        // Through serde_json: its escaping of the value.
-        if serde_json::to_writer(&mut *self.out, v).is_err() {
-            self.out.extend_from_slice(b"null");
-        }
-    }
-
-    fn boolean(out: &mut Vec<u8>, v: bool) {
-        out.extend_from_slice(if v { b"true" } else { b"false" });
-    }
-
-    fn bools(&mut self, k: &str, v: &[bool]) {
-        self.list(k, v, Self::boolean);
-    }
-
-    fn object(&mut self, k: &str) -> Obj<'_> {
-        self.key(k);
-        Obj::new(self.out)
-    }
-}
-
-impl Drop for Obj<'_> {
-    fn drop(&mut self) {
-        self.out.push(b'}');
-    }
-}
-
 impl PlantState {
     /// Appends the record's JSON to `out`: the same bytes as `serde_json::to_writer(out, self)`
     /// (test `hand_written_plant_state_json_equals_serde_json`).
     pub fn write_json(&self, out: &mut Vec<u8>) {
-        let mut o = Obj::new(out);
+        let mut o = JsonObject::new(out);
         o.u64("step", self.step);
         o.f64("t_s", self.t_s);
         o.f64("distance_m", self.distance_m);
@@ -435,7 +333,7 @@ impl EcuState {
     /// Appends the record's JSON to `out`: the same bytes as `serde_json::to_writer(out, self)`
     /// (test `hand_written_ecu_state_json_equals_serde_json`).
     pub fn write_json(&self, out: &mut Vec<u8>) {
-        let mut o = Obj::new(out);
+        let mut o = JsonObject::new(out);
         o.f64("t_s", self.t_s);
         o.opt("hitch_position_command", self.hitch_position_command);
         o.str("state", self.state);

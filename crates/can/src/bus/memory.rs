@@ -5,7 +5,7 @@
 //! does not receive its own frames unless created with [`MemoryBus::node_with_own`]. Queues are
 //! unbounded (no drops; tests should drain).
 
-use super::{Bus, BusError, BusEvent, BusStats, TxPolicy, passes};
+use super::{Bus, BusError, BusEvent, BusStats, ErrorClassCounts, TxPolicy, passes};
 use crate::frame::Frame;
 use crate::id::IdFilter;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -76,6 +76,7 @@ impl MemoryBus {
             rx_count: AtomicU64::new(0),
             tx_count: AtomicU64::new(0),
             err_count: AtomicU64::new(0),
+            err_classes: Mutex::new(ErrorClassCounts::default()),
         }
     }
     /// Delivers a non-frame event (error frame, interface down/up) to every node, for tests.
@@ -115,6 +116,7 @@ pub struct MemoryNode {
     rx_count: AtomicU64,
     tx_count: AtomicU64,
     err_count: AtomicU64,
+    err_classes: Mutex<ErrorClassCounts>,
 }
 
 impl std::fmt::Debug for MemoryNode {
@@ -134,7 +136,13 @@ impl MemoryNode {
     fn count(&self, ev: &BusEvent) {
         match ev {
             BusEvent::Frame { .. } => self.rx_count.fetch_add(1, Ordering::Relaxed),
-            BusEvent::Error(_) => self.err_count.fetch_add(1, Ordering::Relaxed),
+            BusEvent::Error(e) => {
+                self.err_classes
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .add(e.class);
+                self.err_count.fetch_add(1, Ordering::Relaxed)
+            }
             _ => 0,
         };
     }
@@ -172,8 +180,8 @@ impl Bus for MemoryNode {
             frames_rx: self.rx_count.load(Ordering::Relaxed),
             frames_tx: self.tx_count.load(Ordering::Relaxed),
             errors_rx: self.err_count.load(Ordering::Relaxed),
-            socket_drops: 0,
-            tx_retries: 0,
+            error_classes: *self.err_classes.lock().unwrap_or_else(|p| p.into_inner()),
+            ..BusStats::default()
         }
     }
     fn tx_policy(&self) -> &TxPolicy {

@@ -6,8 +6,11 @@
 //!   tests and the zero-setup default.
 //! * [`socketcan::SocketCanBus`]: Linux SocketCAN raw socket (kernel receive timestamps, error
 //!   frames, interface down/up, SO_RXQ_OVFL drop counter, ENOBUFS retry).
-//! * [`TxPolicy`]: the bench never transmits on a non-virtual interface unless allowed.
+//! * [`TxPolicy`]: the bench never transmits on a non-virtual interface unless allowed; what
+//!   "virtual" means is decided in [`iface`] (link kind `vcan`, no hardware device, no cangw
+//!   rule; anything else or anything unreadable counts as real).
 
+pub mod iface;
 pub mod memory;
 pub mod socketcan;
 
@@ -54,18 +57,118 @@ pub struct BusErrorEvent {
 
 /// Counters of a bus node. `socket_drops` is the kernel's SO_RXQ_OVFL counter: frames dropped
 /// because this socket's receive queue was full (not visible in `ip -s link`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct BusStats {
     /// Data frames received.
     pub frames_rx: u64,
-    /// Data frames sent.
+    /// Data frames sent (the kernel took them).
     pub frames_tx: u64,
-    /// Error frames received.
+    /// Error frames received (all classes; a frame may carry several class bits).
     pub errors_rx: u64,
+    /// Error frames by class bit (`CAN_ERR_*`).
+    pub error_classes: ErrorClassCounts,
     /// Frames dropped at the socket receive queue (SO_RXQ_OVFL, cumulative).
     pub socket_drops: u64,
-    /// Writes retried after ENOBUFS (queue full; the frame was not dropped).
+    /// Writes retried after ENOBUFS (queue full; the frame was not dropped by that retry).
     pub tx_retries: u64,
+    /// Frames that never reached the bus: the interface was down or removed, the transmit
+    /// queue stayed full past the retry limit ([`BusError::TxQueueFull`]), the policy refused
+    /// them, or `write(2)` failed otherwise.
+    pub tx_failed: u64,
+}
+
+impl BusStats {
+    /// Whether any of the fault counters (error frames, socket drops, ENOBUFS retries, failed
+    /// sends) differs between `self` and `other`: the traffic counters are not compared.
+    pub fn faults_differ(&self, other: &BusStats) -> bool {
+        self.errors_rx != other.errors_rx
+            || self.socket_drops != other.socket_drops
+            || self.tx_retries != other.tx_retries
+            || self.tx_failed != other.tx_failed
+    }
+}
+
+/// Error frames counted by class, one counter per `CAN_ERR_*` bit of linux/can/error.h
+/// (an error frame with several bits set counts in each).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ErrorClassCounts {
+    /// `CAN_ERR_TX_TIMEOUT` (0x001).
+    pub tx_timeout: u64,
+    /// `CAN_ERR_LOSTARB` (0x002): lost arbitration.
+    pub lost_arbitration: u64,
+    /// `CAN_ERR_CRTL` (0x004): controller problems (error warning / passive, overflows).
+    pub controller: u64,
+    /// `CAN_ERR_PROT` (0x008): protocol violations (bit, form, stuff errors).
+    pub protocol: u64,
+    /// `CAN_ERR_TRX` (0x010): transceiver status.
+    pub transceiver: u64,
+    /// `CAN_ERR_ACK` (0x020): no acknowledgement on transmission.
+    pub no_ack: u64,
+    /// `CAN_ERR_BUSOFF` (0x040): the controller went bus-off.
+    pub bus_off: u64,
+    /// `CAN_ERR_BUSERROR` (0x080): bus error (may flood).
+    pub bus_error: u64,
+    /// `CAN_ERR_RESTARTED` (0x100): the controller restarted after bus-off.
+    pub restarted: u64,
+}
+
+impl ErrorClassCounts {
+    /// Counts one error frame of `class` (the class bits, `CAN_ERR_FLAG` removed).
+    pub fn add(&mut self, class: u32) {
+        let mut a = self.as_array();
+        for (bit, n) in Self::BITS.iter().zip(a.iter_mut()) {
+            if class & bit != 0 {
+                *n += 1;
+            }
+        }
+        *self = Self::from_array(a);
+    }
+
+    /// The class bits in the order of [`ErrorClassCounts::add`]'s counters.
+    pub const BITS: [u32; 9] = [
+        0x001, 0x002, 0x004, 0x008, 0x010, 0x020, 0x040, 0x080, 0x100,
+    ];
+
+    /// The counters as an array in the order of [`ErrorClassCounts::BITS`].
+    pub fn as_array(&self) -> [u64; 9] {
+        [
+            self.tx_timeout,
+            self.lost_arbitration,
+            self.controller,
+            self.protocol,
+            self.transceiver,
+            self.no_ack,
+            self.bus_off,
+            self.bus_error,
+            self.restarted,
+        ]
+    }
+
+    /// From an array in the order of [`ErrorClassCounts::BITS`].
+    pub fn from_array(a: [u64; 9]) -> Self {
+        let [
+            tx_timeout,
+            lost_arbitration,
+            controller,
+            protocol,
+            transceiver,
+            no_ack,
+            bus_off,
+            bus_error,
+            restarted,
+        ] = a;
+        ErrorClassCounts {
+            tx_timeout,
+            lost_arbitration,
+            controller,
+            protocol,
+            transceiver,
+            no_ack,
+            bus_off,
+            bus_error,
+            restarted,
+        }
+    }
 }
 
 /// Bus errors; every variant names the interface.
@@ -98,6 +201,19 @@ pub enum BusError {
         iface: String,
         /// Why.
         reason: String,
+    },
+    /// The interface's transmit queue stayed full (ENOBUFS) for longer than the retry limit:
+    /// the frame was not sent (a bus-off controller or a bus nobody acknowledges on).
+    #[error(
+        "CAN interface {iface}: frame not sent, the transmit queue stayed full (ENOBUFS) for {waited_ms} ms over {retries} retries"
+    )]
+    TxQueueFull {
+        /// Interface name.
+        iface: String,
+        /// Retries made for this frame.
+        retries: u64,
+        /// Time spent retrying [ms].
+        waited_ms: u64,
     },
     /// The interface is down.
     #[error(
@@ -135,7 +251,10 @@ pub trait Bus: Send + Sync {
     /// Interface or node name (for logs and errors).
     fn name(&self) -> &str;
     /// Transmits a frame. Fails with [`BusError::TxRefused`] when the [`TxPolicy`] forbids it
-    /// (never silently dropped); retries while the kernel queue is full (ENOBUFS).
+    /// (never silently dropped); retries while the kernel queue is full (ENOBUFS), on
+    /// SocketCAN for at most [`socketcan::SocketCanOptions::tx_retry_limit`], then fails with
+    /// [`BusError::TxQueueFull`]. `Ok` means the kernel took the frame; every `Err` is a frame
+    /// that did not reach the bus and is counted in [`BusStats::tx_failed`].
     fn send(&self, frame: &Frame) -> impl Future<Output = Result<(), BusError>> + Send;
     /// The next event: a frame passing the filters, an error frame, or an interface change.
     fn recv(&self) -> impl Future<Output = Result<BusEvent, BusError>> + Send;
@@ -148,12 +267,12 @@ pub trait Bus: Send + Sync {
     fn tx_policy(&self) -> &TxPolicy;
 }
 
-/// Kind of a network interface, for the transmit policy.
+/// Kind of a network interface, for the transmit policy ([`iface::classify`] decides).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum InterfaceKind {
-    /// vcan / vxcan: no real bus behind it.
+    /// A vcan with nothing behind it (link kind `vcan`, no device, no cangw rule).
     Virtual,
-    /// Anything else (real controllers, slcan, unknown).
+    /// Anything else: real controllers, slcan, vxcan, a bridged vcan, or unknown.
     Physical,
 }
 
@@ -176,25 +295,42 @@ impl TxPolicy {
     /// The rule: transmit on virtual interfaces; on any other only with `allow_tx`
     /// (`--allow-tx` / `allow_tx = true`). Logs a warning when listen-only.
     pub fn decide(iface: &str, kind: InterfaceKind, allow_tx: bool) -> TxPolicy {
-        match (kind, allow_tx) {
+        let why = match kind {
+            InterfaceKind::Virtual => format!("{iface} is a virtual CAN interface"),
+            InterfaceKind::Physical => {
+                format!("{iface} is not a vcan with nothing behind it")
+            }
+        };
+        Self::decide_for(
+            iface,
+            &iface::Classification { kind, reason: why },
+            allow_tx,
+        )
+    }
+
+    /// [`TxPolicy::decide`] with the classification's reason in the message.
+    pub fn decide_for(iface: &str, c: &iface::Classification, allow_tx: bool) -> TxPolicy {
+        match (c.kind, allow_tx) {
             (InterfaceKind::Virtual, _) => TxPolicy::Allowed {
-                reason: format!("{iface} is a virtual CAN interface"),
+                reason: c.reason.clone(),
             },
             (InterfaceKind::Physical, true) => {
                 tracing::warn!(
                     iface,
-                    "transmitting on a non-virtual CAN interface: allowed by --allow-tx / allow_tx = true"
+                    why = %c.reason,
+                    "transmitting on a CAN interface that may reach a real bus: allowed by --allow-tx / allow_tx = true"
                 );
                 TxPolicy::Allowed {
                     reason: format!(
-                        "{iface} is not virtual; transmission allowed by --allow-tx / allow_tx = true"
+                        "{}; transmission allowed by --allow-tx / allow_tx = true",
+                        c.reason
                     ),
                 }
             }
             (InterfaceKind::Physical, false) => {
                 let reason = format!(
-                    "{iface} is not a virtual (vcan/vxcan) interface, so the bench only listens; \
-                     pass --allow-tx (or set allow_tx = true) to transmit on a real bus"
+                    "{}, so the bench only listens; pass --allow-tx (or set allow_tx = true) to transmit on it",
+                    c.reason
                 );
                 tracing::warn!(iface, "{reason}");
                 TxPolicy::ListenOnly { reason }

@@ -8,10 +8,12 @@
 //! [`BusEvent::InterfaceUp`] when it is up again. A removed interface (ENODEV) is reported as
 //! down and further `recv` calls fail.
 
-use super::{Bus, BusError, BusErrorEvent, BusEvent, BusStats, InterfaceKind, TxPolicy};
+use super::{
+    Bus, BusError, BusErrorEvent, BusEvent, BusStats, ErrorClassCounts, InterfaceKind, TxPolicy,
+};
 use crate::frame::Frame;
 use crate::id::IdFilter;
-use ::socketcan::{CanErrorFrame, CanFilter, CanInterface, CanSocket, Socket, SocketOptions};
+use ::socketcan::{CanErrorFrame, CanFilter, CanSocket, Socket, SocketOptions};
 use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, SystemTime};
@@ -37,6 +39,9 @@ pub struct SocketCanOptions {
     pub receive_own: bool,
     /// Deliver error frames as [`BusEvent::Error`].
     pub error_frames: bool,
+    /// How long [`Bus::send`] retries a frame while the transmit queue is full (ENOBUFS)
+    /// before giving up with [`BusError::TxQueueFull`] (counted in `tx_failed`).
+    pub tx_retry_limit: Duration,
 }
 
 impl Default for SocketCanOptions {
@@ -47,6 +52,7 @@ impl Default for SocketCanOptions {
             rcvbuf_bytes: 4 << 20,
             receive_own: false,
             error_frames: true,
+            tx_retry_limit: Duration::from_millis(100),
         }
     }
 }
@@ -66,6 +72,9 @@ pub struct SocketCanBus {
     errors_rx: AtomicU64,
     drops: AtomicU64,
     retries: AtomicU64,
+    tx_failed: AtomicU64,
+    error_classes: [AtomicU64; 9],
+    tx_retry_limit: Duration,
 }
 
 fn map_open_error(iface: &str, op: &'static str, e: std::io::Error) -> BusError {
@@ -106,21 +115,10 @@ pub fn kernel_has_can() -> Result<(), std::io::Error> {
     Ok(())
 }
 
-/// Classifies an interface: virtual iff its sysfs node is under `/sys/devices/virtual/` and it
-/// has no CAN controller parameters (can-dev devices report clock / state over netlink; vcan and
-/// vxcan report none). Anything undeterminable is treated as physical (the safe side).
+/// Classifies an interface for the transmit policy: see [`super::iface`] for the rule
+/// (virtual only for a confirmed vcan: link kind `vcan`, no hardware device, no cangw rule).
 pub fn interface_kind(iface: &str) -> InterfaceKind {
-    let sys = std::fs::canonicalize(format!("/sys/class/net/{iface}"));
-    let under_virtual = sys.is_ok_and(|p| p.starts_with("/sys/devices/virtual"));
-    if !under_virtual {
-        return InterfaceKind::Physical;
-    }
-    match CanInterface::open(iface).and_then(|i| i.details()) {
-        Ok(d) if d.can.clock.is_none() && d.can.state.is_none() && d.can.bit_timing.is_none() => {
-            InterfaceKind::Virtual
-        }
-        _ => InterfaceKind::Physical,
-    }
+    super::iface::classify_interface(iface).kind
 }
 
 fn iface_is_up(iface: &str) -> Option<bool> {
@@ -176,8 +174,9 @@ impl SocketCanBus {
         sock.set_recv_own_msgs(opts.receive_own)
             .map_err(io("CAN_RAW_RECV_OWN_MSGS"))?;
         apply_filters(&sock, &opts.filters).map_err(io("CAN_RAW_FILTER"))?;
-        let kind = interface_kind(iface);
-        let policy = TxPolicy::decide(iface, kind, opts.allow_tx);
+        let class = super::iface::classify_interface(iface);
+        let kind = class.kind;
+        let policy = TxPolicy::decide_for(iface, &class, opts.allow_tx);
         if tokio::runtime::Handle::try_current().is_err() {
             return Err(BusError::Io {
                 iface: iface.to_string(),
@@ -214,6 +213,9 @@ impl SocketCanBus {
             errors_rx: AtomicU64::new(0),
             drops: AtomicU64::new(0),
             retries: AtomicU64::new(0),
+            tx_failed: AtomicU64::new(0),
+            error_classes: Default::default(),
+            tx_retry_limit: opts.tx_retry_limit,
         })
     }
 
@@ -314,6 +316,62 @@ impl SocketCanBus {
         write_frame(self.fd.as_raw_fd(), frame)
     }
 
+    /// One frame: waits for socket space, retries ENOBUFS with a doubling backoff (50 us to
+    /// 5 ms) for at most `tx_retry_limit`, then gives up ([`BusError::TxQueueFull`]).
+    async fn send_inner(&self, frame: &Frame) -> Result<(), BusError> {
+        self.policy.check(&self.iface)?;
+        let mut backoff = Duration::from_micros(50);
+        let started = tokio::time::Instant::now();
+        let mut retries = 0u64;
+        loop {
+            let mut guard = self.fd.writable().await.map_err(|source| BusError::Io {
+                iface: self.iface.clone(),
+                op: "poll writable",
+                source,
+            })?;
+            match guard.try_io(|_| self.write_raw(frame)) {
+                Ok(Ok(())) => {
+                    self.frames_tx.fetch_add(1, Ordering::Relaxed);
+                    return Ok(());
+                }
+                Ok(Err(e)) if e.raw_os_error() == Some(libc::ENOBUFS) => {
+                    let waited = started.elapsed();
+                    if waited >= self.tx_retry_limit {
+                        return Err(BusError::TxQueueFull {
+                            iface: self.iface.clone(),
+                            retries,
+                            waited_ms: u64::try_from(waited.as_millis()).unwrap_or(u64::MAX),
+                        });
+                    }
+                    retries += 1;
+                    self.retries.fetch_add(1, Ordering::Relaxed);
+                    drop(guard);
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_millis(5));
+                }
+                Ok(Err(e))
+                    if matches!(
+                        e.raw_os_error(),
+                        Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO)
+                    ) =>
+                {
+                    return Err(BusError::InterfaceDown {
+                        iface: self.iface.clone(),
+                        detail: e.to_string(),
+                    });
+                }
+                Ok(Err(e)) => {
+                    return Err(BusError::Io {
+                        iface: self.iface.clone(),
+                        op: "write",
+                        source: e,
+                    });
+                }
+                Err(_would_block) => continue,
+            }
+        }
+    }
+
     async fn wait_up(&self) -> Result<BusEvent, BusError> {
         loop {
             if self.gone.load(Ordering::Relaxed) {
@@ -374,47 +432,11 @@ impl Bus for SocketCanBus {
     }
 
     async fn send(&self, frame: &Frame) -> Result<(), BusError> {
-        self.policy.check(&self.iface)?;
-        let mut backoff = Duration::from_micros(50);
-        loop {
-            let mut guard = self.fd.writable().await.map_err(|source| BusError::Io {
-                iface: self.iface.clone(),
-                op: "poll writable",
-                source,
-            })?;
-            match guard.try_io(|_| self.write_raw(frame)) {
-                Ok(Ok(())) => {
-                    self.frames_tx.fetch_add(1, Ordering::Relaxed);
-                    return Ok(());
-                }
-                Ok(Err(e)) if e.raw_os_error() == Some(libc::ENOBUFS) => {
-                    // Queue full: retry, never drop.
-                    self.retries.fetch_add(1, Ordering::Relaxed);
-                    drop(guard);
-                    tokio::time::sleep(backoff).await;
-                    backoff = (backoff * 2).min(Duration::from_millis(5));
-                }
-                Ok(Err(e))
-                    if matches!(
-                        e.raw_os_error(),
-                        Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO)
-                    ) =>
-                {
-                    return Err(BusError::InterfaceDown {
-                        iface: self.iface.clone(),
-                        detail: e.to_string(),
-                    });
-                }
-                Ok(Err(e)) => {
-                    return Err(BusError::Io {
-                        iface: self.iface.clone(),
-                        op: "write",
-                        source: e,
-                    });
-                }
-                Err(_would_block) => continue,
-            }
+        let r = self.send_inner(frame).await;
+        if r.is_err() {
+            self.tx_failed.fetch_add(1, Ordering::Relaxed);
         }
+        r
     }
 
     async fn recv(&self) -> Result<BusEvent, BusError> {
@@ -440,6 +462,11 @@ impl Bus for SocketCanBus {
                 }
                 Ok(Ok(Raw::Error(e))) => {
                     self.errors_rx.fetch_add(1, Ordering::Relaxed);
+                    for (bit, n) in ErrorClassCounts::BITS.iter().zip(&self.error_classes) {
+                        if e.class & bit != 0 {
+                            n.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
                     return Ok(BusEvent::Error(e));
                 }
                 Ok(Ok(Raw::Ignored)) => continue,
@@ -483,6 +510,12 @@ impl Bus for SocketCanBus {
             errors_rx: self.errors_rx.load(Ordering::Relaxed),
             socket_drops: self.drops.load(Ordering::Relaxed),
             tx_retries: self.retries.load(Ordering::Relaxed),
+            tx_failed: self.tx_failed.load(Ordering::Relaxed),
+            error_classes: ErrorClassCounts::from_array(
+                self.error_classes
+                    .each_ref()
+                    .map(|n| n.load(Ordering::Relaxed)),
+            ),
         }
     }
 
@@ -531,8 +564,9 @@ impl SocketCanTx {
         if set_int_opt(raw, libc::SO_SNDBUFFORCE, want).is_err() {
             set_int_opt(raw, libc::SO_SNDBUF, want).map_err(io("SO_SNDBUF"))?;
         }
-        let kind = interface_kind(iface);
-        let policy = TxPolicy::decide(iface, kind, allow_tx);
+        let class = super::iface::classify_interface(iface);
+        let kind = class.kind;
+        let policy = TxPolicy::decide_for(iface, &class, allow_tx);
         Ok(SocketCanTx {
             iface: iface.to_string(),
             sock,

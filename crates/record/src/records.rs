@@ -196,11 +196,18 @@ pub enum EventKind {
     RecordsDropped,
     /// Anything else worth a line in the log.
     Info,
+    /// The CAN interface went down (detail: when and why).
+    InterfaceDown,
+    /// The CAN interface is up again (detail: when and the outage's length).
+    InterfaceUp,
+    /// The CAN socket's fault counters changed (socket drops, error frames, ENOBUFS retries,
+    /// failed sends; rate-limited; the numbers are on `/can/stats`).
+    BusCounters,
 }
 
 impl EventKind {
     /// All kinds, in schema order.
-    pub const ALL: [EventKind; 9] = [
+    pub const ALL: [EventKind; 12] = [
         EventKind::Start,
         EventKind::Stop,
         EventKind::Phase,
@@ -210,6 +217,9 @@ impl EventKind {
         EventKind::Overrun,
         EventKind::RecordsDropped,
         EventKind::Info,
+        EventKind::InterfaceDown,
+        EventKind::InterfaceUp,
+        EventKind::BusCounters,
     ];
 
     /// The snake_case name used in the JSON payload.
@@ -224,6 +234,9 @@ impl EventKind {
             EventKind::Overrun => "overrun",
             EventKind::RecordsDropped => "records_dropped",
             EventKind::Info => "info",
+            EventKind::InterfaceDown => "interface_down",
+            EventKind::InterfaceUp => "interface_up",
+            EventKind::BusCounters => "bus_counters",
         }
     }
 }

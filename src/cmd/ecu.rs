@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow};
+use hitchbench_can::Bus as _;
 use hitchbench_can::MappedCodec;
 use hitchbench_can::bus::{SocketCanBus, SocketCanOptions};
 use hitchbench_ecu::adapter;
@@ -84,6 +85,17 @@ pub fn run(args: Args) -> Result<()> {
             ticks = summary.node.ticks,
             bus_errors = summary.bus_errors,
             "stopped cleanly"
+        );
+        let st = bus.stats();
+        tracing::info!(
+            frames_rx = st.frames_rx,
+            frames_tx = st.frames_tx,
+            error_frames = st.errors_rx,
+            bus_off = st.error_classes.bus_off,
+            socket_drops = st.socket_drops,
+            tx_retries = st.tx_retries,
+            tx_failed = st.tx_failed,
+            "socket counters"
         );
         Ok(())
     })

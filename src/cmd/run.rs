@@ -224,6 +224,21 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
         "  ECU timeouts {}, overruns {}, dropped records {}",
         s.ecu_timeouts, s.overruns, s.dropped_records
     );
+    let b = &s.bus;
+    if s.interface != "mem" || s.clock_mode == "realtime" {
+        println!(
+            "  bus: {} frames rx, {} tx, {} not sent; socket drops {}, error frames {} (bus-off {}), ENOBUFS retries {}; interface down {} time(s), {:.3} s",
+            b.stats.frames_rx,
+            b.stats.frames_tx,
+            b.frames_not_sent,
+            b.stats.socket_drops,
+            b.stats.errors_rx,
+            b.stats.error_classes.bus_off,
+            b.stats.tx_retries,
+            b.interface_down_count,
+            b.interface_down_s
+        );
+    }
     if let Some(t) = &r.timing {
         println!(
             "  loop: {} cycles, lateness p50 {:.1} us, p99 {:.1} us, max {:.1} us",

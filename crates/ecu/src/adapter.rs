@@ -495,6 +495,7 @@ pub async fn run<B: Bus>(
     let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
     let mut summary = RunSummary::default();
     let mut last_reported = None;
+    let mut down_since: Option<tokio::time::Instant> = None;
     tokio::pin!(shutdown);
     tracing::info!(bus = bus.name(), "emulated hitch ECU running");
     loop {
@@ -513,11 +514,13 @@ pub async fn run<B: Bus>(
                     None
                 }
                 Ok(BusEvent::InterfaceDown { reason }) => {
-                    tracing::warn!(bus = bus.name(), %reason, "interface down; inputs will go stale");
+                    tracing::warn!(bus = bus.name(), %reason, "interface_down: inputs will go stale");
+                    down_since.get_or_insert_with(tokio::time::Instant::now);
                     None
                 }
                 Ok(BusEvent::InterfaceUp) => {
-                    tracing::info!(bus = bus.name(), "interface up again");
+                    let down_s = down_since.take().map_or(0.0, |t| t.elapsed().as_secs_f64());
+                    tracing::warn!(bus = bus.name(), down_s, "interface_up: interface up again after {down_s:.3} s");
                     None
                 }
                 Err(BusError::Closed { .. }) => break,
@@ -533,9 +536,13 @@ pub async fn run<B: Bus>(
         if let Some(frame) = out {
             match bus.send(&frame).await {
                 Ok(()) => {}
-                // The interface may go down and come back: keep running, inputs go stale.
-                Err(BusError::InterfaceDown { .. }) => {}
-                Err(e) => return Err(e.into()),
+                // Refused or closed: nothing more can be sent.
+                Err(e @ (BusError::TxRefused { .. } | BusError::Closed { .. })) => {
+                    return Err(e.into());
+                }
+                // The interface may go down and come back, a queue may stay full: the frame
+                // is lost (counted by the bus as `tx_failed`), the ECU keeps running.
+                Err(e) => tracing::debug!(bus = bus.name(), error = %e, "command frame not sent"),
             }
         }
         if let Some(o) = node.last_outputs() {

@@ -442,6 +442,41 @@ pub struct RunChannels {
     /// By DBC message index: the decoded channel and its signal count.
     decoded: Vec<Option<(DecodedChannel, usize)>>,
     codec: MappedCodec,
+    /// `/can/tx_failed` and `/can/stats` (registered by [`RunChannels::register_bus`]).
+    bus: Option<(ChannelId, ChannelId)>,
+    iface_name: String,
+}
+
+/// Topic of frames the plant tried to send that never reached the bus.
+pub const TOPIC_CAN_TX_FAILED: &str = "/can/tx_failed";
+/// Topic of the plant socket's counters ([`crate::bus_monitor::BusStatsRecord`]).
+pub const TOPIC_CAN_STATS: &str = "/can/stats";
+
+/// JSON schema of `/can/tx_failed`: the frame as on `/can/tx` (id, extended, dlc, data as
+/// base64) plus the interface and the error that kept it off the bus.
+pub fn tx_failed_schema() -> serde_json::Value {
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "hitchbench.CanTxFailed",
+        "description": "A frame the bench tried to send that never reached the bus (not on /can/tx)",
+        "type": "object",
+        "properties": {
+            "id": {"type": "integer", "minimum": 0, "maximum": 536_870_911u32},
+            "extended": {"type": "boolean"},
+            "dlc": {"type": "integer", "minimum": 0, "maximum": 8},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "interface": {"type": "string"},
+            "error": {"type": "string", "description": "why it was not sent"}
+        },
+        "required": ["id", "extended", "dlc", "data", "interface", "error"],
+        "additionalProperties": false
+    })
+}
+
+/// Standard base64 (RFC 4648, padded), as `/can/tx` writes its `data`.
+fn base64(data: &[u8]) -> String {
+    use base64::Engine as _;
+    base64::engine::general_purpose::STANDARD.encode(data)
 }
 
 impl RunChannels {
@@ -470,6 +505,7 @@ impl RunChannels {
         } else {
             None
         };
+        let iface_name = iface.to_string();
         let iface = handle.add_can_interface(iface)?;
         let mut decoded = vec![None; codec.database().messages().len()];
         if !record_decoded {
@@ -498,7 +534,65 @@ impl RunChannels {
             iface: Some(iface),
             decoded,
             codec: codec.clone(),
+            bus: None,
+            iface_name,
         })
+    }
+
+    /// Adds `/can/tx_failed` and `/can/stats` (runs on a bus: SocketCAN, or the in-memory bus
+    /// of a real-time run). No-op for an unrecorded run.
+    pub fn register_bus(&mut self) -> Result<(), RecordError> {
+        let Some(h) = &self.handle else {
+            return Ok(());
+        };
+        let failed = h.add_json_channel(
+            TOPIC_CAN_TX_FAILED,
+            "hitchbench.CanTxFailed",
+            tx_failed_schema(),
+        )?;
+        let stats = h.add_json_channel(
+            TOPIC_CAN_STATS,
+            "hitchbench.BusStats",
+            crate::bus_monitor::bus_stats_schema(),
+        )?;
+        self.bus = Some((failed, stats));
+        Ok(())
+    }
+
+    /// A frame that was not sent (`/can/tx_failed`), with the error.
+    pub fn tx_failed(&self, log_time_ns: u64, frame: &Frame, error: &str) {
+        let Some((ch, _)) = self.bus else {
+            return;
+        };
+        let v = json!({
+            "id": frame.id(),
+            "extended": frame.is_extended(),
+            "dlc": frame.len(),
+            "data": base64(frame.data()),
+            "interface": self.iface_name,
+            "error": error,
+        });
+        if let Ok(payload) = serde_json::to_vec(&v) {
+            self.put(Record::Json {
+                channel: ch,
+                log_time_ns,
+                payload,
+            });
+        }
+    }
+
+    /// A `/can/stats` record.
+    pub fn bus_stats(&self, log_time_ns: u64, r: &crate::bus_monitor::BusStatsRecord<'_>) {
+        let Some((_, ch)) = self.bus else {
+            return;
+        };
+        if let Ok(payload) = serde_json::to_vec(r) {
+            self.put(Record::Json {
+                channel: ch,
+                log_time_ns,
+                payload,
+            });
+        }
     }
 
     /// Channels that record nothing (a run without a recording).
@@ -511,6 +605,8 @@ impl RunChannels {
             iface: None,
             decoded: Vec::new(),
             codec: codec.clone(),
+            bus: None,
+            iface_name: String::new(),
         }
     }
 

@@ -15,6 +15,7 @@
 //! SIGINT/SIGTERM set [`RunOptions::stop`]: the current step finishes, the recording is
 //! finalised, the run returns normally.
 
+use crate::bus_monitor::{BusMonitor, BusSummary};
 use crate::clock::{
     LatenessStats, RtGrant, RtOptions, Schedule, TimingSummary, apply_rt_options, monotonic_now_ns,
     sleep_until_ns,
@@ -224,6 +225,8 @@ struct Ctx<'a> {
     ecu_timeouts: u64,
     /// Distance and simulated time when the tractor last made [`STALL_DISTANCE_M`] of progress.
     progress_mark: (f64, f64),
+    /// The plant bus's counters and outages, set by the bus drivers when they end.
+    bus_summary: BusSummary,
 }
 
 /// A run ends as `stalled` when the tractor travels less than this ...
@@ -404,6 +407,11 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         }
         None => RunChannels::unrecorded(&cfg.codec),
     };
+    let mut ch = ch;
+    if opts.iface.is_some() || !lockstep {
+        // A run on a bus: failed sends and the socket's counters get their channels.
+        ch.register_bus()?;
+    }
     let score_settings = opts.scores.unwrap_or_else(|| default_score_settings(cfg));
     let wall_start = SystemTime::now();
     let mut ctx = Ctx {
@@ -424,6 +432,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         })?,
         ecu_timeouts: 0,
         progress_mark: (0.0, 0.0),
+        bus_summary: BusSummary::default(),
     };
     ctx.ch.event(
         ctx.log_ns(0.0),
@@ -502,6 +511,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let mut summary = ctx.acc.finish(wall_s);
     let latency = ctx.latency_summary();
     let ecu_timeouts = ctx.ecu_timeouts;
+    let bus_summary = ctx.bus_summary;
     let scores = ctx.scores.finish();
     drop(ctx);
     let stats = recorder
@@ -515,6 +525,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     summary.ecu_timeouts = ecu_timeouts;
     summary.overruns = timing.map_or(0, |t| t.overruns);
     summary.dropped_records = stats.dropped_records;
+    summary.bus = bus_summary;
     summary.recorded_messages = stats.messages_total;
     summary.recording = opts
         .out
@@ -642,20 +653,31 @@ async fn lockstep_on_bus<B: Bus>(
     let wait = Duration::from_secs_f64(ctx.cfg.run.lockstep_answer_timeout_s);
     let mut k = 0u64;
     let mut last_answer: Option<SystemTime> = None;
+    // Outages and counters are wall-clock things: seconds since the driver started.
+    let mut mon = BusMonitor::new(bus.name());
+    let wall0 = Instant::now();
+    let wall_s = || wall0.elapsed().as_secs_f64();
     loop {
         let out = node.step(k)?;
         let log = ctx.log_ns(out.t_s);
         for (i, f) in out.frames.iter().enumerate() {
-            send_frame(bus, f).await?;
-            if i == 0
-                && let Some(t) = last_answer.take()
-            {
-                let ns = SystemTime::now()
-                    .duration_since(t)
-                    .map_or(0, |d| d.as_nanos() as u64);
-                ctx.latency.saturating_record(ns.max(1));
+            match send_frame(bus, f).await? {
+                Ok(()) => {
+                    if i == 0
+                        && let Some(t) = last_answer.take()
+                    {
+                        let ns = SystemTime::now()
+                            .duration_since(t)
+                            .map_or(0, |d| d.as_nanos() as u64);
+                        ctx.latency.saturating_record(ns.max(1));
+                    }
+                    ctx.ch.frame(CanDirection::Tx, log, f, None);
+                }
+                Err(e) => {
+                    mon.on_not_sent();
+                    ctx.ch.tx_failed(log, f, &e.to_string());
+                }
             }
-            ctx.ch.frame(CanDirection::Tx, log, f, None);
         }
         let deadline = tokio::time::Instant::now() + wait;
         loop {
@@ -670,41 +692,46 @@ async fn lockstep_on_bus<B: Bus>(
                     }
                 }
                 Ok(Ok(BusEvent::Error(e))) => {
-                    ctx.ch.event(
-                        log,
-                        RunEvent::new(
-                            EventKind::Fault,
-                            format!("CAN error frame: {}", e.description),
-                        ),
-                    );
+                    if let Some(ev) = mon.on_error_frame(wall_s(), &e) {
+                        ctx.ch.event(log, ev);
+                    }
                 }
                 Ok(Ok(BusEvent::InterfaceDown { reason })) => {
-                    ctx.ch.event(
-                        log,
-                        RunEvent::new(EventKind::Fault, format!("interface down: {reason}")),
-                    );
+                    if let Some(ev) = mon.on_interface_down(wall_s(), &reason) {
+                        ctx.ch.event(log, ev);
+                    }
                 }
                 Ok(Ok(BusEvent::InterfaceUp)) => {
-                    ctx.ch
-                        .event(log, RunEvent::new(EventKind::Info, "interface up again"));
+                    if let Some(ev) = mon.on_interface_up(wall_s()) {
+                        ctx.ch.event(log, ev);
+                    }
                 }
                 Ok(Err(e)) => return Err(e.into()),
             }
         }
+        if let Some((ev, rec)) = mon.poll(wall_s(), bus.stats()) {
+            ctx.ch.event(log, ev);
+            ctx.ch.bus_stats(log, &rec);
+        }
         ctx.ecu_timeouts = node.counters().ecu_timeouts;
         if let Some(end) = ctx.after_step(&out) {
+            let st = bus.stats();
+            ctx.ch.bus_stats(log, &mon.record(wall_s(), st, true));
+            ctx.bus_summary = mon.summary(wall_s(), st);
             return Ok(end);
         }
         k += 1;
     }
 }
 
-async fn send_frame<B: Bus>(bus: &B, f: &Frame) -> Result<(), ServiceError> {
+/// Sends one frame. `Ok(Err(e))`: the frame did not reach the bus (interface down, transmit
+/// queue full past the retry limit, a failed write) and the run goes on: the caller records
+/// it as failed, never as sent. `Err`: the run cannot go on (transmission refused, bus closed).
+async fn send_frame<B: Bus>(bus: &B, f: &Frame) -> Result<Result<(), BusError>, ServiceError> {
     match bus.send(f).await {
-        Ok(()) => Ok(()),
-        // The interface may go down and come back: the ECU will see stale inputs.
-        Err(BusError::InterfaceDown { .. }) => Ok(()),
-        Err(e) => Err(e.into()),
+        Ok(()) => Ok(Ok(())),
+        Err(e @ (BusError::TxRefused { .. } | BusError::Closed { .. })) => Err(e.into()),
+        Err(e) => Ok(Err(e)),
     }
 }
 
@@ -744,8 +771,11 @@ pub async fn ecu_task<B: Bus>(
             },
             () = sleep_opt(deadline) => node.on_timer(since(tokio::time::Instant::now()))?,
         };
-        if let Some(f) = out {
-            send_frame(bus, &f).await?;
+        if let Some(f) = out
+            && let Err(e) = send_frame(bus, &f).await?
+        {
+            // The plant side records what reaches it; the ECU's own socket counts the failure.
+            tracing::debug!(error = %e, "emulated ECU: command frame not sent");
         }
         let s = node.stats().steps;
         if s != steps {
@@ -855,8 +885,8 @@ fn realtime(
                 let out = node.step(timing.index)?;
                 let now_ns = unix_ns(SystemTime::now());
                 for f in &out.frames {
+                    // Recorded by the tx task once the kernel took it (or as failed).
                     let _ = tx_tx.send(*f);
-                    ch.frame(CanDirection::Tx, now_ns, f, None);
                 }
                 let latency_ns = newest.and_then(|a| SystemTime::now().duration_since(a).ok()).map(|d| d.as_nanos() as u64);
                 let finished = monotonic_now_ns();
@@ -900,9 +930,14 @@ fn realtime(
             source,
         })?;
 
-    // I/O tasks and the consumer of step outputs.
+    // I/O tasks and the consumer of step outputs. The monitor is shared by the tasks, which
+    // all run on this thread (current-thread runtime) and never hold it across an await.
     let plant_bus = Arc::new(plant_bus);
+    let mon = std::cell::RefCell::new(BusMonitor::new(plant_bus.name()));
+    let wall0 = Instant::now();
+    let wall_s = move || wall0.elapsed().as_secs_f64();
     let io = async {
+        let mon = &mon;
         let rx_bus = plant_bus.clone();
         let mut rx_stop = stop_rx.clone();
         let rx_task = async move {
@@ -932,14 +967,23 @@ fn realtime(
                             break;
                         }
                     }
-                    Ok(BusEvent::Error(e)) => rx_ch.event(
-                        unix_ns(SystemTime::now()),
-                        RunEvent::new(
-                            EventKind::Fault,
-                            format!("CAN error frame: {}", e.description),
-                        ),
-                    ),
-                    Ok(_) => {}
+                    Ok(BusEvent::Error(e)) => {
+                        if let Some(ev) = mon.borrow_mut().on_error_frame(wall_s(), &e) {
+                            rx_ch.event(unix_ns(SystemTime::now()), ev);
+                        }
+                    }
+                    Ok(BusEvent::InterfaceDown { reason }) => {
+                        // The socket reports the outage once; the next recv waits (polling
+                        // the interface's flags, no busy loop) until it is up.
+                        if let Some(ev) = mon.borrow_mut().on_interface_down(wall_s(), &reason) {
+                            rx_ch.event(unix_ns(SystemTime::now()), ev);
+                        }
+                    }
+                    Ok(BusEvent::InterfaceUp) => {
+                        if let Some(ev) = mon.borrow_mut().on_interface_up(wall_s()) {
+                            rx_ch.event(unix_ns(SystemTime::now()), ev);
+                        }
+                    }
                     Err(BusError::Closed { .. }) => break,
                     Err(e) => return Err(ServiceError::from(e)),
                 }
@@ -948,6 +992,7 @@ fn realtime(
         };
         let tx_bus = plant_bus.clone();
         let mut tx_stop = stop_rx.clone();
+        let tx_ch = ctx.ch.clone();
         let tx_task = async move {
             loop {
                 let f = tokio::select! {
@@ -955,7 +1000,14 @@ fn realtime(
                     _ = tx_stop.changed() => break,
                     f = tx_rx.recv() => match f { Some(f) => f, None => break },
                 };
-                send_frame(&*tx_bus, &f).await?;
+                // `/can/tx` only once the kernel took the frame; else `/can/tx_failed`.
+                match send_frame(&*tx_bus, &f).await? {
+                    Ok(()) => tx_ch.frame(CanDirection::Tx, unix_ns(SystemTime::now()), &f, None),
+                    Err(e) => {
+                        mon.borrow_mut().on_not_sent();
+                        tx_ch.tx_failed(unix_ns(SystemTime::now()), &f, &e.to_string());
+                    }
+                }
             }
             Ok::<(), ServiceError>(())
         };
@@ -968,6 +1020,7 @@ fn realtime(
             }
         };
         // Consume step outputs on a blocking-friendly poll (the loop thread sends every step).
+        let stats_bus = plant_bus.clone();
         let consume = async {
             let mut end = None;
             loop {
@@ -975,6 +1028,12 @@ fn realtime(
                     Ok((out, latency_ns)) => {
                         if latency_ns > 0 {
                             ctx.latency.saturating_record(latency_ns);
+                        }
+                        if let Some((ev, rec)) = mon.borrow_mut().poll(wall_s(), stats_bus.stats())
+                        {
+                            let now = unix_ns(SystemTime::now());
+                            ctx.ch.event(now, ev);
+                            ctx.ch.bus_stats(now, &rec);
                         }
                         if end.is_none()
                             && let Some(e) = ctx.after_step(&out)
@@ -996,6 +1055,12 @@ fn realtime(
         (end, r1.and(r2).and(r3))
     };
     let (end, io_result) = rt.block_on(io);
+    let st = plant_bus.stats();
+    let m = mon.borrow();
+    ctx.ch
+        .bus_stats(unix_ns(SystemTime::now()), &m.record(wall_s(), st, true));
+    ctx.bus_summary = m.summary(wall_s(), st);
+    drop(m);
     let (stats, grant, timeouts) = loop_thread
         .join()
         .map_err(|_| ServiceError::Panic("real-time loop"))??;

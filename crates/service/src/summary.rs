@@ -81,6 +81,9 @@ pub struct RunSummary {
     pub dropped_records: u64,
     /// Messages in the recording.
     pub recorded_messages: u64,
+    /// The plant's bus: socket counters, failed sends, interface outages (all zero for the
+    /// in-process run, which has no bus).
+    pub bus: crate::bus_monitor::BusSummary,
     /// The recording.
     pub recording: String,
 }
@@ -175,6 +178,7 @@ impl SummaryAcc {
             overruns: 0,
             dropped_records: 0,
             recorded_messages: 0,
+            bus: Default::default(),
             recording: String::new(),
         }
     }

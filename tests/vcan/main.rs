@@ -1,6 +1,7 @@
 //! vcan tests: run through a real Linux CAN stack, natively where the kernel has CAN, else each
 //! case in a throw-away QEMU micro-VM (see tests/vm/README.md and harness.rs).
 
+mod bus;
 mod can_layer;
 mod ecu;
 mod harness;
@@ -15,5 +16,6 @@ fn main() {
         ecu::cases(),
         service::cases(),
         replay::cases(),
+        bus::cases(),
     ]);
 }

@@ -67,4 +67,12 @@ pub enum RecordError {
         /// Why, as far as known.
         detail: String,
     },
+    /// A recording path that is not a regular file (a directory, a FIFO, a device).
+    #[error("{path} is {kind}, not a regular file: a recording must be an MCAP file")]
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+        /// What it is.
+        kind: &'static str,
+    },
 }

@@ -57,12 +57,14 @@ mod writer;
 
 pub use error::RecordError;
 pub use path::{default_recording_path, format_utc_compact, sha256_hex};
-pub use reader::{AttachmentInfo, ChannelInfo, Damage, ReadMode, RecordedMessage, RecordingReader};
+pub use reader::{
+    AttachmentInfo, ChannelInfo, Damage, ReadMode, RecordedMessage, RecordingReader, SkippedRange,
+};
 pub use recorder::{Record, RecordHandle, Recorder, RecorderOptions};
 pub use records::{
     CanDirection, CanFrameRecord, EventKind, LoopTiming, RecordedCanFrame, RunEvent, SignalSpec,
 };
-pub use recover::{RecoverStats, recover};
+pub use recover::{METADATA_RECOVER, RecoverStats, recover};
 pub use writer::{
     CONFIG_ATTACHMENT_NAME, CanInterfaceId, ChannelId, DecodedChannel, METADATA_FIELD_FILES,
     METADATA_RECORDING, METADATA_RUN, METADATA_USER, RecordingStats, RecordingWriter, RunInfo,

@@ -7,7 +7,10 @@
 //! chunk. Damage is located with a walk over the top-level records (opcode, length), which needs
 //! no decompression: the byte offset reported is that of the first record that cannot be read.
 
-use std::collections::BTreeMap;
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap};
+use std::fs::File;
+use std::os::unix::fs::{FileExt, FileTypeExt};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -15,6 +18,7 @@ use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use mcap::records::{Record, op};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 
 use crate::RecordError;
 use crate::records::{
@@ -115,21 +119,121 @@ pub(crate) struct SchemaInfo {
     pub data: Vec<u8>,
 }
 
-/// A recording read into memory. See the module documentation.
+/// A part of the file that tolerant reading with resynchronisation ([`RecordingReader::open_resync`])
+/// skipped: from the damaged record to the next record that could be read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkippedRange {
+    /// First byte skipped (the damaged record).
+    pub start: u64,
+    /// First byte read again (the next valid record), or the file's length.
+    pub end: u64,
+    /// What was wrong at `start`.
+    pub damage: Damage,
+    /// Chunk records in the skipped bytes (as far as their headers could be walked).
+    pub chunks: u64,
+    /// Messages lost with them, counted from the message index records that follow each
+    /// skipped chunk (`None` when those are not all readable).
+    pub messages_lost: Option<u64>,
+}
+
+impl std::fmt::Display for SkippedRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "skipped bytes {}..{} ({} bytes, {} chunk(s), ",
+            self.start,
+            self.end,
+            self.end - self.start,
+            self.chunks
+        )?;
+        match self.messages_lost {
+            Some(n) => write!(f, "{n} messages lost")?,
+            None => write!(f, "messages lost unknown")?,
+        }
+        write!(f, "): damaged {}", self.damage)
+    }
+}
+
+/// Where the bytes come from: an open file (read with `pread`, so a reader shared by `&self`
+/// needs no seek position) or a buffer.
+#[derive(Debug, Clone)]
+enum Source {
+    File(Arc<File>),
+    Mem(Arc<[u8]>),
+}
+
+impl Source {
+    /// Reads up to `buf.len()` bytes at `offset`; fewer only at the end of the data.
+    fn read_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<usize> {
+        match self {
+            Source::File(f) => {
+                let mut done = 0usize;
+                while done < buf.len() {
+                    let Some(rest) = buf.get_mut(done..) else {
+                        break;
+                    };
+                    match f.read_at(rest, offset + done as u64) {
+                        Ok(0) => break,
+                        Ok(n) => done += n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                        Err(e) => return Err(e),
+                    }
+                }
+                Ok(done)
+            }
+            Source::Mem(b) => {
+                let start = usize::try_from(offset).unwrap_or(usize::MAX).min(b.len());
+                let rest = b.get(start..).unwrap_or_default();
+                let n = buf.len().min(rest.len());
+                if let (Some(dst), Some(src)) = (buf.get_mut(..n), rest.get(..n)) {
+                    dst.copy_from_slice(src);
+                }
+                Ok(n)
+            }
+        }
+    }
+
+    /// `len` bytes at `offset`, or `None` if they are not all there (or cannot be read).
+    fn bytes_at(&self, offset: u64, len: usize) -> Option<Vec<u8>> {
+        let mut buf = vec![0u8; len];
+        match self.read_at(&mut buf, offset) {
+            Ok(n) if n == len => Some(buf),
+            _ => None,
+        }
+    }
+}
+
+/// A recording opened for reading. See the module documentation.
+///
+/// Opening makes one streaming pass over the file (channels, counts, time range, metadata,
+/// attachments, damage); messages are read again from the file on demand, chunk by chunk, so
+/// memory stays at about one chunk whatever the file's size.
 #[derive(Debug, Clone)]
 pub struct RecordingReader {
     path: PathBuf,
+    source: Source,
     pub(crate) schemas: BTreeMap<u16, SchemaInfo>,
     channels: BTreeMap<u16, ChannelInfo>,
-    /// The file itself: messages are decoded from it on demand, so memory stays at the
-    /// compressed size plus what a caller asks for.
-    bytes: Vec<u8>,
     total_messages: u64,
     time_range_ns: Option<(u64, u64)>,
     metadata: Vec<(String, BTreeMap<String, String>)>,
     attachments: Vec<AttachmentInfo>,
     damage: Option<Damage>,
     file_len: u64,
+    /// Byte offsets where a pass over the file starts: 0, then (resynchronising) the resume
+    /// point after each skipped range.
+    segments: Vec<u64>,
+    /// Read records that carry log times (chunks, unchunked messages), by offset: end offset
+    /// and earliest log time. Drives the log-time merge of [`Self::for_each_message_by_time`].
+    timed: Vec<(u64, u64)>,
+    /// `suffix_min[i]`: the earliest log time of `timed[i..]`.
+    suffix_min: Vec<u64>,
+    skipped: Vec<SkippedRange>,
+    resync: bool,
+    /// Messages seen on channels that were never defined (resynchronising: their channel
+    /// record was in a skipped part), by channel id.
+    orphans: BTreeMap<u16, u64>,
+    summary_message_count: Option<u64>,
 }
 
 impl RecordingReader {
@@ -145,29 +249,63 @@ impl RecordingReader {
         Self::open_with(path, ReadMode::Tolerant)
     }
 
-    /// Reads `path` in `mode`.
+    /// Reads `path` tolerantly and resynchronises after damage: the damaged record (or the
+    /// bytes up to the next record that reads) is skipped and reading goes on, so every intact
+    /// later chunk is kept. [`Self::damage`] is the first damage, [`Self::skipped`] lists every
+    /// skipped range. Channels and schemas of the summary (if the footer is intact) stand in
+    /// for definitions lost in a skipped part. This is what [`crate::recover()`] reads with.
+    pub fn open_resync(path: &Path) -> Result<Self, RecordError> {
+        let source = open_file(path)?;
+        Self::read(path, source, ReadMode::Tolerant, true)
+    }
+
+    /// Reads `path` in `mode`. The path must name a regular file (a FIFO, a device such as
+    /// `/dev/zero` or a directory is refused before anything is read).
     pub fn open_with(path: &Path, mode: ReadMode) -> Result<Self, RecordError> {
-        let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-            path: path.to_path_buf(),
-            action: "reading the recording",
-            source,
-        })?;
-        Self::from_bytes(path, &bytes, mode)
+        let source = open_file(path)?;
+        Self::read(path, source, mode, false)
     }
 
     /// Reads a recording held in memory; `path` only names it in errors.
     pub fn from_bytes(path: &Path, bytes: &[u8], mode: ReadMode) -> Result<Self, RecordError> {
+        Self::read(path, Source::Mem(Arc::from(bytes)), mode, false)
+    }
+
+    fn read(
+        path: &Path,
+        source: Source,
+        mode: ReadMode,
+        resync: bool,
+    ) -> Result<Self, RecordError> {
+        let file_len = match &source {
+            Source::File(f) => f
+                .metadata()
+                .map_err(|e| RecordError::Io {
+                    path: path.to_path_buf(),
+                    action: "reading the size of the recording",
+                    source: e,
+                })?
+                .len(),
+            Source::Mem(b) => b.len() as u64,
+        };
         let mut me = RecordingReader {
             path: path.to_path_buf(),
+            source,
             schemas: BTreeMap::new(),
             channels: BTreeMap::new(),
-            bytes: Vec::new(),
             total_messages: 0,
             time_range_ns: None,
             metadata: Vec::new(),
             attachments: Vec::new(),
             damage: None,
-            file_len: bytes.len() as u64,
+            file_len,
+            segments: Vec::new(),
+            timed: Vec::new(),
+            suffix_min: Vec::new(),
+            skipped: Vec::new(),
+            resync,
+            orphans: BTreeMap::new(),
+            summary_message_count: None,
         };
         let damaged = |d: Damage| RecordError::Damaged {
             path: path.to_path_buf(),
@@ -175,36 +313,159 @@ impl RecordingReader {
             expected: d.expected,
             detail: d.detail,
         };
-        if bytes.len() < mcap::MAGIC.len() || bytes.get(..mcap::MAGIC.len()) != Some(mcap::MAGIC) {
+        let magic = me.source.bytes_at(0, mcap::MAGIC.len());
+        if magic.as_deref() != Some(mcap::MAGIC) {
             return Err(damaged(Damage {
                 offset: 0,
                 expected: "the MCAP magic bytes \\x89MCAP0\\r\\n".into(),
-                detail: if bytes.is_empty() {
+                detail: if file_len == 0 {
                     "the file is empty".into()
                 } else {
                     "this is not an MCAP file".into()
                 },
             }));
         }
-        // The linear pass reads the contents; the top-level walk finds structural damage the
-        // pass may step over (an unknown opcode is skipped by MCAP readers, by design).
-        let damage = match linear_pass(bytes, mode, &mut |r| me.take_record(r)) {
-            Ok(end) => scan_top_level(bytes)
-                .1
-                .or_else(|| (!end.saw_footer).then(|| missing_footer(bytes))),
-            Err(d) => Some(d),
-        };
-        if let Some(d) = damage {
-            if mode == ReadMode::Strict {
-                return Err(damaged(d));
+        if resync && let Ok(Some(summary)) = read_summary(&me.source, file_len) {
+            me.seed_from_summary(&summary);
+        }
+        let mut timed: BTreeMap<u64, (u64, u64)> = BTreeMap::new();
+        let mut start = 0u64;
+        loop {
+            let (tops, scan_damage) = scan_top_level(&me.source, start, file_len);
+            for t in &tops {
+                if let Some(s) = t.start_time {
+                    timed.insert(t.offset, (t.end(), s));
+                }
             }
-            me.damage = Some(d);
+            me.segments.push(start);
+            let src = me.source.clone();
+            let pass = linear_pass(
+                &src,
+                start,
+                file_len,
+                mode,
+                &tops,
+                scan_damage.as_ref(),
+                &mut |ev| match ev {
+                    PassEvent::Record(r) => me.take_record(r),
+                    PassEvent::Fed(_) => Ok(()),
+                },
+            );
+            let failed = match pass {
+                // The linear pass reads on over records the top-level walk stops at (an
+                // unknown opcode is skipped by MCAP readers, by design): report the walk's
+                // damage, but there is nothing left to resynchronise to.
+                Ok(end) => {
+                    let d = scan_damage.or_else(|| {
+                        (!end.saw_footer).then(|| Damage {
+                            offset: file_len,
+                            expected: "a footer record and the end magic".into(),
+                            detail: "the file ends without them: the writer did not finish".into(),
+                        })
+                    });
+                    if let Some(d) = d {
+                        me.damage.get_or_insert(d);
+                    }
+                    None
+                }
+                Err(d) => Some(d),
+            };
+            let Some(d) = failed else {
+                break;
+            };
+            if me.damage.is_none() {
+                me.damage = Some(d.clone());
+            }
+            if !resync {
+                break;
+            }
+            let resume = find_resume(&me.source, d.offset, file_len);
+            let end = resume.unwrap_or(file_len);
+            let (chunks, messages_lost) = lost_in(&me.source, &tops, d.offset, end);
+            for t in &tops {
+                if t.offset >= d.offset && t.offset < end {
+                    timed.remove(&t.offset);
+                }
+            }
+            tracing::warn!(
+                "{}: damaged at byte {}: {}; skipping to byte {end}",
+                path.display(),
+                d.offset,
+                d.detail
+            );
+            me.skipped.push(SkippedRange {
+                start: d.offset,
+                end,
+                damage: d,
+                chunks,
+                messages_lost,
+            });
+            match resume {
+                Some(r) => start = r,
+                None => break,
+            }
+        }
+        // Records the walk listed beyond where the passes stopped were never read.
+        let read_end = me
+            .skipped
+            .last()
+            .filter(|s| s.end >= file_len)
+            .map(|s| s.start);
+        me.timed = timed
+            .into_iter()
+            .filter(|(off, _)| read_end.is_none_or(|e| *off < e))
+            .map(|(_, v)| v)
+            .collect();
+        let mut min = u64::MAX;
+        me.suffix_min = vec![0; me.timed.len()];
+        for (slot, (_, s)) in me.suffix_min.iter_mut().zip(&me.timed).rev() {
+            min = min.min(*s);
+            *slot = min;
         }
         if mode == ReadMode::Strict {
-            me.check_statistics(bytes).map_err(damaged)?;
+            if let Some(d) = me.damage.clone() {
+                return Err(damaged(d));
+            }
+            me.check_statistics().map_err(damaged)?;
         }
-        me.bytes = bytes.to_vec();
         Ok(me)
+    }
+
+    /// Channels and schemas from the summary, for messages whose definitions were in a
+    /// skipped part (resynchronising only).
+    fn seed_from_summary(&mut self, summary: &mcap::Summary) {
+        self.summary_message_count = summary.stats.as_ref().map(|s| s.message_count);
+        for (id, s) in &summary.schemas {
+            self.schemas.insert(
+                *id,
+                SchemaInfo {
+                    name: s.name.clone(),
+                    encoding: s.encoding.clone(),
+                    data: s.data.to_vec(),
+                },
+            );
+        }
+        for (id, c) in &summary.channels {
+            let (schema_name, schema_encoding, schema) = c
+                .schema
+                .as_ref()
+                .map(|s| (s.name.clone(), s.encoding.clone(), s.data.to_vec()))
+                .unwrap_or_default();
+            self.channels.insert(
+                *id,
+                ChannelInfo {
+                    id: *id,
+                    topic: c.topic.clone(),
+                    message_encoding: c.message_encoding.clone(),
+                    schema_id: c.schema.as_ref().map_or(0, |s| s.id),
+                    schema_name,
+                    schema_encoding,
+                    schema,
+                    metadata: c.metadata.clone(),
+                    message_count: 0,
+                },
+            );
+        }
     }
 
     fn take_record(&mut self, record: Record<'_>) -> Result<(), String> {
@@ -250,6 +511,10 @@ impl RecordingReader {
             }
             Record::Message { header, .. } => {
                 let Some(ch) = self.channels.get_mut(&header.channel_id) else {
+                    if self.resync {
+                        *self.orphans.entry(header.channel_id).or_default() += 1;
+                        return Ok(());
+                    }
                     return Err(format!(
                         "message {} refers to channel {} which is not defined before it",
                         header.sequence, header.channel_id
@@ -278,8 +543,8 @@ impl RecordingReader {
         Ok(())
     }
 
-    fn check_statistics(&self, bytes: &[u8]) -> Result<(), Damage> {
-        let summary = match mcap::Summary::read(bytes) {
+    fn check_statistics(&self) -> Result<(), Damage> {
+        let summary = match read_summary(&self.source, self.file_len) {
             Ok(Some(s)) => s,
             Ok(None) => {
                 return Err(Damage {
@@ -337,6 +602,24 @@ impl RecordingReader {
     /// Where the file is damaged (tolerant reading only; `None` for a complete file).
     pub fn damage(&self) -> Option<&Damage> {
         self.damage.as_ref()
+    }
+
+    /// The ranges skipped after damage ([`Self::open_resync`]; empty otherwise).
+    pub fn skipped(&self) -> &[SkippedRange] {
+        &self.skipped
+    }
+
+    /// Messages read on channels that are defined nowhere readable (resynchronising: their
+    /// channel record was in a skipped part and the summary is not readable), by channel id.
+    /// They are counted, not returned.
+    pub fn orphan_messages(&self) -> &BTreeMap<u16, u64> {
+        &self.orphans
+    }
+
+    /// The message count of the summary's statistics, when resynchronising a file whose
+    /// summary is readable.
+    pub fn summary_message_count(&self) -> Option<u64> {
+        self.summary_message_count
     }
 
     /// Channels by id.
@@ -400,25 +683,74 @@ impl RecordingReader {
             .and_then(|a| std::str::from_utf8(&a.data).ok())
     }
 
-    /// Calls `f` for every readable message of `topics` (all if empty) in file order, without
-    /// holding more than one in memory. Stops where the damage is (already reported by
-    /// [`Self::damage`]).
-    pub fn for_each_message(&self, topics: &[&str], mut f: impl FnMut(RecordedMessage)) {
-        let wanted: BTreeMap<u16, Arc<str>> = self
-            .channels
+    fn wanted(&self, topics: &[&str]) -> BTreeMap<u16, Arc<str>> {
+        self.channels
             .values()
             .filter(|c| topics.is_empty() || topics.contains(&c.topic.as_str()))
             .map(|c| (c.id, Arc::from(c.topic.as_str())))
-            .collect();
-        if wanted.is_empty() {
-            return;
+            .collect()
+    }
+
+    /// One streaming pass per segment over the file, handing every event to `on_event` until
+    /// it returns `false`. Each pass stops where the opening pass stopped (the same bytes read
+    /// the same way).
+    fn passes(&self, on_event: &mut dyn FnMut(PassEvent<'_>) -> bool) {
+        for &start in &self.segments {
+            let (tops, scan) = if self.segments.len() == 1 {
+                // Only needed to locate damage, which the opening pass already did.
+                (Vec::new(), None)
+            } else {
+                scan_top_level(&self.source, start, self.file_len)
+            };
+            let mut stopped = false;
+            let _ = linear_pass(
+                &self.source,
+                start,
+                self.file_len,
+                ReadMode::Tolerant,
+                &tops,
+                scan.as_ref(),
+                &mut |ev| {
+                    if on_event(ev) {
+                        Ok(())
+                    } else {
+                        stopped = true;
+                        Err(String::new())
+                    }
+                },
+            );
+            if stopped {
+                return;
+            }
         }
-        // The same bytes read the same way: this pass ends where the first one did.
-        let _ = linear_pass(&self.bytes, ReadMode::Tolerant, &mut |r| {
-            if let Record::Message { header, data } = r
+    }
+
+    /// Calls `f` for every readable message of `topics` (all if empty) in file order, without
+    /// holding more than one chunk in memory. Stops where the damage is (already reported by
+    /// [`Self::damage`]); resynchronising, goes on after each skipped range.
+    pub fn for_each_message(&self, topics: &[&str], mut f: impl FnMut(RecordedMessage)) {
+        let _ = self.try_for_each_message(topics, |m| {
+            f(m);
+            Ok::<(), std::convert::Infallible>(())
+        });
+    }
+
+    /// As [`Self::for_each_message`], stopping at the first error `f` returns.
+    pub fn try_for_each_message<E>(
+        &self,
+        topics: &[&str],
+        mut f: impl FnMut(RecordedMessage) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let wanted = self.wanted(topics);
+        if wanted.is_empty() {
+            return Ok(());
+        }
+        let mut result = Ok(());
+        self.passes(&mut |ev| {
+            if let PassEvent::Record(Record::Message { header, data }) = ev
                 && let Some(topic) = wanted.get(&header.channel_id)
             {
-                f(RecordedMessage {
+                result = f(RecordedMessage {
                     channel_id: header.channel_id,
                     topic: Arc::clone(topic),
                     sequence: header.sequence,
@@ -426,9 +758,85 @@ impl RecordingReader {
                     publish_time_ns: header.publish_time,
                     data: data.into_owned(),
                 });
+                return result.is_ok();
             }
-            Ok(())
+            true
         });
+        result
+    }
+
+    /// Calls `f` for every readable message of `topics` (all if empty) in log-time order; ties
+    /// keep file order. Streams: a message is held back only until no chunk still unread can
+    /// hold an earlier one (each chunk header gives its earliest log time), so memory is about
+    /// one chunk for a recording written in time order (chunks overlapping in time hold more).
+    pub fn for_each_message_by_time(&self, topics: &[&str], mut f: impl FnMut(RecordedMessage)) {
+        let _ = self.try_for_each_message_by_time(topics, |m| {
+            f(m);
+            Ok::<(), std::convert::Infallible>(())
+        });
+    }
+
+    /// As [`Self::for_each_message_by_time`], stopping at the first error `f` returns.
+    pub fn try_for_each_message_by_time<E>(
+        &self,
+        topics: &[&str],
+        mut f: impl FnMut(RecordedMessage) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let wanted = self.wanted(topics);
+        if wanted.is_empty() {
+            return Ok(());
+        }
+        let mut heap: BinaryHeap<Reverse<Pending>> = BinaryHeap::new();
+        let mut n = 0u64;
+        // `timed[next..]` are the records not yet fed completely.
+        let mut next = 0usize;
+        let mut result = Ok(());
+        self.passes(&mut |ev| {
+            match ev {
+                PassEvent::Record(Record::Message { header, data }) => {
+                    if let Some(topic) = wanted.get(&header.channel_id) {
+                        heap.push(Reverse(Pending {
+                            log_time_ns: header.log_time,
+                            n,
+                            msg: RecordedMessage {
+                                channel_id: header.channel_id,
+                                topic: Arc::clone(topic),
+                                sequence: header.sequence,
+                                log_time_ns: header.log_time,
+                                publish_time_ns: header.publish_time,
+                                data: data.into_owned(),
+                            },
+                        }));
+                        n += 1;
+                    }
+                }
+                PassEvent::Record(_) => {}
+                PassEvent::Fed(pos) => {
+                    // Every record ending at or before `pos` has been handed over.
+                    while self.timed.get(next).is_some_and(|&(end, _)| end <= pos) {
+                        next += 1;
+                    }
+                    let watermark = self.suffix_min.get(next).copied().unwrap_or(u64::MAX);
+                    while heap
+                        .peek()
+                        .is_some_and(|Reverse(p)| p.log_time_ns <= watermark)
+                    {
+                        if let Some(Reverse(p)) = heap.pop() {
+                            result = f(p.msg);
+                            if result.is_err() {
+                                return false;
+                            }
+                        }
+                    }
+                }
+            }
+            true
+        });
+        result?;
+        while let Some(Reverse(p)) = heap.pop() {
+            f(p.msg)?;
+        }
+        Ok(())
     }
 
     /// All readable messages in file order.
@@ -438,19 +846,22 @@ impl RecordingReader {
         out
     }
 
-    /// Messages of `topics` (all if empty) in log-time order; ties keep file order.
+    /// Messages of `topics` (all if empty) in log-time order; ties keep file order. This
+    /// collects them all: prefer [`Self::for_each_message_by_time`] for large recordings.
     pub fn messages(&self, topics: &[&str]) -> Vec<RecordedMessage> {
         let mut out = Vec::new();
-        self.for_each_message(topics, |m| out.push(m));
-        out.sort_by_key(|m| m.log_time_ns);
+        self.for_each_message_by_time(topics, |m| out.push(m));
         out
     }
 
-    /// The frames of `/can/rx` and/or `/can/tx` decoded back, in log-time order.
-    pub fn can_frames(
+    /// Calls `f` for every frame of `/can/rx` and/or `/can/tx`, decoded back, in log-time
+    /// order (streaming, as [`Self::for_each_message_by_time`]). Stops at the first frame
+    /// that does not decode and returns that error; `f` returning an error stops too.
+    pub fn for_each_can_frame<E: From<RecordError>>(
         &self,
         directions: &[CanDirection],
-    ) -> Result<Vec<RecordedCanFrame>, RecordError> {
+        mut f: impl FnMut(RecordedCanFrame) -> Result<(), E>,
+    ) -> Result<(), E> {
         let mut topics = Vec::new();
         if directions.contains(&CanDirection::Rx) {
             topics.push(TOPIC_CAN_RX);
@@ -458,10 +869,26 @@ impl RecordingReader {
         if directions.contains(&CanDirection::Tx) {
             topics.push(TOPIC_CAN_TX);
         }
-        self.messages(&topics)
-            .iter()
-            .map(|m| self.decode_can(m))
-            .collect()
+        if topics.is_empty() {
+            return Ok(());
+        }
+        self.try_for_each_message_by_time(&topics, |m| {
+            let frame = self.decode_can(&m).map_err(E::from)?;
+            f(frame)
+        })
+    }
+
+    /// The frames of `/can/rx` and/or `/can/tx` decoded back, in log-time order.
+    pub fn can_frames(
+        &self,
+        directions: &[CanDirection],
+    ) -> Result<Vec<RecordedCanFrame>, RecordError> {
+        let mut out = Vec::new();
+        self.for_each_can_frame(directions, |f| {
+            out.push(f);
+            Ok::<(), RecordError>(())
+        })?;
+        Ok(out)
     }
 
     /// Decodes one `/can/rx` or `/can/tx` message.
@@ -516,49 +943,214 @@ impl RecordingReader {
 /// chunks, far below what a corrupt length field could make it allocate.
 const RECORD_LENGTH_LIMIT: usize = 1 << 30;
 
-/// One pass of `mcap::sans_io::LinearReader` over `bytes`, handing every record to `on_record`.
+/// Opens `path` for reading after checking that it is a regular file: a FIFO would block the
+/// open (and then stream without end), a device such as `/dev/zero` never ends, a directory
+/// cannot be read. The check is repeated on the opened descriptor.
+fn open_file(path: &Path) -> Result<Source, RecordError> {
+    let io = |action: &'static str| {
+        move |source: std::io::Error| RecordError::Io {
+            path: path.to_path_buf(),
+            action,
+            source,
+        }
+    };
+    let not_file = |ft: std::fs::FileType| {
+        let kind = if ft.is_dir() {
+            "a directory"
+        } else if ft.is_fifo() {
+            "a FIFO (named pipe)"
+        } else if ft.is_char_device() {
+            "a character device"
+        } else if ft.is_block_device() {
+            "a block device"
+        } else if ft.is_socket() {
+            "a socket"
+        } else {
+            "not a regular file"
+        };
+        RecordError::NotAFile {
+            path: path.to_path_buf(),
+            kind,
+        }
+    };
+    let meta = std::fs::metadata(path).map_err(io("opening the recording"))?;
+    if !meta.is_file() {
+        return Err(not_file(meta.file_type()));
+    }
+    let file = File::open(path).map_err(io("opening the recording"))?;
+    let meta = file
+        .metadata()
+        .map_err(io("reading the recording's file type"))?;
+    if !meta.is_file() {
+        return Err(not_file(meta.file_type()));
+    }
+    Ok(Source::File(Arc::new(file)))
+}
+
+/// The summary section (via `mcap::sans_io::SummaryReader`, seeking in the file).
+fn read_summary(src: &Source, file_len: u64) -> Result<Option<mcap::Summary>, String> {
+    let options = SummaryReaderOptions::default()
+        .with_file_size(file_len)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT);
+    let mut reader = SummaryReader::new_with_options(options);
+    let mut pos = 0u64;
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| e.to_string())? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let buf = reader.insert(n);
+                let got = src.read_at(buf, pos).map_err(|e| e.to_string())?;
+                reader.notify_read(got);
+                pos += got as u64;
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                pos = match to {
+                    std::io::SeekFrom::Start(p) => p,
+                    std::io::SeekFrom::End(d) => file_len.saturating_add_signed(d),
+                    std::io::SeekFrom::Current(d) => pos.saturating_add_signed(d),
+                };
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+/// What a streaming pass hands its caller.
+enum PassEvent<'a> {
+    /// A record.
+    Record(Record<'a>),
+    /// The pass is about to read more: every record ending at or before this offset has been
+    /// handed over.
+    Fed(u64),
+}
+
+/// How a pass ended early.
+enum PassStop {
+    /// The file is damaged here.
+    Damaged(Damage),
+    /// The caller's callback refused a record (a message text, located later).
+    Callback(String),
+}
+
+/// One pass of `mcap::sans_io::LinearReader` over the file from `start` (0, or a record
+/// boundary found by resynchronisation) to `end`, handing every record to `on_event`. Reads
+/// what the reader asks for, so memory is the record (chunk) being read. `tops` and
+/// `scan_damage` are the top-level walk of the same bytes, used to locate damage.
 fn linear_pass(
-    bytes: &[u8],
+    src: &Source,
+    start: u64,
+    end: u64,
     mode: ReadMode,
-    on_record: &mut dyn FnMut(Record<'_>) -> Result<(), String>,
+    tops: &[TopRecord],
+    scan_damage: Option<&Damage>,
+    on_event: &mut dyn FnMut(PassEvent<'_>) -> Result<(), String>,
 ) -> Result<PassEnd, Damage> {
+    match linear_pass_inner(src, start, end, mode, on_event) {
+        Ok(e) => Ok(e),
+        Err((fed, PassStop::Damaged(d))) => Err(d_or_locate(tops, scan_damage, fed, d)),
+        Err((fed, PassStop::Callback(detail))) => Err(Damage {
+            offset: record_at(tops, fed).map_or(fed, |r| r.offset),
+            expected: "records that refer only to schemas and channels defined before them".into(),
+            detail,
+        }),
+    }
+}
+
+/// A reader error (its text in `d.detail`) located at the top-level record being read.
+fn d_or_locate(tops: &[TopRecord], scan_damage: Option<&Damage>, fed: u64, d: Damage) -> Damage {
+    match (record_at(tops, fed), scan_damage) {
+        (Some(r), _) => Damage {
+            offset: r.offset,
+            expected: format!(
+                "a valid {} record ({} bytes, opcode {:#04x})",
+                opcode_name(r.opcode),
+                r.len,
+                r.opcode
+            ),
+            detail: d.detail,
+        },
+        (None, Some(s)) => Damage {
+            detail: format!("{}; reader: {}", s.detail, d.detail),
+            ..s.clone()
+        },
+        (None, None) => d,
+    }
+}
+
+/// The top-level record containing the last byte fed (or the first one beyond the fed bytes).
+fn record_at(tops: &[TopRecord], fed: u64) -> Option<&TopRecord> {
+    let i = tops.partition_point(|r| r.offset < fed.max(1));
+    i.checked_sub(1)
+        .and_then(|i| tops.get(i))
+        .filter(|r| fed <= r.end())
+}
+
+fn linear_pass_inner(
+    src: &Source,
+    start: u64,
+    end: u64,
+    mode: ReadMode,
+    on_event: &mut dyn FnMut(PassEvent<'_>) -> Result<(), String>,
+) -> Result<PassEnd, (u64, PassStop)> {
     let options = LinearReaderOptions::default()
+        .with_skip_start_magic(start > 0)
         .with_skip_end_magic(mode == ReadMode::Tolerant)
         // Check a chunk's CRC before yielding any of its records, so a corrupt chunk gives
         // nothing rather than garbage; bound what one record may make us buffer.
         .with_prevalidate_chunk_crcs(true)
         .with_record_length_limit(RECORD_LENGTH_LIMIT)
-        .with_validate_data_section_crc(true)
+        // A pass that starts after skipped bytes cannot check the data section's CRC.
+        .with_validate_data_section_crc(start == 0)
         .with_validate_summary_section_crc(true);
     let mut reader = LinearReader::new_with_options(options);
-    let mut pos = 0usize;
+    let mut pos = start;
     let mut saw_footer = false;
+    let damaged = |pos: u64, e: &mcap::McapError| {
+        (
+            pos,
+            PassStop::Damaged(Damage {
+                offset: pos,
+                expected: "a readable record".into(),
+                detail: e.to_string(),
+            }),
+        )
+    };
     while let Some(event) = reader.next_event() {
         let event = match event {
             Ok(e) => e,
-            Err(e) => return Err(locate(bytes, pos, &e)),
+            Err(e) => return Err(damaged(pos, &e)),
         };
         match event {
             LinearReadEvent::ReadRequest(n) => {
-                let rest = bytes.get(pos..).unwrap_or_default();
-                let take = n.min(rest.len());
+                on_event(PassEvent::Fed(pos)).map_err(|d| (pos, PassStop::Callback(d)))?;
+                let left = usize::try_from(end.saturating_sub(pos)).unwrap_or(usize::MAX);
+                let take = n.min(left);
                 let buf = reader.insert(take);
-                let take = take.min(buf.len());
-                if let (Some(dst), Some(src)) = (buf.get_mut(..take), rest.get(..take)) {
-                    dst.copy_from_slice(src);
-                }
-                reader.notify_read(take);
-                pos += take;
+                let got = match src.read_at(buf, pos) {
+                    Ok(got) => got,
+                    Err(e) => {
+                        return Err((
+                            pos,
+                            PassStop::Damaged(Damage {
+                                offset: pos,
+                                expected: "readable bytes".into(),
+                                detail: format!("reading the file failed: {e}"),
+                            }),
+                        ));
+                    }
+                };
+                reader.notify_read(got);
+                pos += got as u64;
             }
             LinearReadEvent::Record { opcode, data } => {
                 let record = match mcap::parse_record(opcode, data) {
                     Ok(r) => r,
-                    Err(e) => return Err(locate(bytes, pos, &e)),
+                    Err(e) => return Err(damaged(pos, &e)),
                 };
                 if matches!(record, Record::Footer(_)) {
                     saw_footer = true;
                 }
-                on_record(record).map_err(|detail| locate_detail(bytes, pos, detail))?;
+                on_event(PassEvent::Record(record)).map_err(|d| (pos, PassStop::Callback(d)))?;
             }
         }
     }
@@ -569,31 +1161,54 @@ struct PassEnd {
     saw_footer: bool,
 }
 
-/// A top-level record: offset of its opcode byte, opcode, declared body length.
+/// A top-level record: offset of its opcode byte, opcode, declared body length, and the
+/// earliest log time it holds (chunks: `message_start_time` of the chunk header; messages:
+/// their log time).
 #[derive(Debug, Clone, Copy)]
 struct TopRecord {
     offset: u64,
     opcode: u8,
     len: u64,
+    start_time: Option<u64>,
 }
 
-/// Walks the top-level records after the start magic without decompressing anything. Returns
-/// the complete records and, if the walk stopped early, the damage found.
-fn scan_top_level(bytes: &[u8]) -> (Vec<TopRecord>, Option<Damage>) {
+impl TopRecord {
+    fn end(&self) -> u64 {
+        self.offset.saturating_add(9).saturating_add(self.len)
+    }
+}
+
+fn u64_at(b: &[u8], at: usize) -> Option<u64> {
+    let s = b.get(at..at.checked_add(8)?)?;
+    let mut a = [0u8; 8];
+    a.copy_from_slice(s);
+    Some(u64::from_le_bytes(a))
+}
+
+fn u32_at(b: &[u8], at: usize) -> Option<u32> {
+    let s = b.get(at..at.checked_add(4)?)?;
+    let mut a = [0u8; 4];
+    a.copy_from_slice(s);
+    Some(u32::from_le_bytes(a))
+}
+
+/// Walks the top-level records from `start` (after the start magic when 0) without
+/// decompressing anything: 9 header bytes per record (16 more for a chunk's time range), read
+/// from the file. Returns the complete records and, if the walk stopped early, the damage
+/// found.
+fn scan_top_level(src: &Source, start: u64, total: u64) -> (Vec<TopRecord>, Option<Damage>) {
     let mut out = Vec::new();
-    let mut pos = mcap::MAGIC.len() as u64;
-    let total = bytes.len() as u64;
+    let mut pos = start.max(mcap::MAGIC.len() as u64);
     loop {
         if pos == total {
             return (out, None);
         }
-        let Some(head) = usize::try_from(pos)
-            .ok()
-            .and_then(|p| bytes.get(p..p.checked_add(9)?))
-        else {
+        let Some(head) = src.bytes_at(pos, 9) else {
             // The end magic (8 bytes) is not a record; fewer than 9 bytes left.
-            let rest = bytes.get(pos as usize..).unwrap_or_default();
-            if rest == mcap::MAGIC {
+            let rest_len = total.saturating_sub(pos);
+            if rest_len == mcap::MAGIC.len() as u64
+                && src.bytes_at(pos, mcap::MAGIC.len()).as_deref() == Some(mcap::MAGIC)
+            {
                 return (out, None);
             }
             return (
@@ -601,14 +1216,12 @@ fn scan_top_level(bytes: &[u8]) -> (Vec<TopRecord>, Option<Damage>) {
                 Some(Damage {
                     offset: pos,
                     expected: "a record header (opcode and 8-byte length) or the end magic".into(),
-                    detail: format!("only {} bytes left: the file is truncated", total - pos),
+                    detail: format!("only {rest_len} bytes left: the file is truncated"),
                 }),
             );
         };
         let opcode = head.first().copied().unwrap_or(0);
-        let mut len_bytes = [0u8; 8];
-        len_bytes.copy_from_slice(head.get(1..9).unwrap_or(&[0; 8]));
-        let len = u64::from_le_bytes(len_bytes);
+        let len = u64_at(&head, 1).unwrap_or(0);
         if opcode == 0 || (opcode > op::DATA_END && opcode < 0x80) {
             return (
                 out,
@@ -622,10 +1235,19 @@ fn scan_top_level(bytes: &[u8]) -> (Vec<TopRecord>, Option<Damage>) {
         let end = pos.checked_add(9).and_then(|p| p.checked_add(len));
         match end {
             Some(end) if end <= total => {
+                let start_time = match opcode {
+                    op::CHUNK if len >= 8 => src.bytes_at(pos + 9, 8).and_then(|b| u64_at(&b, 0)),
+                    // channel id (2), sequence (4), log time (8)
+                    op::MESSAGE if len >= 14 => {
+                        src.bytes_at(pos + 9 + 6, 8).and_then(|b| u64_at(&b, 0))
+                    }
+                    _ => None,
+                };
                 out.push(TopRecord {
                     offset: pos,
                     opcode,
                     len,
+                    start_time,
                 });
                 pos = end;
             }
@@ -655,6 +1277,137 @@ fn scan_top_level(bytes: &[u8]) -> (Vec<TopRecord>, Option<Damage>) {
     }
 }
 
+/// Size of the resynchronisation scan's window.
+const SCAN_WINDOW: usize = 1 << 20;
+
+/// The offset of the first record after `damaged_at` that looks intact, to resume reading
+/// at: a chunk whose header is consistent with its length (the pass that reads it checks its
+/// CRC; if that fails, the scan goes on from there), a metadata record that parses, or the
+/// data-end record. `None`: nothing before the end of the file.
+fn find_resume(src: &Source, damaged_at: u64, total: u64) -> Option<u64> {
+    let mut window_start = damaged_at.checked_add(1)?;
+    let mut buf = vec![0u8; SCAN_WINDOW];
+    while window_start < total {
+        let got = src.read_at(&mut buf, window_start).ok()?;
+        if got == 0 {
+            return None;
+        }
+        let window = buf.get(..got)?;
+        for (i, &b) in window.iter().enumerate() {
+            if !matches!(b, op::CHUNK | op::METADATA | op::DATA_END) {
+                continue;
+            }
+            let at = window_start + i as u64;
+            if plausible_record(src, at, b, total) {
+                return Some(at);
+            }
+        }
+        // Records straddling the window's end are found by the next window (they are checked
+        // by reading from the file, not the window).
+        window_start += got as u64;
+    }
+    None
+}
+
+/// True if a record of `opcode` at `at` is consistent: its length fits the file and its
+/// header agrees with it.
+fn plausible_record(src: &Source, at: u64, opcode: u8, total: u64) -> bool {
+    let Some(len) = src.bytes_at(at + 1, 8).and_then(|b| u64_at(&b, 0)) else {
+        return false;
+    };
+    let Some(end) = at.checked_add(9).and_then(|p| p.checked_add(len)) else {
+        return false;
+    };
+    if end > total {
+        return false;
+    }
+    match opcode {
+        op::DATA_END => len == 4,
+        op::CHUNK => {
+            // start (8), end (8), uncompressed size (8), CRC (4), compression (4 + n),
+            // compressed size (8), then the records.
+            let Some(h) = src.bytes_at(at + 9, 32 + 16) else {
+                return false;
+            };
+            let (Some(t0), Some(t1), Some(usize_), Some(clen)) =
+                (u64_at(&h, 0), u64_at(&h, 8), u64_at(&h, 16), u32_at(&h, 28))
+            else {
+                return false;
+            };
+            let clen = clen as usize;
+            let Some(name) = h.get(32..32 + clen) else {
+                return false;
+            };
+            if !matches!(name, b"" | b"zstd" | b"lz4") {
+                return false;
+            }
+            let Some(csize) = u64_at(&h, 32 + clen) else {
+                return false;
+            };
+            t0 <= t1
+                && usize_ <= RECORD_LENGTH_LIMIT as u64
+                && Some(len) == (40 + clen as u64).checked_add(csize)
+        }
+        op::METADATA => {
+            let Ok(n) = usize::try_from(len) else {
+                return false;
+            };
+            if n > RECORD_LENGTH_LIMIT {
+                return false;
+            }
+            src.bytes_at(at + 9, n)
+                .is_some_and(|body| mcap::parse_record(op::METADATA, &body).is_ok())
+        }
+        _ => false,
+    }
+}
+
+/// Chunks in `[from, to)` by the walk `tops`, and the messages they held by the message index
+/// records that follow each (None if a chunk has none readable, or the walk does not reach
+/// `to`).
+fn lost_in(src: &Source, tops: &[TopRecord], from: u64, to: u64) -> (u64, Option<u64>) {
+    let inside: Vec<&TopRecord> = tops
+        .iter()
+        .filter(|t| t.offset >= from && t.offset < to)
+        .collect();
+    let chunks = inside.iter().filter(|t| t.opcode == op::CHUNK).count() as u64;
+    let covered = inside.last().is_some_and(|t| t.end() >= to);
+    let mut lost = Some(0u64);
+    let mut indexed_chunk = true;
+    for t in &inside {
+        match t.opcode {
+            op::CHUNK => {
+                if !indexed_chunk {
+                    lost = None;
+                }
+                indexed_chunk = false;
+            }
+            op::MESSAGE_INDEX => {
+                let body = usize::try_from(t.len)
+                    .ok()
+                    .filter(|&n| n <= RECORD_LENGTH_LIMIT)
+                    .and_then(|n| src.bytes_at(t.offset + 9, n));
+                match body
+                    .as_deref()
+                    .map(|b| mcap::parse_record(op::MESSAGE_INDEX, b))
+                {
+                    Some(Ok(Record::MessageIndex(mi))) => {
+                        lost = lost.map(|l| l + mi.records.len() as u64);
+                        indexed_chunk = true;
+                    }
+                    _ => lost = None,
+                }
+            }
+            op::MESSAGE => lost = lost.map(|l| l + 1),
+            _ => {}
+        }
+    }
+    if !indexed_chunk || !covered {
+        lost = None;
+    }
+    (chunks, lost)
+}
+
 fn opcode_name(opcode: u8) -> &'static str {
     match opcode {
         op::HEADER => "header",
@@ -676,60 +1429,27 @@ fn opcode_name(opcode: u8) -> &'static str {
     }
 }
 
-/// Locates a linear-reader error: the top-level record being read when `fed` bytes had been
-/// handed to the reader, or the structural damage the top-level walk finds first.
-fn locate(bytes: &[u8], fed: usize, err: &mcap::McapError) -> Damage {
-    let (records, scan_damage) = scan_top_level(bytes);
-    let fed = fed as u64;
-    // The record containing the last byte fed (or the first one beyond the fed bytes).
-    let current = records
-        .iter()
-        .rev()
-        .find(|r| r.offset < fed.max(1))
-        .filter(|r| fed <= r.offset + 9 + r.len);
-    match (current, scan_damage) {
-        (Some(r), _) => Damage {
-            offset: r.offset,
-            expected: format!(
-                "a valid {} record ({} bytes, opcode {:#04x})",
-                opcode_name(r.opcode),
-                r.len,
-                r.opcode
-            ),
-            detail: err.to_string(),
-        },
-        (None, Some(d)) => Damage {
-            detail: format!("{}; reader: {err}", d.detail),
-            ..d
-        },
-        (None, None) => Damage {
-            offset: fed,
-            expected: "a readable record".into(),
-            detail: err.to_string(),
-        },
-    }
+/// A message held back by the log-time merge.
+struct Pending {
+    log_time_ns: u64,
+    /// Arrival order: ties keep file order.
+    n: u64,
+    msg: RecordedMessage,
 }
 
-fn locate_detail(bytes: &[u8], fed: usize, detail: String) -> Damage {
-    let (records, _) = scan_top_level(bytes);
-    let fed = fed as u64;
-    let offset = records
-        .iter()
-        .rev()
-        .find(|r| r.offset < fed.max(1))
-        .map_or(fed, |r| r.offset);
-    Damage {
-        offset,
-        expected: "records that refer only to schemas and channels defined before them".into(),
-        detail,
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        (self.log_time_ns, self.n) == (other.log_time_ns, other.n)
     }
 }
-
-fn missing_footer(bytes: &[u8]) -> Damage {
-    let (_, scan) = scan_top_level(bytes);
-    scan.unwrap_or_else(|| Damage {
-        offset: bytes.len() as u64,
-        expected: "a footer record and the end magic".into(),
-        detail: "the file ends without them: the writer did not finish".into(),
-    })
+impl Eq for Pending {}
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (self.log_time_ns, self.n).cmp(&(other.log_time_ns, other.n))
+    }
 }

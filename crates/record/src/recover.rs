@@ -9,7 +9,10 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, WriteOptions};
 
 use crate::RecordError;
-use crate::reader::{Damage, RecordingReader};
+use crate::reader::{Damage, RecordingReader, SkippedRange};
+
+/// Name of the metadata record in which [`recover()`] reports what it skipped.
+pub const METADATA_RECOVER: &str = "hitchbench.recover";
 
 /// What [`recover()`] kept.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -26,8 +29,17 @@ pub struct RecoverStats {
     pub attachments: usize,
     /// Metadata records copied.
     pub metadata: usize,
-    /// Where the input was damaged (None: it was complete; it is rewritten anyway).
+    /// Where the input was first damaged (None: it was complete; it is rewritten anyway).
     pub damage: Option<Damage>,
+    /// Every range skipped to resynchronise after damage, in file order.
+    pub skipped: Vec<SkippedRange>,
+    /// Messages lost in the skipped ranges, by their message indexes (None: unknown for at
+    /// least one range).
+    pub messages_lost: Option<u64>,
+    /// Messages the input's statistics record counts (when its summary is readable).
+    pub messages_in_statistics: Option<u64>,
+    /// Messages dropped because their channel is defined nowhere readable.
+    pub orphan_messages: u64,
     /// Size of the input.
     pub bytes_in: u64,
     /// Size of the output.
@@ -36,11 +48,14 @@ pub struct RecoverStats {
     pub time_range_ns: Option<(u64, u64)>,
 }
 
-/// Reads `in_path` tolerantly and writes everything readable (schemas, channels, messages with
-/// their ids, sequences and times, attachments, metadata) to `out_path` as a finalised,
-/// zstd-chunked MCAP with summary and statistics.
+/// Reads `in_path` tolerantly, resynchronising after damage ([`RecordingReader::open_resync`]:
+/// a damaged chunk or record is skipped and every intact later chunk kept), and writes
+/// everything readable (schemas, channels, messages with their ids, sequences and times,
+/// attachments, metadata) to `out_path` as a finalised, zstd-chunked MCAP with summary and
+/// statistics. When something was skipped, a metadata record [`METADATA_RECOVER`] in the output
+/// says what: the source file, and per range its bytes, chunks, messages lost and the damage.
 pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordError> {
-    let input = RecordingReader::open_tolerant(in_path)?;
+    let input = RecordingReader::open_resync(in_path)?;
     let out_err = |source: mcap::McapError| RecordError::Write {
         path: out_path.to_path_buf(),
         source,
@@ -63,6 +78,36 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         w.write_metadata(&Metadata {
             name: name.clone(),
             metadata: metadata.clone(),
+        })
+        .map_err(out_err)?;
+    }
+    let skipped = input.skipped().to_vec();
+    let known_lost: Option<u64> = skipped.iter().map(|s| s.messages_lost).sum();
+    if let Some(d) = input.damage() {
+        let mut m = BTreeMap::new();
+        m.insert("source".to_string(), in_path.display().to_string());
+        m.insert("first_damage".to_string(), d.to_string());
+        m.insert("skipped_ranges".to_string(), skipped.len().to_string());
+        m.insert(
+            "messages_lost".to_string(),
+            known_lost.map_or("unknown".to_string(), |n| n.to_string()),
+        );
+        for (i, s) in skipped.iter().enumerate() {
+            m.insert(
+                format!("skipped.{i}.bytes"),
+                format!("{}..{}", s.start, s.end),
+            );
+            m.insert(format!("skipped.{i}.chunks"), s.chunks.to_string());
+            m.insert(
+                format!("skipped.{i}.messages_lost"),
+                s.messages_lost
+                    .map_or("unknown".to_string(), |n| n.to_string()),
+            );
+            m.insert(format!("skipped.{i}.damage"), s.damage.to_string());
+        }
+        w.write_metadata(&Metadata {
+            name: METADATA_RECOVER.to_string(),
+            metadata: m,
         })
         .map_err(out_err)?;
     }
@@ -139,6 +184,10 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         attachments: input.attachments().len(),
         metadata: input.metadata().len(),
         damage: input.damage().cloned(),
+        skipped,
+        messages_lost: known_lost,
+        messages_in_statistics: input.summary_message_count(),
+        orphan_messages: input.orphan_messages().values().sum(),
         bytes_in: input.file_len(),
         bytes_out,
         time_range_ns: input.time_range_ns(),

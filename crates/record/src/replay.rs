@@ -148,56 +148,145 @@ fn log_time_at(start_ns: u64, s: f64) -> u64 {
     })
 }
 
+/// The streaming form of a schedule, first half: the validated options and the time window
+/// on the recorded clock. Offer it every recorded frame in log-time order
+/// ([`Window::offer`]) to learn the selection, then [`Window::plan`] gives the deadlines. A
+/// replay of a large recording reads the frames twice (once to plan, once per loop to send)
+/// and holds none of them.
+#[derive(Debug, Clone)]
+pub struct Window {
+    options: ReplayOptions,
+    from_ns: u64,
+    to_limit_ns: Option<u64>,
+    count: usize,
+    first_offset_ns: Option<u64>,
+    last_offset_ns: Option<u64>,
+}
+
+impl Window {
+    /// The window of `options` over a recording starting at `recording_start_ns`.
+    pub fn new(recording_start_ns: u64, options: &ReplayOptions) -> Result<Self, ReplayError> {
+        options.validate()?;
+        Ok(Window {
+            options: options.clone(),
+            from_ns: log_time_at(recording_start_ns, options.from_s.unwrap_or(0.0)),
+            to_limit_ns: options.to_s.map(|s| log_time_at(recording_start_ns, s)),
+            count: 0,
+            first_offset_ns: None,
+            last_offset_ns: None,
+        })
+    }
+
+    /// The frame's offset from the window's start on the recorded clock, ns, if the window
+    /// and the filters select it.
+    pub fn offset_ns(&self, f: &RecordedCanFrame) -> Option<u64> {
+        let in_window =
+            f.log_time_ns >= self.from_ns && self.to_limit_ns.is_none_or(|to| f.log_time_ns < to);
+        (in_window && self.options.selects(f)).then(|| f.log_time_ns - self.from_ns)
+    }
+
+    /// [`Self::offset_ns`], counting the frame into the selection the plan is made from.
+    pub fn offer(&mut self, f: &RecordedCanFrame) -> Option<u64> {
+        let dt = self.offset_ns(f)?;
+        self.count += 1;
+        self.first_offset_ns.get_or_insert(dt);
+        self.last_offset_ns = Some(dt);
+        Some(dt)
+    }
+
+    /// The plan for the frames offered so far.
+    pub fn plan(&self) -> Plan {
+        // Window length on the recorded clock: explicit, else last frame + one mean interval
+        // (so loop k+1's first frame does not coincide with loop k's last one).
+        let window_ns = match (self.to_limit_ns, self.first_offset_ns, self.last_offset_ns) {
+            (Some(to), _, _) => to.saturating_sub(self.from_ns),
+            (None, Some(first), Some(last)) => {
+                let n = self.count as u64;
+                let mean_gap = if n > 1 {
+                    last.saturating_sub(first) / (n - 1)
+                } else {
+                    0
+                };
+                last.saturating_add(mean_gap.max(1)).max(1)
+            }
+            _ => 0,
+        };
+        let speed = self.options.speed;
+        let mut plan = Plan {
+            loops: self.options.loops,
+            loop_period_ns: 0,
+            selected_per_loop: self.count,
+            window_ns,
+            speed,
+        };
+        plan.loop_period_ns = plan.scale(window_ns);
+        plan
+    }
+}
+
+/// The streaming form of a schedule, second half: the deadline of any selected frame in any
+/// loop, without a list of them (`--loop 4294967295` costs no memory).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    /// Loops to replay.
+    pub loops: u32,
+    /// Length of one loop on the replay clock, ns.
+    pub loop_period_ns: u64,
+    /// Recorded frames the filters and the window selected (per loop).
+    pub selected_per_loop: usize,
+    window_ns: u64,
+    speed: f64,
+}
+
+impl Plan {
+    fn scale(&self, ns: u64) -> u64 {
+        if self.speed == 1.0 {
+            ns
+        } else {
+            (ns as f64 / self.speed).round() as u64
+        }
+    }
+
+    /// Deadline of the frame at `offset_ns` (from [`Window::offset_ns`]) in loop `loop_index`,
+    /// ns after the replay's start: `((t_i - from) + k * window) / speed`.
+    pub fn deadline_ns(&self, offset_ns: u64, loop_index: u32) -> u64 {
+        let base = self.window_ns.saturating_mul(u64::from(loop_index));
+        self.scale(base.saturating_add(offset_ns))
+    }
+
+    /// Frames over all loops.
+    pub fn frames_total(&self) -> u64 {
+        (self.selected_per_loop as u64).saturating_mul(u64::from(self.loops))
+    }
+}
+
 /// Builds the schedule of `frames` (in log-time order, as [`crate::RecordingReader::can_frames`]
 /// returns them) recorded from `recording_start_ns` (the recording's first log time). See the
-/// module documentation for the time model.
+/// module documentation for the time model. This lists every frame of every loop; a replay of
+/// a large recording streams instead ([`Window`], [`Plan`]).
 pub fn schedule(
     frames: &[RecordedCanFrame],
     recording_start_ns: u64,
     options: &ReplayOptions,
 ) -> Result<Schedule, ReplayError> {
-    options.validate()?;
-    let from_ns = log_time_at(recording_start_ns, options.from_s.unwrap_or(0.0));
-    let to_limit_ns = options.to_s.map(|s| log_time_at(recording_start_ns, s));
+    let mut window = Window::new(recording_start_ns, options)?;
     let selected: Vec<(usize, u64)> = frames
         .iter()
         .enumerate()
-        .filter(|(_, f)| {
-            f.log_time_ns >= from_ns && to_limit_ns.is_none_or(|to| f.log_time_ns < to)
-        })
-        .filter(|(_, f)| options.selects(f))
-        .map(|(i, f)| (i, f.log_time_ns - from_ns))
+        .filter_map(|(i, f)| window.offer(f).map(|dt| (i, dt)))
         .collect();
-    // Window length on the recorded clock: explicit, else last frame + one mean interval (so
-    // loop k+1's first frame does not coincide with loop k's last one).
-    let window_ns = match (to_limit_ns, selected.first(), selected.last()) {
-        (Some(to), _, _) => to - from_ns,
-        (None, Some(&(_, first)), Some(&(_, last))) => {
-            let n = selected.len() as u64;
-            let mean_gap = if n > 1 { (last - first) / (n - 1) } else { 0 };
-            (last + mean_gap.max(1)).max(1)
-        }
-        _ => 0,
-    };
-    let scale = |ns: u64| -> u64 {
-        if options.speed == 1.0 {
-            ns
-        } else {
-            (ns as f64 / options.speed).round() as u64
-        }
-    };
-    let mut out = Vec::with_capacity(selected.len() * options.loops as usize);
+    let plan = window.plan();
+    let mut out = Vec::with_capacity(selected.len().saturating_mul(options.loops as usize));
     for k in 0..options.loops {
-        let base = window_ns.saturating_mul(u64::from(k));
         out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {
-            deadline_ns: scale(base.saturating_add(dt)),
+            deadline_ns: plan.deadline_ns(dt, k),
             index,
             loop_index: k,
         }));
     }
     Ok(Schedule {
         frames: out,
-        loop_period_ns: scale(window_ns),
+        loop_period_ns: plan.loop_period_ns,
         selected_per_loop: selected.len(),
     })
 }

@@ -132,16 +132,32 @@ fn a_corrupted_chunk_is_named_and_the_chunks_before_it_survive() {
     for (i, f) in frames.iter().enumerate() {
         assert_eq!(f.frame, sample_frame(i as u32));
     }
-    // recover keeps exactly those.
+    // recover skips the damaged chunk and keeps every other one (it resynchronises).
     let out = dir.path().join("flipped-recovered.mcap");
     let st = recover(&path, &out).unwrap();
-    assert_eq!(st.messages, u64::from(PER_CHUNK) * k as u64);
-    assert_eq!(st.damage.unwrap().offset, start);
-    let py = py_check("full", &out);
+    let kept = u64::from(PER_CHUNK) * u64::from(CHUNKS - 1);
+    assert_eq!(st.messages, kept);
+    assert_eq!(st.damage.as_ref().unwrap().offset, start);
+    assert_eq!(st.skipped.len(), 1, "{:?}", st.skipped);
+    // From the damaged chunk to the next one (its message indexes go with it).
     assert_eq!(
-        py["messages_per_topic"]["/can/rx"],
-        u64::from(PER_CHUNK) * k as u64
+        (st.skipped[0].start, st.skipped[0].end),
+        (start, chunks[k + 1].0)
     );
+    assert_eq!(st.skipped[0].chunks, 1);
+    assert_eq!(st.skipped[0].messages_lost, Some(u64::from(PER_CHUNK)));
+    assert_eq!(st.messages_lost, Some(u64::from(PER_CHUNK)));
+    let fixed = RecordingReader::open(&out).unwrap();
+    let frames = fixed.can_frames(&[CanDirection::Rx]).unwrap();
+    let want: Vec<u32> = (0..PER_CHUNK * CHUNKS)
+        .filter(|i| i / PER_CHUNK != k as u32)
+        .collect();
+    assert_eq!(frames.len(), want.len());
+    for (f, i) in frames.iter().zip(want) {
+        assert_eq!(f.frame, sample_frame(i));
+    }
+    let py = py_check("full", &out);
+    assert_eq!(py["messages_per_topic"]["/can/rx"], kept);
     assert_eq!(
         py["messages_per_topic"],
         py["statistics"]["channel_message_counts"]

@@ -153,7 +153,21 @@ fn kill_and_check(test_name: &str, inline: bool) {
     assert_eq!(fixed.total_messages(), r.total_messages());
     assert_eq!(fixed.messages_in_file_order(), r.messages_in_file_order());
     assert_eq!(fixed.config_toml(), r.config_toml());
-    assert_eq!(fixed.metadata(), r.metadata());
+    // The input's metadata, plus the record saying what recover skipped (the unfinished end).
+    let copied: Vec<_> = fixed
+        .metadata()
+        .iter()
+        .filter(|(n, _)| n != hitchbench_record::METADATA_RECOVER)
+        .cloned()
+        .collect();
+    assert_eq!(copied, r.metadata());
+    let rec_md = fixed
+        .metadata_named(hitchbench_record::METADATA_RECOVER)
+        .expect("recover reports what it skipped");
+    assert_eq!(
+        rec_md["skipped.0.bytes"],
+        format!("{}..{}", damage.offset, r.file_len())
+    );
     let pyf = py_check("full", &out);
     assert_eq!(
         pyf["messages_per_topic"],

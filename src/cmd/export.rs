@@ -5,7 +5,7 @@
 //! - `csv`: one JSON channel flattened to columns (`/plant/state` by default, else the first
 //!   `/can/decoded/*`): `log_time_s`, then one column per scalar field, nested objects as
 //!   `a.b`, arrays as `a[i]`, null as an empty cell.
-use std::collections::BTreeMap;
+use std::collections::{HashMap, HashSet};
 use std::fmt::Write as _;
 use std::io::Write;
 use std::path::PathBuf;
@@ -80,14 +80,28 @@ pub fn candump_line(f: &RecordedCanFrame, iface: &str) -> String {
     s
 }
 
-fn write_out(out: &Option<PathBuf>, text: &str) -> Result<()> {
+/// Runs `body` on the output (the `--out` file, else standard output), buffered, and flushes.
+/// Returns what `body` returns (the number of records written).
+fn write_out(
+    out: &Option<PathBuf>,
+    body: impl FnOnce(&mut dyn Write) -> Result<usize>,
+) -> Result<usize> {
     match out {
-        Some(p) => std::fs::write(p, text).with_context(|| format!("writing {}", p.display())),
+        Some(p) => {
+            let f =
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
+            let n = body(&mut w)?;
+            w.flush()
+                .with_context(|| format!("writing {}", p.display()))?;
+            Ok(n)
+        }
         None => {
-            let mut o = std::io::stdout().lock();
-            o.write_all(text.as_bytes())
-                .context("writing to standard output")?;
-            o.flush().context("writing to standard output")
+            let stdout = std::io::stdout();
+            let mut w = std::io::BufWriter::with_capacity(1 << 16, stdout.lock());
+            let n = body(&mut w)?;
+            w.flush().context("writing to standard output")?;
+            Ok(n)
         }
     }
 }
@@ -101,43 +115,72 @@ fn export_candump(r: &RecordingReader, args: &Args) -> Result<usize> {
             "--format candump exports raw CAN frames: --channel must be {TOPIC_CAN_RX} or {TOPIC_CAN_TX}, not {other}"
         ),
     };
-    let frames = r
-        .can_frames(&dirs)
+    write_out(&args.out, |w| {
+        let mut n = 0usize;
+        r.for_each_can_frame(&dirs, |f| {
+            let iface = args.iface.as_deref().unwrap_or(&f.interface);
+            let iface = if iface.is_empty() { "can0" } else { iface };
+            writeln!(w, "{}", candump_line(&f, iface)).context("writing the candump log")?;
+            n += 1;
+            Ok::<(), anyhow::Error>(())
+        })
         .with_context(|| format!("reading CAN frames of {}", r.path().display()))?;
-    let mut text = String::with_capacity(frames.len() * 48);
-    for f in &frames {
-        let iface = args.iface.as_deref().unwrap_or(&f.interface);
-        let iface = if iface.is_empty() { "can0" } else { iface };
-        text.push_str(&candump_line(f, iface));
-        text.push('\n');
-    }
-    write_out(&args.out, &text)?;
-    Ok(frames.len())
+        Ok(n)
+    })
 }
 
-/// Flattens a JSON value into `columns` (`a.b`, `a[i]`); scalars as CSV cell text.
-fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
+/// Calls `f` with the flattened name (`a.b`, `a[i]`) and value of every scalar in `v`, in
+/// document order; `path` is the prefix and is restored on return.
+fn flatten(path: &mut String, v: &serde_json::Value, f: &mut dyn FnMut(&str, &serde_json::Value)) {
     use serde_json::Value;
+    let len = path.len();
     match v {
         Value::Object(m) => {
             for (k, x) in m {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, x, out);
+                if len > 0 {
+                    path.push('.');
+                }
+                path.push_str(k);
+                flatten(path, x, f);
+                path.truncate(len);
             }
         }
         Value::Array(a) => {
             for (i, x) in a.iter().enumerate() {
-                flatten(&format!("{prefix}[{i}]"), x, out);
+                let _ = write!(path, "[{i}]");
+                flatten(path, x, f);
+                path.truncate(len);
             }
         }
-        Value::Null => out.push((prefix.to_string(), String::new())),
-        Value::Bool(b) => out.push((prefix.to_string(), b.to_string())),
-        Value::Number(n) => out.push((prefix.to_string(), n.to_string())),
-        Value::String(s) => out.push((prefix.to_string(), s.clone())),
+        scalar => f(path, scalar),
+    }
+}
+
+/// The payload's JSON structure without its scalar values: the bytes outside strings that
+/// are not numbers, `true`, `false`, `null` or whitespace. Two payloads with the same skeleton
+/// flatten to the same column names (object keys, array lengths and nesting are all in it;
+/// string values too, which only makes it stricter), so the column pass parses one payload
+/// per distinct skeleton.
+fn skeleton(data: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    let mut in_string = false;
+    let mut escaped = false;
+    for &b in data {
+        if in_string {
+            out.push(b);
+            if escaped {
+                escaped = false;
+            } else if b == b'\\' {
+                escaped = true;
+            } else if b == b'"' {
+                in_string = false;
+            }
+        } else if b == b'"' {
+            in_string = true;
+            out.push(b);
+        } else if matches!(b, b'{' | b'}' | b'[' | b']' | b':' | b',') {
+            out.push(b);
+        }
     }
 }
 
@@ -177,48 +220,76 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
             ch.message_encoding
         );
     }
-    // Columns: union over all messages, in first-seen order.
-    let mut columns: Vec<String> = Vec::new();
-    let mut index: BTreeMap<String, usize> = BTreeMap::new();
-    let mut rows: Vec<(u64, Vec<(String, String)>)> = Vec::new();
-    for m in r.messages(&[&topic]) {
-        let v: serde_json::Value = serde_json::from_slice(&m.data).with_context(|| {
+    let parse = |m: &hitchbench_record::RecordedMessage| -> Result<serde_json::Value> {
+        serde_json::from_slice(&m.data).with_context(|| {
             format!(
                 "{}: message {} on {topic} at log time {} ns is not JSON",
                 r.path().display(),
                 m.sequence,
                 m.log_time_ns
             )
-        })?;
-        let mut cells = Vec::new();
-        flatten("", &v, &mut cells);
-        for (k, _) in &cells {
+        })
+    };
+    // Pass 1, the columns: union over all messages, in first-seen order (log-time order).
+    let mut columns: Vec<String> = Vec::new();
+    let mut index: HashMap<String, usize> = HashMap::new();
+    let mut seen: HashSet<Vec<u8>> = HashSet::new();
+    let mut skel = Vec::new();
+    let mut path = String::new();
+    r.try_for_each_message_by_time(&[&topic], |m| {
+        skeleton(&m.data, &mut skel);
+        if seen.contains(&skel) {
+            return Ok(());
+        }
+        let v = parse(&m)?;
+        flatten(&mut path, &v, &mut |k, _| {
             if !index.contains_key(k) {
-                index.insert(k.clone(), columns.len());
-                columns.push(k.clone());
+                index.insert(k.to_string(), columns.len());
+                columns.push(k.to_string());
             }
-        }
-        rows.push((m.log_time_ns, cells));
-    }
-    let mut w = csv::Writer::from_writer(Vec::new());
-    let mut header = vec!["log_time_s".to_string()];
-    header.extend(columns.iter().cloned());
-    w.write_record(&header)?;
-    for (t, cells) in &rows {
-        let mut rec = vec![String::new(); columns.len() + 1];
-        if let Some(first) = rec.first_mut() {
-            *first = format!("{}.{:09}", t / 1_000_000_000, t % 1_000_000_000);
-        }
-        for (k, v) in cells {
-            if let Some(slot) = index.get(k).and_then(|&i| rec.get_mut(i + 1)) {
-                *slot = v.clone();
+        });
+        seen.insert(std::mem::take(&mut skel));
+        Ok::<(), anyhow::Error>(())
+    })?;
+    drop(seen);
+    // Pass 2, the rows.
+    write_out(&args.out, |w| {
+        let mut out = csv::Writer::from_writer(w);
+        let mut header = vec!["log_time_s".to_string()];
+        header.extend(columns.iter().cloned());
+        out.write_record(&header)?;
+        let mut row: Vec<String> = vec![String::new(); columns.len() + 1];
+        let mut n = 0usize;
+        r.try_for_each_message_by_time(&[&topic], |m| {
+            let v = parse(&m)?;
+            for cell in row.iter_mut() {
+                cell.clear();
             }
-        }
-        w.write_record(&rec)?;
-    }
-    let bytes = w.into_inner().context("finishing the CSV")?;
-    write_out(&args.out, &String::from_utf8_lossy(&bytes))?;
-    Ok(rows.len())
+            let t = m.log_time_ns;
+            if let Some(first) = row.first_mut() {
+                let _ = write!(first, "{}.{:09}", t / 1_000_000_000, t % 1_000_000_000);
+            }
+            flatten(&mut path, &v, &mut |k, x| {
+                if let Some(slot) = index.get(k).and_then(|&i| row.get_mut(i + 1)) {
+                    use serde_json::Value;
+                    let _ = match x {
+                        Value::Bool(b) => write!(slot, "{b}"),
+                        Value::Number(n) => write!(slot, "{n}"),
+                        Value::String(s) => {
+                            slot.push_str(s);
+                            Ok(())
+                        }
+                        _ => Ok(()),
+                    };
+                }
+            });
+            out.write_record(&row)?;
+            n += 1;
+            Ok::<(), anyhow::Error>(())
+        })?;
+        out.flush().context("writing the CSV")?;
+        Ok(n)
+    })
 }
 
 pub fn run(args: Args) -> Result<()> {

@@ -65,23 +65,23 @@ pub struct EventLine {
 /// The events of `/run/events` (undecodable payloads are an error naming the message).
 pub fn events(r: &RecordingReader) -> Result<Vec<EventLine>> {
     let t0 = r.time_range_ns().map_or(0, |(a, _)| a);
-    r.messages(&[TOPIC_RUN_EVENTS])
-        .into_iter()
-        .map(|m| {
-            let event: RunEvent = serde_json::from_slice(&m.data).with_context(|| {
-                format!(
-                    "{}: message {} on {TOPIC_RUN_EVENTS} at log time {} ns is not a run event",
-                    r.path().display(),
-                    m.sequence,
-                    m.log_time_ns
-                )
-            })?;
-            Ok(EventLine {
-                t_s: m.log_time_ns.saturating_sub(t0) as f64 * 1e-9,
-                event,
-            })
-        })
-        .collect()
+    let mut out = Vec::new();
+    r.try_for_each_message_by_time(&[TOPIC_RUN_EVENTS], |m| {
+        let event: RunEvent = serde_json::from_slice(&m.data).with_context(|| {
+            format!(
+                "{}: message {} on {TOPIC_RUN_EVENTS} at log time {} ns is not a run event",
+                r.path().display(),
+                m.sequence,
+                m.log_time_ns
+            )
+        })?;
+        out.push(EventLine {
+            t_s: m.log_time_ns.saturating_sub(t0) as f64 * 1e-9,
+            event,
+        });
+        Ok::<(), anyhow::Error>(())
+    })?;
+    Ok(out)
 }
 
 /// The top-level tables and keys of the configuration, `table.key = value` for scalars.

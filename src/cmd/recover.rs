@@ -25,6 +25,27 @@ pub fn run(args: Args) -> Result<()> {
             args.output.display()
         )
     })?;
+    for s in &st.skipped {
+        eprintln!("{}: {s}", args.input.display());
+    }
+    if !st.skipped.is_empty() {
+        let lost = st
+            .messages_lost
+            .map_or("an unknown number of".to_string(), |n| n.to_string());
+        eprintln!(
+            "{}: {} damaged range(s) skipped, {lost} messages lost; every intact record after them is kept (listed in the output's {} metadata)",
+            args.input.display(),
+            st.skipped.len(),
+            hitchbench_record::METADATA_RECOVER
+        );
+    }
+    if st.orphan_messages > 0 {
+        eprintln!(
+            "{}: {} messages dropped: their channel was defined only in a skipped range",
+            args.input.display(),
+            st.orphan_messages
+        );
+    }
     match &st.damage {
         Some(d) => println!("{}: damaged {d}", args.input.display()),
         None => println!(

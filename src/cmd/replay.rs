@@ -23,9 +23,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use anyhow::{Context, Result, bail};
 use hitchbench_can::Frame;
 use hitchbench_can::bus::{SocketCanTx, TxAttempt};
-use hitchbench_record::replay::{ReplayOptions, Schedule, TimingStats, schedule};
+use hitchbench_record::replay::{Plan, ReplayOptions, TimingStats, Window};
 use hitchbench_record::{
-    CanDirection, CanFrameRecord, EventKind, RecordedCanFrame, Recorder, RecorderOptions, RunEvent,
+    CanDirection, CanFrameRecord, EventKind, Recorder, RecorderOptions, RecordingReader, RunEvent,
     RunInfo,
 };
 
@@ -248,7 +248,7 @@ struct Sent {
 
 struct Outcome {
     sent: Vec<Sent>,
-    scheduled: usize,
+    scheduled: u64,
     interrupted: bool,
     elapsed_s: f64,
     realtime: bool,
@@ -288,13 +288,68 @@ struct TxSettings {
     sndbuf_bytes: usize,
 }
 
+/// One frame for the replay thread, produced by the reading thread in deadline order.
+struct Item {
+    deadline_ns: u64,
+    frame: Frame,
+    recorded: CanFrameRecord,
+}
+
+/// Frames read ahead of the replay thread: at 5 kframe/s about 1.6 s, far more than reading
+/// and decompressing a chunk takes.
+const READ_AHEAD: usize = 8192;
+
+/// The reading side of a replay: streams the selected frames of every loop from the file in
+/// log-time order into `tx` (bounded: memory is a chunk plus [`READ_AHEAD`] frames, whatever
+/// the recording's size or the loop count). Ends early when the replay thread hangs up.
+fn produce(
+    r: &RecordingReader,
+    window: &Window,
+    plan: &Plan,
+    tx: &std::sync::mpsc::SyncSender<Item>,
+) -> Result<()> {
+    enum Stop {
+        HungUp,
+        Error(hitchbench_record::RecordError),
+    }
+    impl From<hitchbench_record::RecordError> for Stop {
+        fn from(e: hitchbench_record::RecordError) -> Self {
+            Stop::Error(e)
+        }
+    }
+    for k in 0..plan.loops {
+        let res = r.for_each_can_frame(&[CanDirection::Rx, CanDirection::Tx], |f| {
+            let Some(dt) = window.offset_ns(&f) else {
+                return Ok(());
+            };
+            let Some(frame) = to_frame(&f.frame) else {
+                return Ok(());
+            };
+            tx.send(Item {
+                deadline_ns: plan.deadline_ns(dt, k),
+                frame,
+                recorded: f.frame,
+            })
+            .map_err(|_| Stop::HungUp)
+        });
+        match res {
+            Ok(()) => {}
+            Err(Stop::HungUp) => return Ok(()),
+            Err(Stop::Error(e)) => {
+                return Err(anyhow::Error::new(e)
+                    .context(format!("reading the CAN frames of {}", r.path().display())));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn transmit(
     iface: &str,
     settings: &TxSettings,
     record: Option<PathBuf>,
-    recorded: &[RecordedCanFrame],
-    plan: &Schedule,
-    frames: &[Option<Frame>],
+    items: &std::sync::mpsc::Receiver<Item>,
+    scheduled: u64,
     stop: &AtomicBool,
 ) -> Result<Outcome> {
     let tx = SocketCanTx::open(iface, settings.allow_tx, settings.sndbuf_bytes)?;
@@ -320,27 +375,21 @@ fn transmit(
         rec.try_record_event(wall_ns(), RunEvent::new(EventKind::Start, "replay started"));
     }
     let realtime = try_realtime_priority();
-    let scheduled = plan
-        .frames
-        .iter()
-        .filter(|s| matches!(frames.get(s.index), Some(Some(_))))
-        .count();
-    let mut sent = Vec::with_capacity(scheduled);
+    let mut sent = Vec::with_capacity(usize::try_from(scheduled.min(1 << 20)).unwrap_or(0));
     let mut interrupted = false;
-    // A short lead so the first deadline is not already past when the loop starts.
+    // The first frame is read before the clock starts; then a short lead so the first
+    // deadline is not already past when the loop starts.
+    let mut next = items.recv().ok();
     let t0 = monotonic_ns() + 20_000_000;
-    for s in &plan.frames {
-        let Some(Some(frame)) = frames.get(s.index) else {
-            continue;
-        };
-        let deadline = t0 + s.deadline_ns;
+    while let Some(item) = next.take() {
+        let deadline = t0 + item.deadline_ns;
         let waited = wait_until(deadline, settings.spin_ns, stop);
         if !waited.reached {
             interrupted = true;
             break;
         }
         let woke = monotonic_ns();
-        let Some((written, retries)) = send_frame(&tx, frame, stop)? else {
+        let Some((written, retries)) = send_frame(&tx, &item.frame, stop)? else {
             interrupted = true;
             break;
         };
@@ -351,9 +400,10 @@ fn transmit(
             retries,
             waited,
         });
-        if let (Some((rec, id)), Some(orig)) = (&recorder, recorded.get(s.index)) {
-            rec.try_record_can(CanDirection::Tx, *id, wall_ns(), orig.frame);
+        if let Some((rec, id)) = &recorder {
+            rec.try_record_can(CanDirection::Tx, *id, wall_ns(), item.recorded);
         }
+        next = items.recv().ok();
     }
     let elapsed_s = (monotonic_ns().saturating_sub(t0)) as f64 * 1e-9;
     let recorded_out = match recorder {
@@ -395,9 +445,6 @@ fn us(st: &TimingStats) -> String {
 
 pub fn run(args: Args) -> Result<()> {
     let r = open_recording(&args.recording, args.partial)?;
-    let recorded = r
-        .can_frames(&[CanDirection::Rx, CanDirection::Tx])
-        .with_context(|| format!("reading the CAN frames of {}", args.recording.display()))?;
     let start_ns = r.time_range_ns().map_or(0, |(a, _)| a);
     let options = ReplayOptions {
         speed: args.speed,
@@ -412,37 +459,53 @@ pub fn run(args: Args) -> Result<()> {
         pgns: args.pgns.clone(),
         sources: args.sources.clone(),
     };
-    let plan = schedule(&recorded, start_ns, &options).context("replay options")?;
-    let frames: Vec<Option<Frame>> = recorded.iter().map(|f| to_frame(&f.frame)).collect();
-    let skipped = plan
-        .frames
-        .iter()
-        .filter(|s| frames.get(s.index).is_none_or(|f| f.is_none()))
-        .count();
-    if skipped > 0 {
+    // Planning pass: which frames the window and filters select (counts and times only).
+    let mut window = Window::new(start_ns, &options).context("replay options")?;
+    let mut recorded = 0u64;
+    let mut unsendable = 0u64;
+    r.for_each_can_frame(&[CanDirection::Rx, CanDirection::Tx], |f| {
+        recorded += 1;
+        if window.offer(&f).is_some() && to_frame(&f.frame).is_none() {
+            unsendable += 1;
+        }
+        Ok::<(), hitchbench_record::RecordError>(())
+    })
+    .with_context(|| format!("reading the CAN frames of {}", args.recording.display()))?;
+    let plan = window.plan();
+    if unsendable > 0 {
         tracing::warn!(
-            "{skipped} scheduled frames are remote, error or CAN FD frames and are not sent"
+            "{unsendable} selected frames (per loop) are remote, error or CAN FD frames and are not sent"
         );
     }
-    if plan.frames.is_empty() {
+    if plan.selected_per_loop == 0 {
         bail!(
-            "{}: no frame matches the selection ({} CAN frames recorded); check --from/--to, --only, --pgn, --source",
+            "{}: no frame matches the selection ({recorded} CAN frames recorded); check --from/--to, --only, --pgn, --source",
             args.recording.display(),
-            recorded.len()
         );
     }
     if args.dry_run {
-        for s in &plan.frames {
-            if let Some(f) = recorded.get(s.index) {
+        use std::io::Write as _;
+        let stdout = std::io::stdout();
+        let mut out = std::io::BufWriter::with_capacity(1 << 16, stdout.lock());
+        for k in 0..plan.loops {
+            r.for_each_can_frame(&[CanDirection::Rx, CanDirection::Tx], |f| {
+                let Some(dt) = window.offset_ns(&f) else {
+                    return Ok(());
+                };
+                let d = plan.deadline_ns(dt, k);
                 let iface = args.iface.as_deref().unwrap_or(&f.interface);
-                println!(
+                writeln!(
+                    out,
                     "{}.{:09} {}",
-                    s.deadline_ns / 1_000_000_000,
-                    s.deadline_ns % 1_000_000_000,
-                    candump_line(f, iface)
-                );
-            }
+                    d / 1_000_000_000,
+                    d % 1_000_000_000,
+                    candump_line(&f, iface)
+                )
+                .context("writing to standard output")
+            })
+            .with_context(|| format!("replaying {} (dry run)", args.recording.display()))?;
         }
+        out.flush().context("writing to standard output")?;
         return Ok(());
     }
     let Some(iface) = args.iface.clone() else {
@@ -467,23 +530,27 @@ pub fn run(args: Args) -> Result<()> {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
     let thread_stop = stop.clone();
+    let scheduled = plan
+        .frames_total()
+        .saturating_sub(unsendable.saturating_mul(u64::from(plan.loops)));
+    let (items_tx, items) = std::sync::mpsc::sync_channel::<Item>(READ_AHEAD);
+    let reader = std::thread::Builder::new()
+        .name("hitchbench-replay-read".into())
+        .spawn(move || produce(&r, &window, &plan, &items_tx))
+        .context("starting the replay's reading thread")?;
     let handle = std::thread::Builder::new()
         .name("hitchbench-replay".into())
-        .spawn(move || {
-            transmit(
-                &iface,
-                &settings,
-                record,
-                &recorded,
-                &plan,
-                &frames,
-                &thread_stop,
-            )
-        })
+        .spawn(move || transmit(&iface, &settings, record, &items, scheduled, &thread_stop))
         .context("starting the replay thread")?;
     let out = handle
         .join()
-        .map_err(|_| anyhow::anyhow!("the replay thread panicked"))??;
+        .map_err(|_| anyhow::anyhow!("the replay thread panicked"))?;
+    // The replay thread has dropped its receiver, so the reading thread ends too.
+    let read = reader
+        .join()
+        .map_err(|_| anyhow::anyhow!("the replay's reading thread panicked"))?;
+    let out = out?;
+    read?;
     let iface = args.iface.as_deref().unwrap_or_default();
     if out.interrupted {
         let name = match signal.load(Ordering::Relaxed) as i32 {

@@ -267,7 +267,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut identical = 0u64;
     let mut first_difference: Option<u64> = None;
     let mut devs: BTreeMap<String, Dev> = BTreeMap::new();
-    for m in r.messages(&[TOPIC_PLANT_STATE]) {
+    r.try_for_each_message_by_time(&[TOPIC_PLANT_STATE], |m| {
         let input: RecordedInput = serde_json::from_slice(&m.data).with_context(|| {
             format!(
                 "{}: message {} on {TOPIC_PLANT_STATE} has no step, t_s, hitch_command, flags.ecu_timeout",
@@ -314,7 +314,8 @@ pub fn run(args: Args) -> Result<()> {
                 d.max = d.max.max(e);
             }
         }
-    }
+        Ok::<(), anyhow::Error>(())
+    })?;
     if let Some((w, _)) = writer {
         w.finish(0)?;
     }
@@ -391,6 +392,45 @@ struct RecordedState {
 /// One recorded field sample: distance [m] and the parameters in [`FIELD_COLUMNS`] order.
 pub type FieldRow = (f64, [f64; 7]);
 
+/// The rows of a field table, thinned as they arrive: only rows of strictly increasing, finite
+/// distance with finite values count, and a row whose values equal those of the rows on both
+/// sides of it is dropped (linear interpolation between its neighbours gives exactly its
+/// values), so a run of constant field conditions costs two rows however long it is. Memory
+/// is the field's changes, not the recording's length.
+#[derive(Debug, Default)]
+pub struct FieldRows {
+    /// The rows kept.
+    pub kept: Vec<FieldRow>,
+    /// Rows offered.
+    pub seen: usize,
+    /// Rows of strictly increasing distance.
+    pub distinct: usize,
+}
+
+impl FieldRows {
+    /// Offers one recorded row.
+    pub fn push(&mut self, (d, v): FieldRow) {
+        self.seen += 1;
+        let last_d = self.kept.last().map_or(f64::NEG_INFINITY, |r| r.0);
+        if !(d.is_finite() && d > last_d && v.iter().all(|x| x.is_finite())) {
+            return;
+        }
+        self.distinct += 1;
+        let n = self.kept.len();
+        if n >= 2
+            && let (Some(a), Some(b)) = (self.kept.get(n - 2), self.kept.get(n - 1))
+            && a.1 == v
+            && b.1 == v
+        {
+            if let Some(last) = self.kept.last_mut() {
+                *last = (d, v);
+            }
+            return;
+        }
+        self.kept.push((d, v));
+    }
+}
+
 /// The field CSV table of `rows` (in recorded order): a row is kept only when its distance is
 /// finite and larger than the last kept one (standing still or rolling back adds nothing).
 /// Returns the text and the number of rows kept.
@@ -429,8 +469,8 @@ pub fn field_from_recording(path: &Path, partial: bool) -> Result<(FieldProfile,
             path.display()
         );
     }
-    let mut rows = Vec::new();
-    for m in r.messages(&[TOPIC_PLANT_STATE]) {
+    let mut rows = FieldRows::default();
+    r.try_for_each_message_by_time(&[TOPIC_PLANT_STATE], |m| {
         let s: RecordedState = serde_json::from_slice(&m.data).with_context(|| {
             format!(
                 "{}: message {} on {TOPIC_PLANT_STATE} at log time {} ns has no distance_m and field.{{{}}}",
@@ -453,16 +493,24 @@ pub fn field_from_recording(path: &Path, partial: bool) -> Result<(FieldProfile,
                 f.surface_height_m,
             ],
         ));
-    }
+        Ok::<(), anyhow::Error>(())
+    })?;
     let origin = format!("{} (--field-from)", path.display());
-    let (csv, kept) = field_csv(&rows, &path.display().to_string());
-    if kept < 2 {
+    let (csv, kept) = field_csv(&rows.kept, &path.display().to_string());
+    if rows.distinct < 2 {
         bail!(
-            "{}: {} /plant/state records give {kept} distinct distances; a field needs at least 2 (did the tractor move?)",
+            "{}: {} /plant/state records give {} distinct distances; a field needs at least 2 (did the tractor move?)",
             path.display(),
-            rows.len()
+            rows.seen,
+            rows.distinct
         );
     }
+    tracing::debug!(
+        "{}: {} /plant/state records, {} distinct distances, {kept} field table rows",
+        path.display(),
+        rows.seen,
+        rows.distinct
+    );
     let profile = FieldProfile::from_csv_str(&csv, &origin)
         .with_context(|| format!("building the field profile from {}", path.display()))?;
     Ok((profile, csv))

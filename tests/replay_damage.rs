@@ -129,3 +129,55 @@ fn not_an_mcap_file_says_so() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.mcap"));
 }
+
+#[test]
+fn recording_paths_that_are_not_regular_files_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.mcap");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo with a live NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let sub = dir.path().join("a-directory.mcap");
+    std::fs::create_dir(&sub).unwrap();
+    let cases = [
+        (Path::new("/dev/zero").to_path_buf(), "a character device"),
+        (fifo, "a FIFO"),
+        (sub, "a directory"),
+    ];
+    for (path, kind) in cases {
+        let p = path.to_str().unwrap();
+        for args in [
+            vec!["inspect", p],
+            vec!["export", p, "--format", "csv", "--partial"],
+            vec!["resim", p],
+            vec!["replay", p, "--dry-run"],
+            vec!["run", "--field-from", p, "--distance-m", "1"],
+        ] {
+            // A reader that opened a FIFO would block here forever: give it 30 s.
+            let mut child = hitchbench()
+                .args(&args)
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap();
+            let t = std::time::Instant::now();
+            let status = loop {
+                if let Some(s) = child.try_wait().unwrap() {
+                    break s;
+                }
+                if t.elapsed() > std::time::Duration::from_secs(30) {
+                    child.kill().ok();
+                    panic!("hitchbench {args:?} did not return within 30 s");
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            };
+            let mut err = String::new();
+            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+            assert!(!status.success(), "{args:?} accepted {p}");
+            assert!(err.contains(p), "{args:?}: names the path: {err}");
+            assert!(err.contains(kind), "{args:?}: says it is {kind}: {err}");
+            assert!(err.contains("not a regular file"), "{args:?}: {err}");
+            assert!(!err.contains("panicked"), "{err}");
+        }
+    }
+}

@@ -545,6 +545,33 @@ mod tests {
     }
 
     #[test]
+    fn constant_runs_keep_their_ends_and_interpolate_to_the_same_values() {
+        let a = [1200.0, 17000.0, 20000.0, 30.0, 22.0, 3000.0, 0.0];
+        let b = [400.0, 18000.0, 12000.0, 26.0, 22.0, 6000.0, 0.0];
+        let mut rows = FieldRows::default();
+        let recorded: Vec<FieldRow> = (0..1000)
+            .map(|i| {
+                let d = i as f64 * 0.05;
+                (d, if i < 400 { a } else { b })
+            })
+            .collect();
+        for r in &recorded {
+            rows.push(*r);
+        }
+        assert_eq!((rows.seen, rows.distinct), (1000, 1000));
+        // Two ends of each constant run: rows 0 and 399 with a, 400 and 999 with b.
+        let d: Vec<f64> = rows.kept.iter().map(|r| r.0).collect();
+        let want: Vec<f64> = [0, 399, 400, 999].iter().map(|&i| recorded[i].0).collect();
+        assert_eq!(d, want);
+        let (text, _) = field_csv(&rows.kept, "x");
+        let p = FieldProfile::from_csv_str(&text, "test").unwrap();
+        for (d, v) in &recorded {
+            let ci = p.sample(*d).soil.cone_index_kpa;
+            assert_eq!(ci, v[0], "at {d} m");
+        }
+    }
+
+    #[test]
     fn csv_parses_as_a_field_profile_that_interpolates() {
         // Cone index 1200 at 0 m, 400 at 10 m: at 2.5 m linear interpolation gives 1000 kPa.
         let rows = [

@@ -505,7 +505,7 @@ impl Database {
     /// Reads and compiles a DBC file.
     pub fn from_file(path: &std::path::Path) -> Result<Database, DbcLoadError> {
         let label = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| DbcLoadError::Io {
+        let bytes = hitchbench_files::read(path).map_err(|source| DbcLoadError::Io {
             path: label.clone(),
             source,
         })?;

@@ -242,7 +242,7 @@ impl MappedCodec {
         dbc_override: Option<&Path>,
     ) -> Result<MappedCodec, MapError> {
         let label = map_path.display().to_string();
-        let text = std::fs::read_to_string(map_path).map_err(|source| MapError::Io {
+        let text = hitchbench_files::read_to_string(map_path).map_err(|source| MapError::Io {
             path: label.clone(),
             source,
         })?;

@@ -76,7 +76,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A value outside its valid range.
-    #[error("{at}: `{key}` = {value} is out of range: expected {min} ..= {max} {unit}")]
+    #[error("{at}: `{key}` = {} is out of range: expected {min} ..= {max} {unit}", hitchbench_files::ShortF64(*value))]
     OutOfRange {
         /// `file:line:column` of the value.
         at: String,
@@ -120,7 +120,7 @@ impl EcuConfig {
 
     /// Read and validate a file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = hitchbench_files::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.to_owned(),
             source,
         })?;

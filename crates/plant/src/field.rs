@@ -169,7 +169,7 @@ pub enum FieldRule {
         text: String,
     },
     /// A value is outside its documented physical range.
-    #[error("{name} = {value} is out of range: expected {min} to {max} {unit}")]
+    #[error("{name} = {} is out of range: expected {min} to {max} {unit}", hitchbench_files::ShortF64(*value))]
     OutOfRange {
         /// Parameter (and where, for a profile).
         name: String,
@@ -467,7 +467,7 @@ impl FieldProfile {
     /// Read and parse a CSV file ([`FieldProfile::from_csv_str`]).
     pub fn from_csv_path(path: &Path) -> Result<FieldProfile, FieldError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| FieldError::Io {
+        let text = hitchbench_files::read_to_string(path).map_err(|source| FieldError::Io {
             file: file.clone(),
             source,
         })?;
@@ -487,7 +487,7 @@ impl FieldProfile {
     /// Read and parse a TOML file ([`FieldProfile::from_toml_str`], `base_dir` = its folder).
     pub fn from_toml_path(path: &Path) -> Result<FieldProfile, FieldError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| FieldError::Io {
+        let text = hitchbench_files::read_to_string(path).map_err(|source| FieldError::Io {
             file: file.clone(),
             source,
         })?;
@@ -990,7 +990,7 @@ fn parse_toml(text: &str, file: &str, base_dir: &Path) -> Result<FieldProfile, F
         Some(path) => {
             let csv_path: PathBuf = base_dir.join(path.get_ref());
             let csv_file = csv_path.display().to_string();
-            let csv_text = std::fs::read_to_string(&csv_path).map_err(|e| {
+            let csv_text = hitchbench_files::read_to_string(&csv_path).map_err(|e| {
                 bad(
                     path.span(),
                     FieldRule::Toml(format!("cannot read the CSV file `{csv_file}`: {e}")),

@@ -58,7 +58,7 @@ pub enum ParamError {
         valid: String,
     },
     /// The value is non-finite or outside the valid range.
-    #[error("ECU parameter `{name}` = {value} is out of range: expected {min} ..= {max} {unit}")]
+    #[error("ECU parameter `{name}` = {} is out of range: expected {min} ..= {max} {unit}", hitchbench_files::ShortF64(*value))]
     OutOfRange {
         /// Parameter name.
         name: &'static str,

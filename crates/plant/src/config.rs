@@ -37,7 +37,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A value is outside its physically sensible range.
-    #[error("{key} = {value} is out of range: expected {expected}")]
+    #[error("{key} = {} is out of range: expected {expected}", hitchbench_files::ShortF64(*value))]
     OutOfRange {
         key: String,
         value: f64,

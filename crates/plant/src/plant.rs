@@ -61,7 +61,7 @@ pub enum PlantError {
         min_m: f64,
         max_m: f64,
     },
-    #[error("{what} = {value} is out of range: expected {expected}")]
+    #[error("{what} = {} is out of range: expected {expected}", hitchbench_files::ShortF64(*value))]
     BadInput {
         what: &'static str,
         value: f64,

@@ -21,6 +21,10 @@ struct Cli {
     /// Log filter (tracing env-filter syntax), also read from RUST_LOG.
     #[arg(long, global = true, default_value = "info")]
     log: String,
+    /// Size limit of configuration, field, map, DBC, ECU and battery files [MiB].
+    #[arg(long, global = true, value_name = "MIB", default_value_t = 64,
+          value_parser = clap::value_parser!(u64).range(1..=65_536))]
+    max_input_mib: u64,
     #[command(subcommand)]
     command: Command,
 }
@@ -56,8 +60,33 @@ enum Command {
     Merge(cmd::battery::MergeArgs),
 }
 
+/// The error and its causes joined by ": ", leaving out a cause whose text the message before
+/// it already contains (errors that print their source and also return it from `source()`
+/// used to read "X: X").
+pub fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if text.is_empty() || out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
 fn main() -> std::process::ExitCode {
+    // SIGPIPE back to its default (Rust ignores it, so a closed pipe made `println!` panic):
+    // `hitchbench inspect REC | head -1` ends quietly when `head` exits, as other Unix tools do.
+    // SAFETY: no other thread exists yet; SIG_DFL is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
+    hitchbench_files::input::set_max_input_bytes(cli.max_input_mib << 20);
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&cli.log));
     tracing_subscriber::fmt()
@@ -67,7 +96,7 @@ fn main() -> std::process::ExitCode {
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -332,10 +332,18 @@ fn spawn_realtime(out: &Path) -> Result<std::process::Child> {
         .spawn()?)
 }
 
-/// Waits until the recording has grown past its header (the run is under way).
+/// Where a recording is written until it is finalised: `<out>.partial` (renamed to `<out>` by
+/// the recorder's finish; what a killed run leaves for `recover`).
+fn partial(out: &Path) -> PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(".partial");
+    PathBuf::from(s)
+}
+
+/// Waits until the recording in progress (`<out>.partial`) has grown past its header.
 fn wait_started(out: &Path, child: &mut std::process::Child) -> Result<()> {
     let t = Instant::now();
-    while std::fs::metadata(out).map_or(0, |m| m.len()) < 4096 {
+    while std::fs::metadata(partial(out)).map_or(0, |m| m.len()) < 4096 {
         if let Some(s) = child.try_wait()? {
             bail!("run exited early: {s}");
         }
@@ -360,6 +368,7 @@ fn sigterm_mid_run_finalises_the_recording_and_exits_0() -> Result<()> {
     ensure!(rc == 0);
     let status = child.wait()?;
     ensure!(status.success(), "exit status {status}");
+    ensure!(!partial(&out).exists(), "the .partial was not renamed");
     let r = check("full", &out)?;
     ensure!(r["invalid_count"] == 0, "{}", r["invalid"]);
     ensure!(r["statistics"]["channel_message_counts"] == r["messages_per_topic"]);
@@ -388,6 +397,9 @@ fn sigkill_mid_run_loses_at_most_one_second_and_recover_repairs() -> Result<()> 
     let killed_at = now_ns();
     child.kill()?;
     child.wait()?;
+    // A killed run leaves `<out>.partial` (never renamed); `<out>` does not exist.
+    ensure!(!out.exists(), "{} exists after SIGKILL", out.display());
+    let out = partial(&out);
     // The streaming reader: messages until the damage at the end.
     let r = check("nonseeking", &out)?;
     ensure!(r["invalid_count"] == 0, "{}", r["invalid"]);

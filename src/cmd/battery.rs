@@ -59,6 +59,9 @@ pub struct Args {
     /// Folder of the recordings, one MCAP per run (default recordings/battery-<name>-<UTC>).
     #[arg(long)]
     pub out_dir: Option<PathBuf>,
+    /// Replace existing recordings in --out-dir and an existing --results file.
+    #[arg(long)]
+    pub force: bool,
     /// Do not record the runs.
     #[arg(long, conflicts_with = "out_dir")]
     pub no_record: bool,
@@ -85,6 +88,9 @@ pub struct MergeArgs {
     /// Write the merged results JSON to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Loads the battery and applies `--ecu-config`.
@@ -143,14 +149,31 @@ pub fn run(args: Args) -> Result<()> {
                 &format!("battery-{}", battery.name),
                 std::time::SystemTime::now(),
             );
-            p.with_extension("")
+            hitchbench_files::unique_path(&p.with_extension(""))
         }))
     };
+    // Every output checked before the first run: none is an input, none exists without --force.
+    let mut inputs = battery.input_files();
+    inputs.extend(args.sel.ecu_config.iter().cloned());
+    let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+    if let Some(d) = &out_dir {
+        for j in &jobs {
+            hitchbench_files::check_recording_output(
+                &battery.recording_path(d, j),
+                &inputs,
+                args.force,
+            )?;
+        }
+    }
+    if let Some(p) = &args.results {
+        hitchbench_files::check_output(p, &inputs, args.force)?;
+    }
     let bar = job_bar(jobs.len(), "runs");
     let b = bar.clone();
     let opts = JobOptions {
         jobs: args.sel.threads(),
         out_dir: out_dir.clone(),
+        overwrite: args.force,
         version: env!("CARGO_PKG_VERSION").to_string(),
         git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
         stop: super::run::stop_flag()?,
@@ -174,7 +197,7 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     if let Some(p) = &args.results {
-        write_json(p, &res)?;
+        write_json(p, &res, &inputs, args.force)?;
     }
     print_results(&res, args.json, args.csv)?;
     if !args.json && !args.csv {
@@ -193,8 +216,8 @@ pub fn run(args: Args) -> Result<()> {
 pub fn run_merge(args: MergeArgs) -> Result<()> {
     let mut parts = Vec::new();
     for f in &args.files {
-        let text =
-            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let text = hitchbench_files::read_to_string(f)
+            .with_context(|| format!("reading {}", f.display()))?;
         let r: BatteryResults = serde_json::from_str(&text).with_context(|| {
             format!(
                 "{}: not a battery results file (from `hitchbench battery --results F`)",
@@ -203,19 +226,23 @@ pub fn run_merge(args: MergeArgs) -> Result<()> {
         })?;
         parts.push((f.display().to_string(), r));
     }
+    let inputs: Vec<&Path> = args.files.iter().map(PathBuf::as_path).collect();
+    if let Some(p) = &args.out {
+        hitchbench_files::check_output(p, &inputs, args.force)?;
+    }
     let merged = merge(parts)?;
     if let Some(p) = &args.out {
-        write_json(p, &merged)?;
+        write_json(p, &merged, &inputs, args.force)?;
     }
     print_results(&merged, args.json, args.csv)
 }
 
-fn write_json(path: &Path, r: &BatteryResults) -> Result<()> {
-    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
-    }
-    std::fs::write(path, serde_json::to_string_pretty(r)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))
+/// Writes the results JSON (temporary file + rename; not over an input, not over an existing
+/// file without `force`).
+fn write_json(path: &Path, r: &BatteryResults, inputs: &[&Path], force: bool) -> Result<()> {
+    let text = serde_json::to_string_pretty(r)? + "\n";
+    hitchbench_files::AtomicFile::write_all(path, inputs, force, text.as_bytes())?;
+    Ok(())
 }
 
 /// The score columns of the table: (header, value, format as).

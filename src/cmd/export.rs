@@ -40,9 +40,13 @@ pub struct Args {
     /// Interface name to write in the candump log instead of the recorded one.
     #[arg(long)]
     pub iface: Option<String>,
-    /// Output file (default: standard output).
+    /// Output file (default: standard output); written to a temporary file beside it and
+    /// renamed when complete.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
     /// Use the readable part of a truncated or damaged recording.
     #[arg(long)]
     pub partial: bool,
@@ -80,9 +84,17 @@ pub fn candump_line(f: &RecordedCanFrame, iface: &str) -> String {
     s
 }
 
-fn write_out(out: &Option<PathBuf>, text: &str) -> Result<()> {
-    match out {
-        Some(p) => std::fs::write(p, text).with_context(|| format!("writing {}", p.display())),
+fn write_out(args: &Args, text: &str) -> Result<()> {
+    match &args.out {
+        Some(p) => {
+            hitchbench_files::AtomicFile::write_all(
+                p,
+                &[&args.recording],
+                args.force,
+                text.as_bytes(),
+            )?;
+            Ok(())
+        }
         None => {
             let mut o = std::io::stdout().lock();
             o.write_all(text.as_bytes())
@@ -111,7 +123,7 @@ fn export_candump(r: &RecordingReader, args: &Args) -> Result<usize> {
         text.push_str(&candump_line(f, iface));
         text.push('\n');
     }
-    write_out(&args.out, &text)?;
+    write_out(args, &text)?;
     Ok(frames.len())
 }
 
@@ -217,11 +229,15 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
         w.write_record(&rec)?;
     }
     let bytes = w.into_inner().context("finishing the CSV")?;
-    write_out(&args.out, &String::from_utf8_lossy(&bytes))?;
+    write_out(args, &String::from_utf8_lossy(&bytes))?;
     Ok(rows.len())
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Refused before reading: an output that is the recording (or exists without --force).
+    if let Some(p) = &args.out {
+        hitchbench_files::check_output(p, &[&args.recording], args.force)?;
+    }
     let r = open_recording(&args.recording, args.partial)?;
     let n = match args.format {
         Format::Candump => export_candump(&r, &args)?,

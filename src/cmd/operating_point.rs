@@ -46,12 +46,15 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(ci) = args.cone_index_kpa
         && !(ci.is_finite() && (50.0..=5000.0).contains(&ci))
     {
-        bail!("--cone-index-kpa {ci} is out of range: expected 50 ..= 5000 kPa");
+        bail!(
+            "--cone-index-kpa {} is out of range: expected 50 ..= 5000 kPa",
+            hitchbench_files::ShortF64(ci)
+        );
     }
     if !(args.speed_kmh.is_finite() && (0.0..=54.0).contains(&args.speed_kmh)) {
         bail!(
             "--speed-kmh {} is out of range: expected 0 ..= 54 km/h",
-            args.speed_kmh
+            hitchbench_files::ShortF64(args.speed_kmh)
         );
     }
     let out = Plant::operating_point(
@@ -60,7 +63,16 @@ pub fn run(args: Args) -> Result<()> {
         args.speed_kmh / 3.6,
         args.cone_index_kpa,
     )
-    .context("solving the operating point")?;
+    .with_context(|| {
+        format!(
+            "solving the operating point of {}",
+            args.config
+                .as_ref()
+                .map_or("the embedded plant config".to_string(), |p| p
+                    .display()
+                    .to_string())
+        )
+    })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&to_json(&out))?);
     } else {
@@ -72,9 +84,10 @@ pub fn run(args: Args) -> Result<()> {
 fn load_config(path: Option<&PathBuf>) -> Result<PlantConfig> {
     match path {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
+            let text = hitchbench_files::read_to_string(p)
                 .with_context(|| format!("reading plant config {}", p.display()))?;
-            Ok(PlantConfig::from_toml_str(&text, &p.display().to_string())?)
+            PlantConfig::from_toml_str(&text, &p.display().to_string())
+                .with_context(|| format!("plant config {}", p.display()))
         }
         None => Ok(PlantConfig::from_toml_str(
             DEFAULT_CONFIG_TOML,

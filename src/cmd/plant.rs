@@ -1,5 +1,5 @@
 //! `hitchbench plant`: the plant service alone on a CAN interface, for a real or external ECU.
-use super::run::{Live, load_config, out_path, run_and_report};
+use super::run::{Live, check_recording_out, load_config, out_path, run_and_report};
 use anyhow::Result;
 use hitchbench_service::clock::RtOptions;
 use hitchbench_service::run::ClockMode;
@@ -34,9 +34,12 @@ pub struct Args {
     /// mlockall.
     #[arg(long)]
     pub mlockall: bool,
-    /// Recording path.
+    /// Recording path (written as `<out>.partial` until finalised).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing recording at --out.
+    #[arg(long)]
+    pub force: bool,
     /// Print the summary (with loop timing and ECU-to-plant latency) as JSON.
     #[arg(long, alias = "bench-report")]
     pub json: bool,
@@ -51,6 +54,7 @@ pub fn run(args: Args) -> Result<()> {
         true,
     )?;
     let out = out_path(args.out, &format!("{}-plant", cfg.name));
+    check_recording_out(&out, &cfg, &[], args.force)?;
     let live = Live {
         clock: if args.lockstep {
             ClockMode::Lockstep
@@ -63,6 +67,7 @@ pub fn run(args: Args) -> Result<()> {
             fifo_priority: args.rt_fifo,
             mlockall: args.mlockall,
         },
+        force: args.force,
     };
     run_and_report(&cfg, live, out, args.json, "plant service failed")
 }

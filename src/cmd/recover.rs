@@ -1,30 +1,33 @@
 //! `hitchbench recover IN OUT`: rebuilds a valid, finalised MCAP from a killed or damaged one.
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The damaged recording (e.g. from a killed run).
     pub input: PathBuf,
-    /// Where to write the rebuilt recording (must differ from IN).
+    /// Where to write the rebuilt recording (must be another file than IN; a temporary file
+    /// beside it is renamed into place when complete). IN may be the `<out>.partial` a killed
+    /// run left.
     pub output: PathBuf,
+    /// Replace an existing OUT.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.input == args.output {
-        bail!(
-            "recover: IN and OUT are the same file ({}); write to a new file",
-            args.input.display()
-        );
-    }
-    let st = hitchbench_record::recover(&args.input, &args.output).with_context(|| {
+    // Same device and inode (symlinks, hard links, other spellings), not the path string.
+    hitchbench_files::check_output(&args.output, &[&args.input], args.force)?;
+    let tmp = hitchbench_files::AtomicFile::create(&args.output, args.force)?;
+    let st = hitchbench_record::recover(&args.input, tmp.temp_path()).with_context(|| {
         format!(
             "recovering {} into {}",
             args.input.display(),
             args.output.display()
         )
     })?;
+    tmp.commit()?;
     match &st.damage {
         Some(d) => println!("{}: damaged {d}", args.input.display()),
         None => println!(

@@ -68,9 +68,13 @@ pub struct Args {
     /// Only these J1939 source addresses (decimal or 0x hex; repeatable).
     #[arg(long = "source", value_parser = parse_u8)]
     pub sources: Vec<u8>,
-    /// Record what was sent (on /can/tx, wall-clock log times) to a new MCAP.
+    /// Record what was sent (on /can/tx, wall-clock log times) to a new MCAP (written as
+    /// `<record>.partial` until finalised).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Replace an existing --record file.
+    #[arg(long)]
+    pub force: bool,
     /// Allow transmitting on a non-virtual interface.
     #[arg(long)]
     pub allow_tx: bool,
@@ -284,6 +288,8 @@ fn send_frame(tx: &SocketCanTx, frame: &Frame, stop: &AtomicBool) -> Result<Opti
 /// How the replay thread sends.
 struct TxSettings {
     allow_tx: bool,
+    /// Replace an existing `--record` file.
+    force: bool,
     spin_ns: u64,
     sndbuf_bytes: usize,
 }
@@ -309,7 +315,11 @@ fn transmit(
                 config_name: "replay".into(),
                 ..RunInfo::default()
             };
-            let rec = Recorder::create(path, &RecorderOptions::default(), &info)
+            let ropts = RecorderOptions {
+                overwrite: settings.force,
+                ..RecorderOptions::default()
+            };
+            let rec = Recorder::create(path, &ropts, &info)
                 .with_context(|| format!("creating the replay recording {}", path.display()))?;
             let id = rec.add_can_interface(iface)?;
             Some((rec, id))
@@ -394,6 +404,10 @@ fn us(st: &TimingStats) -> String {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Refused before anything is read or sent (also with --dry-run, which records nothing).
+    if let Some(p) = &args.record {
+        hitchbench_files::check_recording_output(p, &[&args.recording], args.force)?;
+    }
     let r = open_recording(&args.recording, args.partial)?;
     let recorded = r
         .can_frames(&[CanDirection::Rx, CanDirection::Tx])
@@ -450,6 +464,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let settings = TxSettings {
         allow_tx: args.allow_tx,
+        force: args.force,
         spin_ns: u64::from(args.spin_us) * 1000,
         sndbuf_bytes: 1 << 20,
     };

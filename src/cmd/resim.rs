@@ -44,9 +44,13 @@ pub struct Args {
     /// Field profile (.toml or .csv) instead of the recorded one.
     #[arg(long)]
     pub field: Option<PathBuf>,
-    /// Write the re-simulated /plant/state to a new MCAP.
+    /// Write the re-simulated /plant/state to a new MCAP (a temporary file beside it, renamed
+    /// when complete).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
     /// Use the readable part of a truncated or damaged recording.
     #[arg(long)]
     pub partial: bool,
@@ -86,7 +90,7 @@ fn recorded_field(
         return Ok(FieldProfile::uniform(plant.soil, 0.0, length_m));
     }
     let path = Path::new(label);
-    let bytes = std::fs::read(path).with_context(|| {
+    let bytes = hitchbench_files::read(path).with_context(|| {
         format!("reading the recorded run's field file {label} (pass --field to use another)")
     })?;
     let want = r
@@ -154,7 +158,23 @@ struct Dev {
     max: f64,
 }
 
+/// `resim`'s input files: an output must not be one of them.
+fn inputs(args: &Args) -> Vec<&Path> {
+    [
+        Some(&args.recording),
+        args.config.as_ref(),
+        args.field.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    .map(PathBuf::as_path)
+    .collect()
+}
+
 pub fn run(args: Args) -> Result<()> {
+    if let Some(p) = &args.out {
+        hitchbench_files::check_output(p, &inputs(&args), args.force)?;
+    }
     let r = open_recording(&args.recording, args.partial)?;
     let cfg_text = r.config_toml().with_context(|| {
         format!(
@@ -170,8 +190,8 @@ pub fn run(args: Args) -> Result<()> {
     })?;
     let mut field_override: Option<FieldProfile> = None;
     if let Some(p) = &args.config {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let text = hitchbench_files::read_to_string(p)
+            .with_context(|| format!("reading {}", p.display()))?;
         let over: toml::Table =
             toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
         for k in over.keys() {
@@ -248,8 +268,8 @@ pub fn run(args: Args) -> Result<()> {
                 config_toml: Some(toml::to_string(&cfg)?),
                 ..RunInfo::default()
             };
-            let file =
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            hitchbench_files::check_output(p, &inputs(&args), args.force)?;
+            let file = hitchbench_files::AtomicFile::create(p, args.force)?;
             let mut w =
                 hitchbench_record::RecordingWriter::new(file, p, &WriterOptions::default(), &info)?;
             let schema = r
@@ -316,7 +336,8 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     if let Some((w, _)) = writer {
-        w.finish(0)?;
+        let (file, _) = w.finish(0)?;
+        file.commit()?;
     }
     if steps == 0 {
         bail!(

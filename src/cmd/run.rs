@@ -42,9 +42,13 @@ pub struct Args {
     /// mlockall (warns where refused).
     #[arg(long)]
     pub mlockall: bool,
-    /// Recording path (default recordings/<config>-<UTC time>.mcap).
+    /// Recording path (default recordings/<config>-<UTC time>.mcap, with `-1`, `-2`, ... if
+    /// taken). Written as `<out>.partial` (locked) and renamed when finalised.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing recording at --out.
+    #[arg(long)]
+    pub force: bool,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -83,15 +87,30 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
-/// The recording path: `out`, or recordings/<name>-<UTC>.mcap.
+/// The recording path: `out`, or recordings/<name>-<UTC>.mcap (`-1`, `-2`, ... appended when
+/// that name or its `.partial` exists, so default names never collide).
 pub fn out_path(out: Option<PathBuf>, name: &str) -> PathBuf {
     out.unwrap_or_else(|| {
-        hitchbench_record::default_recording_path(
+        hitchbench_files::unique_path(&hitchbench_record::default_recording_path(
             std::path::Path::new("recordings"),
             name,
             std::time::SystemTime::now(),
-        )
+        ))
     })
+}
+
+/// Refuses a recording path that is one of `cfg`'s input files (or `extra`), or exists without
+/// `force`: before anything is written.
+pub fn check_recording_out(
+    out: &std::path::Path,
+    cfg: &RunConfig,
+    extra: &[&std::path::Path],
+    force: bool,
+) -> Result<()> {
+    let mut inputs: Vec<&std::path::Path> = cfg.input_files.iter().map(PathBuf::as_path).collect();
+    inputs.extend_from_slice(extra);
+    hitchbench_files::check_recording_output(out, &inputs, force)?;
+    Ok(())
 }
 
 /// A progress bar on stderr when it is a terminal.
@@ -133,6 +152,8 @@ pub fn run(args: Args) -> Result<()> {
         };
     }
     let out = out_path(args.out, &cfg.name);
+    let field_from: Vec<&std::path::Path> = args.field_from.iter().map(PathBuf::as_path).collect();
+    check_recording_out(&out, &cfg, &field_from, args.force)?;
     let live = Live {
         clock: if args.realtime {
             ClockMode::Realtime
@@ -145,6 +166,7 @@ pub fn run(args: Args) -> Result<()> {
             fifo_priority: args.rt_fifo,
             mlockall: args.mlockall,
         },
+        force: args.force,
     };
     run_and_report(&cfg, live, out, args.json, "run failed")
 }
@@ -155,6 +177,8 @@ pub struct Live {
     pub iface: Option<String>,
     pub allow_tx: bool,
     pub rt: RtOptions,
+    /// Replace an existing recording (`--force`).
+    pub force: bool,
 }
 
 /// Runs `cfg` recorded to `out` with a progress bar, stopped by SIGINT/SIGTERM, and prints the
@@ -172,6 +196,7 @@ pub fn run_and_report(
         iface: live.iface,
         allow_tx: live.allow_tx,
         out: Some(out),
+        overwrite: live.force,
         record_inline: false,
         record_decoded: true,
         scores: None,

@@ -32,7 +32,12 @@ pub struct Args {
     /// Print the outcome as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Replace existing files in --out-dir.
+    #[arg(long)]
+    pub force: bool,
 }
+
+const OUTPUT_FILES: [&str; 4] = ["tuned.toml", "history.json", "history.csv", "outcome.json"];
 
 pub fn run(args: Args) -> Result<()> {
     let battery = args.sel.load()?;
@@ -41,13 +46,27 @@ pub fn run(args: Args) -> Result<()> {
         battery.field_index(h)?;
     }
     let out_dir = args.out_dir.clone().unwrap_or_else(|| {
-        hitchbench_record::default_recording_path(
-            Path::new("recordings"),
-            &format!("tune-{}", battery.name),
-            std::time::SystemTime::now(),
+        hitchbench_files::unique_path(
+            &hitchbench_record::default_recording_path(
+                Path::new("recordings"),
+                &format!("tune-{}", battery.name),
+                std::time::SystemTime::now(),
+            )
+            .with_extension(""),
         )
-        .with_extension("")
     });
+    // Checked before the first evaluation (and again when written): no output is an input,
+    // none exists without --force.
+    let mut input_files = battery.input_files();
+    input_files.extend(args.sel.ecu_config.iter().cloned());
+    let inputs: Vec<&Path> = input_files.iter().map(PathBuf::as_path).collect();
+    let outputs: Vec<PathBuf> = OUTPUT_FILES.iter().map(|f| out_dir.join(f)).collect();
+    let output_refs: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
+    hitchbench_files::check_outputs(&output_refs, &inputs, args.force)?;
+    let write = |path: &Path, bytes: &[u8]| -> Result<()> {
+        hitchbench_files::AtomicFile::write_all(path, &inputs, args.force, bytes)?;
+        Ok(())
+    };
     let opts = TuneOptions {
         params,
         budget: args.budget,
@@ -56,6 +75,7 @@ pub fn run(args: Args) -> Result<()> {
         jobs: JobOptions {
             jobs: args.sel.threads(),
             out_dir: None,
+            overwrite: false,
             version: env!("CARGO_PKG_VERSION").to_string(),
             git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
             stop: super::run::stop_flag()?,
@@ -109,22 +129,22 @@ pub fn run(args: Args) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    std::fs::write(&preset_path, header + &outcome.tuned.to_toml_string())
-        .with_context(|| format!("writing {}", preset_path.display()))?;
+    write(
+        &preset_path,
+        (header + &outcome.tuned.to_toml_string()).as_bytes(),
+    )?;
     let hist_json = out_dir.join("history.json");
-    std::fs::write(
+    write(
         &hist_json,
-        serde_json::to_string_pretty(&outcome.history)? + "\n",
-    )
-    .with_context(|| format!("writing {}", hist_json.display()))?;
+        (serde_json::to_string_pretty(&outcome.history)? + "\n").as_bytes(),
+    )?;
     let hist_csv = out_dir.join("history.csv");
-    write_history_csv(&hist_csv, &outcome.history, &outcome.params)?;
+    write(&hist_csv, &history_csv(&outcome.history, &outcome.params)?)?;
     let outcome_json = out_dir.join("outcome.json");
-    std::fs::write(
+    write(
         &outcome_json,
-        serde_json::to_string_pretty(&outcome)? + "\n",
-    )
-    .with_context(|| format!("writing {}", outcome_json.display()))?;
+        (serde_json::to_string_pretty(&outcome)? + "\n").as_bytes(),
+    )?;
 
     if args.json {
         println!("{}", serde_json::to_string(&outcome)?);
@@ -180,9 +200,8 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-fn write_history_csv(path: &Path, history: &[Evaluation], params: &[ParamBound]) -> Result<()> {
-    let mut w =
-        csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
+fn history_csv(history: &[Evaluation], params: &[ParamBound]) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
     let mut header = vec!["evaluation".to_string()];
     header.extend(params.iter().map(|p| p.name.to_string()));
     header.extend(["cost", "violations", "objective", "best_objective"].map(String::from));
@@ -202,6 +221,5 @@ fn write_history_csv(path: &Path, history: &[Evaluation], params: &[ParamBound])
         ]);
         w.write_record(&row)?;
     }
-    w.flush()?;
-    Ok(())
+    w.into_inner().context("writing the history CSV")
 }

@@ -59,6 +59,9 @@ pub enum RecordError {
         /// What is wrong.
         detail: String,
     },
+    /// An output refused or not written (same file as an input, exists, locked).
+    #[error(transparent)]
+    Output(#[from] hitchbench_files::OutputError),
     /// The recorder's writer thread is gone (it failed earlier or was finished).
     #[error("{path}: the recorder's writer thread has stopped: {detail}")]
     WriterStopped {

@@ -34,6 +34,7 @@ use crate::writer::{
     CanInterfaceId, ChannelId, DecodedChannel, FIRST_USER_CHANNEL, RecordingStats, RecordingWriter,
     RunInfo, WriterOptions,
 };
+use hitchbench_files::LockedPartial;
 
 /// Recorder tuning.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,6 +48,9 @@ pub struct RecorderOptions {
     pub writer: WriterOptions,
     /// Write on the recording threads instead of a writer thread (module docs).
     pub inline: bool,
+    /// Replace an existing recording (and a `.partial` left by a killed run) at the path;
+    /// `false` refuses them (`--force` in the CLI).
+    pub overwrite: bool,
 }
 
 impl Default for RecorderOptions {
@@ -56,6 +60,7 @@ impl Default for RecorderOptions {
             flush_interval: Duration::from_millis(500),
             writer: WriterOptions::default(),
             inline: false,
+            overwrite: false,
         }
     }
 }
@@ -526,6 +531,8 @@ pub struct Recorder {
     thread: Option<JoinHandle<Result<RecordingStats, RecordError>>>,
     /// Not yet finished.
     open: bool,
+    /// `<path>.partial`, locked while written, renamed to the path once finalised.
+    partial: Option<LockedPartial>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -546,23 +553,18 @@ impl std::ops::Deref for Recorder {
 impl Recorder {
     /// Creates `path` (and its parent folders), writes the header, metadata, configuration
     /// attachment and built-in channels, and starts the writer thread (unless inline).
+    ///
+    /// The file is written as `<path>.partial` (exclusively locked: a second recorder of the
+    /// same path fails with [`hitchbench_files::OutputError::Locked`]) and renamed to `path`
+    /// when finalised; after a SIGKILL the `.partial` is what [`crate::recover()`] repairs. An
+    /// existing `path` or a non-empty `.partial` is refused unless `options.overwrite`.
     pub fn create(
         path: &Path,
         options: &RecorderOptions,
         info: &RunInfo,
     ) -> Result<Recorder, RecordError> {
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|source| RecordError::Io {
-                path: parent.to_path_buf(),
-                action: "creating the recordings folder",
-                source,
-            })?;
-        }
-        let file = File::create(path).map_err(|source| RecordError::Io {
-            path: path.to_path_buf(),
-            action: "creating the recording",
-            source,
-        })?;
+        let partial = LockedPartial::create(path, options.overwrite)?;
+        let file = partial.file()?;
         let writer = RecordingWriter::new(
             BufWriter::with_capacity(1 << 20, file),
             path,
@@ -596,6 +598,7 @@ impl Recorder {
                 },
                 thread: None,
                 open: true,
+                partial: Some(partial),
             });
         }
         let (tx, rx) = sync_channel(options.queue_capacity.max(1));
@@ -615,6 +618,7 @@ impl Recorder {
             },
             thread: Some(thread),
             open: true,
+            partial: Some(partial),
         })
     }
 
@@ -630,6 +634,16 @@ impl Recorder {
     }
 
     fn finish_inner(&mut self) -> Result<RecordingStats, RecordError> {
+        let stats = self.finish_file()?;
+        // Finalised: `<path>.partial` becomes `<path>` (a failed finish leaves the `.partial`
+        // for `recover`).
+        if let Some(p) = self.partial.take() {
+            p.commit()?;
+        }
+        Ok(stats)
+    }
+
+    fn finish_file(&mut self) -> Result<RecordingStats, RecordError> {
         if !std::mem::take(&mut self.open) {
             return Err(self.handle.stopped());
         }

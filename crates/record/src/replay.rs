@@ -33,7 +33,24 @@ pub enum ReplayError {
     /// `--loop 0` replays nothing.
     #[error("loop count 0 replays nothing: expected at least 1")]
     ZeroLoops,
+    /// Loops x selected frames over [`MAX_SCHEDULED_FRAMES`] (the schedule is held in memory).
+    #[error(
+        "{loops} loops of {frames} frames is {total} scheduled frames, over the limit of {max}: replay fewer loops or a shorter window"
+    )]
+    TooLarge {
+        /// `--loop`.
+        loops: u32,
+        /// Frames selected per loop.
+        frames: usize,
+        /// Their product.
+        total: u128,
+        /// [`MAX_SCHEDULED_FRAMES`].
+        max: usize,
+    },
 }
+
+/// The most frames a schedule holds (24 bytes each: 240 MB; about 14 h of a 200 frame/s bus).
+pub const MAX_SCHEDULED_FRAMES: usize = 10_000_000;
 
 /// What to replay and how fast.
 #[derive(Debug, Clone, PartialEq)]
@@ -186,7 +203,16 @@ pub fn schedule(
             (ns as f64 / options.speed).round() as u64
         }
     };
-    let mut out = Vec::with_capacity(selected.len() * options.loops as usize);
+    let total = selected.len() as u128 * u128::from(options.loops);
+    if total > MAX_SCHEDULED_FRAMES as u128 {
+        return Err(ReplayError::TooLarge {
+            loops: options.loops,
+            frames: selected.len(),
+            total,
+            max: MAX_SCHEDULED_FRAMES,
+        });
+    }
+    let mut out = Vec::with_capacity(total as usize);
     for k in 0..options.loops {
         let base = window_ns.saturating_mul(u64::from(k));
         out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {

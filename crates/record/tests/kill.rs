@@ -107,6 +107,10 @@ fn kill_and_check(test_name: &str, inline: bool) {
     let status = proc.wait().unwrap();
     assert!(!status.success());
 
+    // A killed recorder leaves `<path>.partial` (renamed to `<path>` only when finalised).
+    assert!(!path.exists(), "{} exists after SIGKILL", path.display());
+    let path = hitchbench_files::partial_path(&path);
+
     // The strict reader refuses the file, naming it.
     let err = RecordingReader::open(&path).unwrap_err();
     assert!(matches!(err, RecordError::Damaged { .. }), "{err}");

@@ -27,6 +27,7 @@ fn main() {
             iface: None,
             allow_tx: false,
             out: Some(dir.path().join(format!("bench-{i}.mcap"))),
+            overwrite: false,
             record_inline: false,
             record_decoded: true,
             scores: None,

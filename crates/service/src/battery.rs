@@ -31,11 +31,13 @@ use toml::Spanned;
 /// A battery that could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum BatteryError {
-    /// A file could not be read.
-    #[error("cannot read {path}: {source}")]
+    /// A file could not be read or a folder not created.
+    #[error("cannot {action} {path}: {source}")]
     Io {
-        /// The file.
+        /// The file or folder.
         path: PathBuf,
+        /// `"read"`, `"create the recordings folder"`.
+        action: &'static str,
         /// OS error.
         source: std::io::Error,
     },
@@ -177,8 +179,9 @@ struct RawField {
 impl Battery {
     /// Reads and checks a battery file; relative paths resolve against its folder.
     pub fn from_file(path: &Path) -> Result<Battery, BatteryError> {
-        let text = std::fs::read_to_string(path).map_err(|source| BatteryError::Io {
+        let text = hitchbench_files::read_to_string(path).map_err(|source| BatteryError::Io {
             path: path.to_path_buf(),
+            action: "read",
             source,
         })?;
         Self::from_toml_str(&text, path)
@@ -234,7 +237,10 @@ impl Battery {
             } else {
                 Err(invalid(
                     Some(v.span()),
-                    format!("`{key}` = {x} is out of range: expected {lo} ..= {hi}"),
+                    format!(
+                        "`{key}` = {} is out of range: expected {lo} ..= {hi}",
+                        hitchbench_files::ShortF64(x)
+                    ),
                 ))
             }
         };
@@ -341,6 +347,10 @@ impl Battery {
             if let Some(v) = &f.target_depth_m {
                 cfg.run.target_depth_m = range(v, "target_depth_m", 0.01, 0.6)?;
             }
+            // Every job ends: a simulated-time limit of 3 x the distance at the wheel speed (at
+            // least 0.1 m/s) plus 60 s, on top of the stall detection (issue 12, class 7).
+            let distance_m = cfg.run.distance_m.unwrap_or_else(|| cfg.field.length_m());
+            cfg.run.time_limit_s = Some(3.0 * distance_m / cfg.run.wheel_speed_mps.max(0.1) + 60.0);
             cfg.name = format!(
                 "{}-{name}",
                 raw.battery.name.as_deref().unwrap_or("battery")
@@ -434,6 +444,28 @@ impl Battery {
         cfg.ecu = Some(ecu);
         cfg.ecu_config = ecu;
         Ok(cfg)
+    }
+
+    /// Every file read to load the battery (the battery file, the field files, the base run's
+    /// files): the inputs an output must not replace.
+    pub fn input_files(&self) -> Vec<PathBuf> {
+        let mut v = vec![self.path.clone()];
+        for f in &self.fields {
+            v.push(f.field_path.clone());
+            v.extend(f.cfg.input_files.iter().cloned());
+        }
+        v.sort();
+        v.dedup();
+        v
+    }
+
+    /// The recording of `job` in `dir`: `<dir>/<job index, 4 digits>-<field>.mcap`.
+    pub fn recording_path(&self, dir: &Path, job: &Job) -> PathBuf {
+        let field = self
+            .fields
+            .get(job.field)
+            .map_or("field", |f| f.name.as_str());
+        dir.join(format!("{:04}-{field}.mcap", job.index))
     }
 
     /// A relative estimate of what field `i`'s run costs, for the order jobs are handed out in:
@@ -692,6 +724,8 @@ pub struct JobOptions {
     pub jobs: usize,
     /// One MCAP per job in this folder (`<job>-<field>.mcap`); `None` = unrecorded.
     pub out_dir: Option<PathBuf>,
+    /// Replace existing recordings in `out_dir` (`--force`); `false` refuses them.
+    pub overwrite: bool,
     /// hitchbench version (recording metadata).
     pub version: String,
     /// Git revision (recording metadata).
@@ -708,6 +742,7 @@ impl Default for JobOptions {
         JobOptions {
             jobs: 1,
             out_dir: None,
+            overwrite: false,
             version: String::new(),
             git_revision: String::new(),
             stop: Arc::new(AtomicBool::new(false)),
@@ -727,6 +762,7 @@ pub fn run_jobs(
     if let Some(d) = &opts.out_dir {
         std::fs::create_dir_all(d).map_err(|source| BatteryError::Io {
             path: d.clone(),
+            action: "create the recordings folder",
             source,
         })?;
     }
@@ -807,12 +843,13 @@ fn run_job(
     let out = opts
         .out_dir
         .as_ref()
-        .map(|d| d.join(format!("{:04}-{}.mcap", job.index, field.name)));
+        .map(|d| battery.recording_path(d, job));
     let ropts = RunOptions {
         clock: ClockMode::Lockstep,
         iface: None,
         allow_tx: false,
         out,
+        overwrite: opts.overwrite,
         record_inline: inline,
         record_decoded: battery.record_decoded,
         scores: Some(settings),

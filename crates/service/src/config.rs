@@ -46,7 +46,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A `[run]` value outside its range.
-    #[error("{at}: `run.{key}` = {value} is out of range: expected {min} ..= {max} {unit}")]
+    #[error("{at}: `run.{key}` = {} is out of range: expected {min} ..= {max} {unit}", hitchbench_files::ShortF64(*value))]
     OutOfRange {
         /// `file:line:column`.
         at: String,
@@ -120,6 +120,11 @@ pub struct RunSettings {
     pub lockstep_answer_timeout_s: f64,
     /// Interval of `/run/timing` records in real time [s of wall time], 0.1 ..= 60 (default 1).
     pub timing_report_s: f64,
+    /// A bound on simulated time set by the program, not a run file: a battery job ends here
+    /// (`Battery::run_config`: 3 x distance / wheel speed + 60 s) whatever the controller does.
+    /// Unlike `duration_s` it does not exempt a standing tractor from stall detection.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub time_limit_s: Option<f64>,
 }
 
 impl Default for RunSettings {
@@ -134,6 +139,7 @@ impl Default for RunSettings {
             ecu_timeout_periods: 3.0,
             lockstep_answer_timeout_s: 0.05,
             timing_report_s: 1.0,
+            time_limit_s: None,
         }
     }
 }
@@ -163,6 +169,9 @@ pub struct RunConfig {
     pub plant_source: Source,
     /// The run file, if one was given.
     pub run_file: Option<PathBuf>,
+    /// Every file read to build this configuration (run file, plant, field, ECU, map, DBC,
+    /// `--field`): the inputs an output must not replace (`hitchbench_files::check_output`).
+    pub input_files: Vec<PathBuf>,
 }
 
 /// Where a part of the configuration came from.
@@ -264,7 +273,7 @@ impl RunConfig {
 
     /// Loads a run file.
     pub fn from_file(path: &Path) -> Result<RunConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = hitchbench_files::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -278,6 +287,7 @@ impl RunConfig {
         origin: &str,
         path: Option<&Path>,
     ) -> Result<RunConfig, ConfigError> {
+        let mut input_files: Vec<PathBuf> = path.map(Path::to_path_buf).into_iter().collect();
         let raw: RawRunFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
             at: locate(text, origin, e.span()),
             message: e.message().trim_end().to_string(),
@@ -335,6 +345,7 @@ impl RunConfig {
             .unwrap_or(d.lockstep_answer_timeout_s),
             timing_report_s: c(&r.timing_report_s, "timing_report_s", 0.1, 60.0, "s")?
                 .unwrap_or(d.timing_report_s),
+            time_limit_s: None,
         };
         let name = r.name.clone().unwrap_or_else(|| {
             path.and_then(|p| p.file_stem())
@@ -345,6 +356,7 @@ impl RunConfig {
 
         // [plant]
         let (plant_text, plant_label, plant_dir) = section_text(
+            &mut input_files,
             raw.plant.as_ref(),
             &base,
             "plant",
@@ -373,7 +385,7 @@ impl RunConfig {
                 },
             ),
             Some(t) => {
-                let (text, label, dir) = section_text(Some(t), &base, "field", "", &section("field"))?;
+                let (text, label, dir) = section_text(&mut input_files, Some(t), &base, "field", "", &section("field"))?;
                 let is_csv = label.to_ascii_lowercase().ends_with(".csv");
                 let f = if is_csv {
                     FieldProfile::from_csv_str(&text, &label)
@@ -410,6 +422,7 @@ impl RunConfig {
             }
         };
         let (ecu_text, ecu_label, _) = section_text(
+            &mut input_files,
             (!ecu_table.is_empty()).then_some(&ecu_table),
             &base,
             "ecu",
@@ -434,13 +447,16 @@ impl RunConfig {
             ),
             (map, dbc) => {
                 let dbc = dbc.as_ref().map(|d| base.join(d));
+                input_files.extend(dbc.clone());
                 match map {
                     Some(m) => {
                         let p = base.join(m);
-                        let bytes = std::fs::read(&p).map_err(|source| ConfigError::Io {
-                            path: p.clone(),
-                            source,
-                        })?;
+                        let bytes =
+                            hitchbench_files::read(&p).map_err(|source| ConfigError::Io {
+                                path: p.clone(),
+                                source,
+                            })?;
+                        input_files.push(p.clone());
                         let codec =
                             MappedCodec::from_files(&p, dbc.as_deref()).map_err(|source| {
                                 ConfigError::Map {
@@ -500,16 +516,18 @@ impl RunConfig {
                 bytes: plant_text.into_bytes(),
             },
             run_file: path.map(Path::to_path_buf),
+            input_files,
         })
     }
 
     /// Applies command-line overrides (a `--field` file replaces `[field]`).
     pub fn apply(&mut self, o: &Overrides) -> Result<(), ConfigError> {
         if let Some(p) = &o.field {
-            let bytes = std::fs::read(p).map_err(|source| ConfigError::Io {
+            let bytes = hitchbench_files::read(p).map_err(|source| ConfigError::Io {
                 path: p.clone(),
                 source,
             })?;
+            self.input_files.push(p.clone());
             self.field = FieldProfile::from_path(p).map_err(|source| ConfigError::Field {
                 at: p.display().to_string(),
                 source: Box::new(source),
@@ -598,6 +616,7 @@ impl RunConfig {
 /// The text of a section: its `file` (read, relative to `base`) or its embedded keys
 /// (re-serialised), or `default` when the section is absent. Returns text, label, folder.
 fn section_text(
+    inputs: &mut Vec<PathBuf>,
     table: Option<&toml::Table>,
     base: &Path,
     name: &str,
@@ -622,10 +641,11 @@ fn section_text(
                 });
             }
             let p = base.join(f);
-            let text = std::fs::read_to_string(&p).map_err(|source| ConfigError::Io {
+            let text = hitchbench_files::read_to_string(&p).map_err(|source| ConfigError::Io {
                 path: p.clone(),
                 source,
             })?;
+            inputs.push(p.clone());
             let dir = p.parent().map(Path::to_path_buf).unwrap_or_default();
             Ok((text, p.display().to_string(), dir))
         }

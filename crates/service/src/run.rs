@@ -71,6 +71,9 @@ pub struct RunOptions {
     pub allow_tx: bool,
     /// Recording path; `None` = no recording (battery and tuning evaluations).
     pub out: Option<PathBuf>,
+    /// Replace an existing recording at `out` (`--force`); `false` refuses it
+    /// ([`RecorderOptions::overwrite`]).
+    pub overwrite: bool,
     /// Write the recording on the run's own thread instead of a writer thread
     /// ([`RecorderOptions::inline`]): for runs that already keep every core busy.
     pub record_inline: bool,
@@ -191,6 +194,14 @@ fn end_reason(cfg: &RunConfig, out: &StepOutput) -> Option<String> {
     if out.outputs.flags.end_of_field {
         return Some(format!("end of field ({} m)", cfg.field.length_m()));
     }
+    if let Some(t) = cfg.run.time_limit_s
+        && out.t_s + 0.5 * cfg.run.step_s >= t
+    {
+        return Some(format!(
+            "time limit {t:.1} s reached at {:.1} m (3 x distance / wheel speed + 60 s)",
+            out.outputs.distance_m
+        ));
+    }
     None
 }
 
@@ -272,7 +283,11 @@ impl Ctx<'_> {
             return Some("stopped by signal".to_string());
         }
         let d = out.outputs.distance_m;
-        if d - self.progress_mark.0 >= STALL_DISTANCE_M || self.cfg.run.wheel_speed_mps <= 0.0 {
+        // A standing tractor (wheel speed 0) stalls too, unless a duration bounds the run (a
+        // stationary test): without this a zero-speed run with no distance never ended.
+        let standing_by_design =
+            self.cfg.run.wheel_speed_mps <= 0.0 && self.cfg.run.duration_s.is_some();
+        if d - self.progress_mark.0 >= STALL_DISTANCE_M || standing_by_design {
             self.progress_mark = (d, out.t_s);
         } else if out.t_s - self.progress_mark.1 > STALL_TIME_S {
             let why = format!(
@@ -366,6 +381,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         Some(path) => {
             let ropts = RecorderOptions {
                 inline: opts.record_inline,
+                overwrite: opts.overwrite,
                 ..RecorderOptions::default()
             };
             Some(Recorder::create(

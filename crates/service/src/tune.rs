@@ -204,6 +204,10 @@ struct SearchState {
     /// Normalised point of each history entry.
     points: Vec<Vec<f64>>,
     failure: Option<BatteryError>,
+    /// Why the search stops (budget, signal, failure): once set, every cost is answered with
+    /// `+inf` without a run, so Nelder-Mead (whose `init` unwraps the cost) never sees an
+    /// error and the executor ends at its iteration limit.
+    halted: Option<&'static str>,
 }
 
 /// The simplex around `x`: `x`, then one seeded step of 0.15-0.35 per axis (towards the
@@ -227,6 +231,7 @@ fn simplex(x: &[f64], rng: &mut StdRng) -> Vec<Vec<f64>> {
 
 const BUDGET_SPENT: &str = "evaluation budget spent";
 const STOPPED: &str = "stopped by signal";
+const FAILED: &str = "a battery run failed";
 
 impl Search<'_> {
     fn evaluations(&self) -> usize {
@@ -259,7 +264,9 @@ impl Search<'_> {
         (m, 1000.0 * box_penalty)
     }
 
-    fn evaluate(&self, u: &[f64]) -> Result<f64, BatteryError> {
+    /// Runs the training fields at `u`; `None` when a signal stopped the runs (a partial
+    /// evaluation is not kept).
+    fn evaluate(&self, u: &[f64]) -> Result<Option<f64>, BatteryError> {
         let (params, box_penalty) = self.point(u);
         let jobs: Vec<Job> = self
             .train
@@ -272,6 +279,9 @@ impl Search<'_> {
             })
             .collect();
         let results = run_jobs(self.battery, &jobs, &|_| params.clone(), &self.opts.jobs)?;
+        if self.opts.jobs.stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
         let cost: f64 = results.iter().map(|r| r.cost).sum();
         let violations: usize = results.iter().map(|r| r.violations.len()).sum();
         let objective = cost + self.battery.violation_penalty * violations as f64 + box_penalty;
@@ -296,7 +306,7 @@ impl Search<'_> {
         st.points.push(u.to_vec());
         st.memo
             .insert(u.iter().map(|x| x.to_bits()).collect(), objective);
-        Ok(objective)
+        Ok(Some(objective))
     }
 }
 
@@ -308,41 +318,56 @@ impl CostFunction for Cost<'_, '_> {
     type Output = f64;
 
     fn cost(&self, u: &Self::Param) -> Result<f64, argmin::core::Error> {
-        let this = self.0;
+        Ok(self.0.cost_or_halt(u))
+    }
+}
+
+impl Search<'_> {
+    fn halt(&self, why: &'static str) -> f64 {
+        if let Ok(mut st) = self.state.lock() {
+            st.halted.get_or_insert(why);
+        }
+        f64::INFINITY
+    }
+
+    fn halted(&self) -> Option<&'static str> {
+        self.state.lock().map_or(Some(FAILED), |s| s.halted)
+    }
+
+    /// The objective at `u` (from the memo, or a battery run), or `+inf` once the search is
+    /// halted (budget spent, signal, a failed run): never an error (see `SearchState::halted`).
+    fn cost_or_halt(&self, u: &[f64]) -> f64 {
+        if self.halted().is_some() {
+            return f64::INFINITY;
+        }
         let key: Vec<u64> = u.iter().map(|x| x.to_bits()).collect();
-        if let Some(v) = this
+        if let Some(v) = self
             .state
             .lock()
             .ok()
             .and_then(|s| s.memo.get(&key).copied())
         {
-            return Ok(v);
+            return v;
         }
-        let spent = this
-            .state
-            .lock()
-            .map(|s| s.history.len())
-            .unwrap_or(usize::MAX);
-        if spent >= this.opts.budget {
-            return Err(argmin::core::Error::msg(BUDGET_SPENT));
+        if self.evaluations() >= self.opts.budget {
+            return self.halt(BUDGET_SPENT);
         }
-        if this.opts.jobs.stop.load(Ordering::Relaxed) {
-            return Err(argmin::core::Error::msg(STOPPED));
+        if self.opts.jobs.stop.load(Ordering::Relaxed) {
+            return self.halt(STOPPED);
         }
-        match this.evaluate(u) {
-            Ok(v) => Ok(v),
+        match self.evaluate(u) {
+            Ok(Some(v)) => v,
+            Ok(None) => self.halt(STOPPED),
             Err(e) => {
-                let msg = e.to_string();
-                if let Ok(mut st) = this.state.lock() {
+                if let Ok(mut st) = self.state.lock() {
                     st.failure = Some(e);
                 }
-                Err(argmin::core::Error::msg(msg))
+                self.halt(FAILED)
             }
         }
     }
 }
 
-/// Tunes `opts.params` of `battery`'s preset. `progress` sees every evaluation.
 pub fn tune(
     battery: &Battery,
     opts: &TuneOptions,
@@ -399,6 +424,18 @@ pub fn tune(
         let run = Executor::new(Cost(&search), solver)
             .configure(|s| s.max_iters(opts.budget as u64))
             .run();
+        if let Some(why) = search.halted() {
+            if why == FAILED {
+                let failure = search.state.lock().ok().and_then(|mut s| s.failure.take());
+                return Err(failure.unwrap_or_else(|| {
+                    BatteryError::Params("tuning failed: a battery run failed".into())
+                }));
+            }
+            if why == STOPPED {
+                break STOPPED.to_string();
+            }
+            break format!("budget ({restarts} restarts)");
+        }
         match &run {
             Ok(_) => {
                 if search.evaluations() == before || restarts >= opts.budget {
@@ -407,16 +444,7 @@ pub fn tune(
                 restarts += 1;
                 start = search.best_u().unwrap_or(start);
             }
-            Err(e) if e.to_string() == BUDGET_SPENT => {
-                break format!("budget ({restarts} restarts)");
-            }
-            Err(e) if e.to_string() == STOPPED => break STOPPED.to_string(),
-            Err(e) => {
-                let failure = search.state.lock().ok().and_then(|mut s| s.failure.take());
-                return Err(
-                    failure.unwrap_or_else(|| BatteryError::Params(format!("Nelder-Mead: {e}")))
-                );
-            }
+            Err(e) => return Err(BatteryError::Params(format!("Nelder-Mead: {e}"))),
         }
     };
     let history = search
@@ -442,8 +470,9 @@ pub fn tune(
             .set_by_name(k, *v)
             .map_err(|e| BatteryError::Params(format!("{k} = {v}: {e}")))?;
     }
+    let stopped = ended == STOPPED;
     let holdout = match holdout {
-        Some(h) => {
+        Some(h) if !stopped => {
             let jobs = [
                 Job {
                     index: 0,
@@ -474,7 +503,7 @@ pub fn tune(
                 _ => None,
             }
         }
-        None => None,
+        _ => None,
     };
     Ok(TuneOutcome {
         params: opts.params.clone(),

@@ -278,8 +278,10 @@ fn flush_makes_records_readable_while_the_recorder_runs() {
     }
     rec.flush().unwrap();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    // While recording, the file is `<path>.partial` (renamed to `path` by finish).
+    let partial = hitchbench_files::partial_path(&path);
     loop {
-        let r = RecordingReader::open_tolerant(&path).unwrap();
+        let r = RecordingReader::open_tolerant(&partial).unwrap();
         if r.message_count("/can/rx") == 10 {
             assert!(
                 r.damage().is_some(),
@@ -294,6 +296,10 @@ fn flush_makes_records_readable_while_the_recorder_runs() {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     rec.finish().unwrap();
+    assert!(
+        !partial.exists() && path.exists(),
+        "finish renames the .partial"
+    );
 }
 
 #[test]

@@ -40,9 +40,13 @@ pub struct Args {
     /// Interface name to write in the candump log instead of the recorded one.
     #[arg(long)]
     pub iface: Option<String>,
-    /// Output file (default: standard output).
+    /// Output file (default: standard output); written to a temporary file beside it and
+    /// renamed when complete.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
     /// Use the readable part of a truncated or damaged recording.
     #[arg(long)]
     pub partial: bool,
@@ -81,19 +85,21 @@ pub fn candump_line(f: &RecordedCanFrame, iface: &str) -> String {
 }
 
 /// Runs `body` on the output (the `--out` file, else standard output), buffered, and flushes.
+/// A file output is written to a temporary file in its folder (refused first when it is the
+/// recording or exists without `--force`) and renamed into place when `body` succeeded.
 /// Returns what `body` returns (the number of records written).
-fn write_out(
-    out: &Option<PathBuf>,
-    body: impl FnOnce(&mut dyn Write) -> Result<usize>,
-) -> Result<usize> {
-    match out {
+fn write_out(args: &Args, body: impl FnOnce(&mut dyn Write) -> Result<usize>) -> Result<usize> {
+    match &args.out {
         Some(p) => {
-            let f =
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            hitchbench_files::check_output(p, &[&args.recording], args.force)?;
+            let f = hitchbench_files::AtomicFile::create(p, args.force)?;
             let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
             let n = body(&mut w)?;
-            w.flush()
+            let f = w
+                .into_inner()
+                .map_err(|e| e.into_error())
                 .with_context(|| format!("writing {}", p.display()))?;
+            f.commit()?;
             Ok(n)
         }
         None => {
@@ -115,7 +121,7 @@ fn export_candump(r: &RecordingReader, args: &Args) -> Result<usize> {
             "--format candump exports raw CAN frames: --channel must be {TOPIC_CAN_RX} or {TOPIC_CAN_TX}, not {other}"
         ),
     };
-    write_out(&args.out, |w| {
+    write_out(args, |w| {
         let mut n = 0usize;
         r.for_each_can_frame(&dirs, |f| {
             let iface = args.iface.as_deref().unwrap_or(&f.interface);
@@ -253,7 +259,7 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
     })?;
     drop(seen);
     // Pass 2, the rows.
-    write_out(&args.out, |w| {
+    write_out(args, |w| {
         let mut out = csv::Writer::from_writer(w);
         let mut header = vec!["log_time_s".to_string()];
         header.extend(columns.iter().cloned());
@@ -293,6 +299,10 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Refused before reading: an output that is the recording (or exists without --force).
+    if let Some(p) = &args.out {
+        hitchbench_files::check_output(p, &[&args.recording], args.force)?;
+    }
     let r = open_recording(&args.recording, args.partial)?;
     let n = match args.format {
         Format::Candump => export_candump(&r, &args)?,

@@ -33,7 +33,24 @@ pub enum ReplayError {
     /// `--loop 0` replays nothing.
     #[error("loop count 0 replays nothing: expected at least 1")]
     ZeroLoops,
+    /// Loops x selected frames over [`MAX_SCHEDULED_FRAMES`] (the schedule is held in memory).
+    #[error(
+        "{loops} loops of {frames} frames is {total} scheduled frames, over the limit of {max}: replay fewer loops or a shorter window"
+    )]
+    TooLarge {
+        /// `--loop`.
+        loops: u32,
+        /// Frames selected per loop.
+        frames: usize,
+        /// Their product.
+        total: u128,
+        /// [`MAX_SCHEDULED_FRAMES`].
+        max: usize,
+    },
 }
+
+/// The most frames a schedule holds (24 bytes each: 240 MB; about 14 h of a 200 frame/s bus).
+pub const MAX_SCHEDULED_FRAMES: usize = 10_000_000;
 
 /// What to replay and how fast.
 #[derive(Debug, Clone, PartialEq)]
@@ -276,7 +293,16 @@ pub fn schedule(
         .filter_map(|(i, f)| window.offer(f).map(|dt| (i, dt)))
         .collect();
     let plan = window.plan();
-    let mut out = Vec::with_capacity(selected.len().saturating_mul(options.loops as usize));
+    let total = selected.len() as u128 * u128::from(options.loops);
+    if total > MAX_SCHEDULED_FRAMES as u128 {
+        return Err(ReplayError::TooLarge {
+            loops: options.loops,
+            frames: selected.len(),
+            total,
+            max: MAX_SCHEDULED_FRAMES,
+        });
+    }
+    let mut out = Vec::with_capacity(total as usize);
     for k in 0..options.loops {
         out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {
             deadline_ns: plan.deadline_ns(dt, k),

@@ -114,7 +114,26 @@ fn a_20_km_recording_is_read_within_100_mb_by_every_reader() {
     let rec = dir.path().join("20km.mcap");
     let r = rec.to_str().unwrap();
     let t = Instant::now();
-    run_ok(&["run", "--distance-m", "20000", "--out", r]);
+    // The uniform loam of bench-configs/fields/uniform-loam.toml, 20.5 km long.
+    let field = dir.path().join("long-loam.toml");
+    let loam = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs/fields/uniform-loam.toml"),
+    )
+    .unwrap();
+    std::fs::write(
+        &field,
+        loam.replace("length_m = 200.0", "length_m = 20500.0"),
+    )
+    .unwrap();
+    run_ok(&[
+        "run",
+        "--field",
+        field.to_str().unwrap(),
+        "--distance-m",
+        "20000",
+        "--out",
+        r,
+    ]);
     let size = std::fs::metadata(&rec).unwrap().len();
     eprintln!(
         "20 km recording: {size} bytes in {:.1} s",

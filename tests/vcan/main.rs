@@ -7,6 +7,7 @@ mod harness;
 mod replay;
 mod service;
 mod smoke;
+mod trust;
 
 fn main() {
     harness::main(&[
@@ -15,5 +16,6 @@ fn main() {
         ecu::cases(),
         service::cases(),
         replay::cases(),
+        trust::cases(),
     ]);
 }

@@ -196,11 +196,16 @@ pub enum EventKind {
     RecordsDropped,
     /// Anything else worth a line in the log.
     Info,
+    /// The first received frame of a kind a node does not use (unknown id, foreign source,
+    /// short frame, error / not-available value); later ones are counted in the summary.
+    InvalidFrame,
+    /// J1939 address claim: another node claimed or uses one of the bench's addresses.
+    AddressConflict,
 }
 
 impl EventKind {
     /// All kinds, in schema order.
-    pub const ALL: [EventKind; 9] = [
+    pub const ALL: [EventKind; 11] = [
         EventKind::Start,
         EventKind::Stop,
         EventKind::Phase,
@@ -210,6 +215,8 @@ impl EventKind {
         EventKind::Overrun,
         EventKind::RecordsDropped,
         EventKind::Info,
+        EventKind::InvalidFrame,
+        EventKind::AddressConflict,
     ];
 
     /// The snake_case name used in the JSON payload.
@@ -224,6 +231,8 @@ impl EventKind {
             EventKind::Overrun => "overrun",
             EventKind::RecordsDropped => "records_dropped",
             EventKind::Info => "info",
+            EventKind::InvalidFrame => "invalid_frame",
+            EventKind::AddressConflict => "address_conflict",
         }
     }
 }

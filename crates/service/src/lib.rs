@@ -10,6 +10,7 @@
 //! * [`recording`], [`summary`]: what a run records and reports.
 
 pub mod battery;
+pub mod claim;
 pub mod clock;
 pub mod config;
 pub mod node;

@@ -113,7 +113,7 @@ impl Watch {
         frame: &Frame,
         ch: Option<&RunChannels>,
         log_ns: u64,
-    ) -> Result<Vec<Frame>, (Vec<Frame>, ServiceError)> {
+    ) -> Result<Vec<Frame>, Box<(Vec<Frame>, ServiceError)>> {
         let out = self.claimer.handle_frame(frame, self.elapsed());
         let mut fatal = None;
         for e in &out.events {
@@ -128,14 +128,14 @@ impl Watch {
             }
         }
         match fatal {
-            Some(event) => Err((
+            Some(event) => Err(Box::new((
                 out.frames,
                 ServiceError::AddressConflict {
                     who: self.who.as_str(),
                     iface: self.iface.clone(),
                     event,
                 },
-            )),
+            ))),
             None => Ok(out.frames),
         }
     }

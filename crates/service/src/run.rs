@@ -775,7 +775,8 @@ async fn lockstep_on_bus<B: Bus>(
                     if let Some(w) = watch.as_mut() {
                         let answers = match w.on_frame(&frame, Some(&ctx.ch), log) {
                             Ok(f) => f,
-                            Err((f, e)) => {
+                            Err(b) => {
+                                let (f, e) = *b;
                                 for a in &f {
                                     send_frame(bus, a).await?;
                                 }
@@ -896,7 +897,8 @@ pub async fn ecu_task<B: Bus>(
                                 send_frame(bus, a).await?;
                             }
                         }
-                        Err((answers, e)) => {
+                        Err(b) => {
+                            let (answers, e) = *b;
                             for a in &answers {
                                 send_frame(bus, a).await?;
                             }
@@ -1114,7 +1116,7 @@ fn realtime(
                         if let Some(w) = plant_watch.as_mut() {
                             let (answers, fatal) = match w.on_frame(&frame, Some(&rx_ch), now_ns) {
                                 Ok(a) => (a, None),
-                                Err((a, e)) => (a, Some(e)),
+                                Err(b) => (b.0, Some(b.1)),
                             };
                             for a in &answers {
                                 send_frame(&*rx_bus, a).await?;

@@ -129,7 +129,12 @@ fn operating_point_table_and_errors() {
         .expect("runs");
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("draft F_AX [kN]") && text.contains("raised") && text.contains("true"));
+    assert!(
+        text.contains("load-pin draft [kN]")
+            && text.contains("implement draught [kN]")
+            && text.contains("raised")
+            && text.contains("true")
+    );
 
     let out = hitchbench()
         .args(["operating-point", "--depth-m", "2.0", "--speed-kmh", "7"])

@@ -486,6 +486,8 @@ pub fn run(args: Args) -> Result<()> {
     })
     .with_context(|| format!("reading the CAN frames of {}", args.recording.display()))?;
     let plan = window.plan();
+    plan.check_size()
+        .with_context(|| format!("replaying {}", args.recording.display()))?;
     if unsendable > 0 {
         tracing::warn!(
             "{unsendable} selected frames (per loop) are remote, error or CAN FD frames and are not sent"

@@ -33,7 +33,8 @@ pub enum ReplayError {
     /// `--loop 0` replays nothing.
     #[error("loop count 0 replays nothing: expected at least 1")]
     ZeroLoops,
-    /// Loops x selected frames over [`MAX_SCHEDULED_FRAMES`] (the schedule is held in memory).
+    /// Loops x selected frames over [`MAX_SCHEDULED_FRAMES`] (a listed schedule holds every
+    /// frame; a streamed replay keeps a timing sample per sent frame).
     #[error(
         "{loops} loops of {frames} frames is {total} scheduled frames, over the limit of {max}: replay fewer loops or a shorter window"
     )]
@@ -49,7 +50,8 @@ pub enum ReplayError {
     },
 }
 
-/// The most frames a schedule holds (24 bytes each: 240 MB; about 14 h of a 200 frame/s bus).
+/// The most frames one replay schedules (24 bytes each in a listed schedule, 48 bytes of timing
+/// samples each in a streamed replay: 240-480 MB; about 14 h of a 200 frame/s bus).
 pub const MAX_SCHEDULED_FRAMES: usize = 10_000_000;
 
 /// What to replay and how fast.
@@ -256,6 +258,20 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// Refuses a replay of more than [`MAX_SCHEDULED_FRAMES`] frames (loops x selected).
+    pub fn check_size(&self) -> Result<(), ReplayError> {
+        let total = self.selected_per_loop as u128 * u128::from(self.loops);
+        if total > MAX_SCHEDULED_FRAMES as u128 {
+            return Err(ReplayError::TooLarge {
+                loops: self.loops,
+                frames: self.selected_per_loop,
+                total,
+                max: MAX_SCHEDULED_FRAMES,
+            });
+        }
+        Ok(())
+    }
+
     fn scale(&self, ns: u64) -> u64 {
         if self.speed == 1.0 {
             ns
@@ -293,15 +309,8 @@ pub fn schedule(
         .filter_map(|(i, f)| window.offer(f).map(|dt| (i, dt)))
         .collect();
     let plan = window.plan();
-    let total = selected.len() as u128 * u128::from(options.loops);
-    if total > MAX_SCHEDULED_FRAMES as u128 {
-        return Err(ReplayError::TooLarge {
-            loops: options.loops,
-            frames: selected.len(),
-            total,
-            max: MAX_SCHEDULED_FRAMES,
-        });
-    }
+    plan.check_size()?;
+    let total = selected.len() * options.loops as usize;
     let mut out = Vec::with_capacity(total as usize);
     for k in 0..options.loops {
         out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {

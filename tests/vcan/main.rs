@@ -8,7 +8,6 @@ mod harness;
 mod replay;
 mod service;
 mod smoke;
-mod trust;
 
 fn main() {
     harness::main(&[
@@ -18,6 +17,5 @@ fn main() {
         service::cases(),
         replay::cases(),
         bus::cases(),
-        trust::cases(),
     ]);
 }

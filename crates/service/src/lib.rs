@@ -11,7 +11,6 @@
 
 pub mod battery;
 pub mod bus_monitor;
-pub mod claim;
 pub mod clock;
 pub mod config;
 pub mod node;

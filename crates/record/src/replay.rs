@@ -311,7 +311,7 @@ pub fn schedule(
     let plan = window.plan();
     plan.check_size()?;
     let total = selected.len() * options.loops as usize;
-    let mut out = Vec::with_capacity(total as usize);
+    let mut out = Vec::with_capacity(total);
     for k in 0..options.loops {
         out.extend(selected.iter().map(|&(index, dt)| ScheduledFrame {
             deadline_ns: plan.deadline_ns(dt, k),

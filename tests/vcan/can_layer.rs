@@ -41,6 +41,10 @@ pub fn cases() -> Vec<Case> {
             run: interface_down_up_reported,
         },
         Case {
+            name: "can_layer::a_send_that_takes_the_socket_error_still_reports_down_and_up",
+            run: send_takes_the_socket_error,
+        },
+        Case {
             name: "can_layer::receive_flood_no_socket_drops",
             run: receive_flood_no_socket_drops,
         },
@@ -273,6 +277,48 @@ fn interface_down_up_reported(env: &Env) -> Result<()> {
         env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
         let (f, _) = next_frame(&bus, Duration::from_secs(20)).await?;
         ensure!(f.id() == 0x0CFE_48F0);
+        Ok(())
+    })
+}
+
+/// The kernel keeps one socket error (ENETDOWN from raw.c `raw_notify`) and the first system
+/// call that looks takes it; `write(2)` looks (`sock_alloc_send_skb`). A send between the
+/// down and the next receive must not hide the outage from the receiver: `recv` still reports
+/// down, then up, and the frame after it arrives with no second (stale) down.
+fn send_takes_the_socket_error(env: &Env) -> Result<()> {
+    let rt = rt()?;
+    rt.block_on(async {
+        let bus = SocketCanBus::open(&env.iface, &SocketCanOptions::default())?;
+        env.run_ok(env.command("ip").args(["link", "set", "down", &env.iface]))?;
+        let frame = Frame::extended(0x0CFE_48F0, &[1, 2, 3, 4, 5, 6, 7, 8]).context("frame")?;
+        for _ in 0..3 {
+            match bus.send(&frame).await {
+                Err(hitchbench_can::BusError::InterfaceDown { .. }) => {}
+                other => bail!("send on a down interface gave {other:?}"),
+            }
+        }
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no down event after the sends took the socket error")??;
+        ensure!(matches!(ev, BusEvent::InterfaceDown { .. }), "got {ev:?}");
+        env.run_ok(env.command("ip").args(["link", "set", "up", &env.iface]))?;
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no up event")??;
+        ensure!(ev == BusEvent::InterfaceUp, "got {ev:?}");
+        env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
+        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+            .await
+            .context("no frame after up")??;
+        ensure!(
+            matches!(&ev, BusEvent::Frame { frame, .. } if frame.id() == 0x0CFE_48F0),
+            "expected the cansend frame right after up, got {ev:?}"
+        );
+        ensure!(
+            bus.stats().tx_failed == 3,
+            "tx_failed {}",
+            bus.stats().tx_failed
+        );
         Ok(())
     })
 }

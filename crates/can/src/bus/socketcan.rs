@@ -7,6 +7,15 @@
 //! then polls `/sys/class/net/IF/flags` (IFF_UP) every 100 ms and reports
 //! [`BusEvent::InterfaceUp`] when it is up again. A removed interface (ENODEV) is reported as
 //! down and further `recv` calls fail.
+//!
+//! The socket error is one value that the first system call to look consumes, and a
+//! `write(2)` looks too (`sock_alloc_send_skb` calls `sock_error`). A sender that writes
+//! between the down and the next `recvmsg` takes the ENETDOWN away from the receiver, so a
+//! send that fails with ENETDOWN while the receiver has not reported the interface down marks
+//! the down for the receiver and wakes it: `recv` then reports [`BusEvent::InterfaceDown`]
+//! (and [`BusEvent::InterfaceUp`] once up). If the send's error came from the device check
+//! instead (`can_send`: interface not up) the socket error is still pending and would arrive
+//! after the interface is up again; that one stale ENETDOWN is dropped.
 
 use super::{
     Bus, BusError, BusErrorEvent, BusEvent, BusStats, ErrorClassCounts, InterfaceKind, TxPolicy,
@@ -67,6 +76,13 @@ pub struct SocketCanBus {
     kind: InterfaceKind,
     down: AtomicBool,
     gone: AtomicBool,
+    /// A send failed with ENETDOWN before `recv` reported the interface down.
+    down_from_send: AtomicBool,
+    /// The down was reported from a send: one ENETDOWN read after the interface is up again
+    /// is the stale socket error of that down, not a new one.
+    stale_enetdown: AtomicBool,
+    /// Wakes a waiting `recv` when `down_from_send` is set.
+    wake: tokio::sync::Notify,
     frames_rx: AtomicU64,
     frames_tx: AtomicU64,
     errors_rx: AtomicU64,
@@ -208,6 +224,9 @@ impl SocketCanBus {
             kind,
             down: AtomicBool::new(false),
             gone: AtomicBool::new(false),
+            down_from_send: AtomicBool::new(false),
+            stale_enetdown: AtomicBool::new(false),
+            wake: tokio::sync::Notify::new(),
             frames_rx: AtomicU64::new(0),
             frames_tx: AtomicU64::new(0),
             errors_rx: AtomicU64::new(0),
@@ -355,6 +374,12 @@ impl SocketCanBus {
                         Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO)
                     ) =>
                 {
+                    if e.raw_os_error() == Some(libc::ENETDOWN)
+                        && !self.down.load(Ordering::Relaxed)
+                    {
+                        self.down_from_send.store(true, Ordering::Relaxed);
+                        self.wake.notify_one();
+                    }
                     return Err(BusError::InterfaceDown {
                         iface: self.iface.clone(),
                         detail: e.to_string(),
@@ -441,21 +466,41 @@ impl Bus for SocketCanBus {
 
     async fn recv(&self) -> Result<BusEvent, BusError> {
         let _serial = self.rx_lock.lock().await;
-        if self.down.load(Ordering::Relaxed) {
-            return self.wait_up().await;
-        }
         loop {
+            if self.down_from_send.swap(false, Ordering::Relaxed)
+                && !self.down.load(Ordering::Relaxed)
+            {
+                self.down.store(true, Ordering::Relaxed);
+                self.stale_enetdown.store(true, Ordering::Relaxed);
+                return Ok(BusEvent::InterfaceDown {
+                    reason: format!("{}: interface set down (ENETDOWN on transmit)", self.iface),
+                });
+            }
+            if self.down.load(Ordering::Relaxed) {
+                return self.wait_up().await;
+            }
             // ERROR interest too: the kernel reports ENETDOWN/ENODEV as EPOLLERR only.
-            let mut guard = self
-                .fd
-                .ready(Interest::READABLE | Interest::ERROR)
-                .await
-                .map_err(|source| BusError::Io {
-                    iface: self.iface.clone(),
-                    op: "poll readable",
-                    source,
-                })?;
-            match guard.try_io(|_| self.recv_raw()) {
+            let ready = tokio::select! {
+                r = self.fd.ready(Interest::READABLE | Interest::ERROR) => Some(r),
+                () = self.wake.notified() => None,
+            };
+            let Some(ready) = ready else { continue };
+            let mut guard = ready.map_err(|source| BusError::Io {
+                iface: self.iface.clone(),
+                op: "poll readable",
+                source,
+            })?;
+            let got = guard.try_io(|_| self.recv_raw());
+            if let Ok(r) = &got {
+                let stale = self.stale_enetdown.swap(false, Ordering::Relaxed);
+                if stale
+                    && matches!(r, Err(e) if e.raw_os_error() == Some(libc::ENETDOWN))
+                    && iface_is_up(&self.iface) == Some(true)
+                {
+                    continue;
+                }
+            }
+            match got {
                 Ok(Ok(Raw::Data(frame, timestamp))) => {
                     self.frames_rx.fetch_add(1, Ordering::Relaxed);
                     return Ok(BusEvent::Frame { frame, timestamp });

@@ -1,7 +1,9 @@
 //! `hitchbench ecu`: the emulated hitch ECU as its own process on a CAN interface.
 //!
 //! Wiring only: config and signal map from files, a SocketCAN bus, the adapter's driver on a
-//! tokio runtime; SIGINT and SIGTERM stop it cleanly (exit 0).
+//! tokio runtime; SIGINT and SIGTERM stop it cleanly (exit 0). At start the ECU claims the
+//! map's `ecu_address` (J1939-81); a lost claim or a second node at the address is an error
+//! (exit 1). Frames it does not use are counted per kind and logged at WARN the first time.
 
 use std::path::PathBuf;
 
@@ -77,13 +79,14 @@ pub fn run(args: Args) -> Result<()> {
         };
         let bus = SocketCanBus::open(&args.iface, &options)?;
         let shutdown = shutdown_signal()?;
-        let summary = adapter::run(&bus, &mut node, shutdown).await?;
+        let summary = adapter::run_claimed(&bus, &mut node, shutdown).await?;
         tracing::info!(
             steps = summary.node.steps,
             commands = summary.node.commands_sent,
             frames = summary.node.frames_decoded,
             ticks = summary.node.ticks,
             bus_errors = summary.bus_errors,
+            invalid_frames = %summary.node.invalid.to_text(),
             "stopped cleanly"
         );
         let st = bus.stats();

@@ -264,6 +264,12 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
             b.interface_down_s
         );
     }
+    println!(
+        "  invalid frames: plant {}{}",
+        s.invalid_frames.to_text(),
+        s.ecu_invalid_frames
+            .map_or(String::new(), |c| format!("; emulated ECU {}", c.to_text()))
+    );
     if let Some(t) = &r.timing {
         println!(
             "  loop: {} cycles, lateness p50 {:.1} us, p99 {:.1} us, max {:.1} us",

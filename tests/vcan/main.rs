@@ -8,6 +8,7 @@ mod harness;
 mod replay;
 mod service;
 mod smoke;
+mod trust;
 
 fn main() {
     harness::main(&[
@@ -17,5 +18,6 @@ fn main() {
         service::cases(),
         replay::cases(),
         bus::cases(),
+        trust::cases(),
     ]);
 }

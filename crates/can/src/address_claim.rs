@@ -12,7 +12,20 @@
 //! without a contending claim.
 //!
 //! [`AddressClaimer`] is sans-IO (frames in, frames and events out, time passed in);
-//! [`claim_address`] drives it on a [`Bus`].
+//! [`claim_address`] drives it on a [`Bus`], [`claim_at_start`] is what the bench's nodes run
+//! when they start on a CAN interface.
+//!
+//! Beyond J1939-81, a frame other than Address Claimed that arrives *from our own address*
+//! ([`ClaimEvent::AddressInUse`]) means a second node uses the address without claiming it (a
+//! socket does not receive its own frames): the bench treats that as a conflict too.
+//!
+//! What the bench does on a conflict (the plant at `plant_address`, the ECU at `ecu_address`
+//! of the signal map): it loses arbitration against a lower NAME, sends Cannot Claim (J1939-81),
+//! records an `address_conflict` event and ends with an error: an engineer's bench whose
+//! address is taken measures nothing trustworthy, and a silent switch to another address would
+//! make the ECU ignore the plant. A contender with a higher NAME loses: we re-send our claim,
+//! record the conflict and keep running. A second node sending from our address ends the run
+//! with an error as well.
 
 use crate::bus::{Bus, BusError, BusEvent};
 use crate::frame::Frame;
@@ -127,6 +140,59 @@ pub enum ClaimEvent {
         /// The lost address.
         address: u8,
     },
+    /// Another node sends frames (other than Address Claimed) from our address.
+    AddressInUse {
+        /// Our address.
+        address: u8,
+        /// The raw identifier of the frame.
+        id: u32,
+    },
+}
+
+impl ClaimEvent {
+    /// Whether the event means we must not (or cannot reliably) use the address.
+    pub fn is_fatal(&self) -> bool {
+        matches!(
+            self,
+            ClaimEvent::CannotClaim { .. }
+                | ClaimEvent::AddressInUse { .. }
+                | ClaimEvent::Conflict { we_won: false, .. }
+        )
+    }
+}
+
+impl std::fmt::Display for ClaimEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClaimEvent::Claimed { address } => write!(f, "address {address:#04X} claimed"),
+            ClaimEvent::Conflict {
+                address,
+                other,
+                we_won: true,
+            } => write!(
+                f,
+                "another node (NAME {:#018X}) claimed our address {address:#04X}; our NAME is lower, so we keep it and re-sent our claim",
+                other.0
+            ),
+            ClaimEvent::Conflict {
+                address,
+                other,
+                we_won: false,
+            } => write!(
+                f,
+                "another node (NAME {:#018X}, higher priority than ours) claimed our address {address:#04X}",
+                other.0
+            ),
+            ClaimEvent::CannotClaim { address } => write!(
+                f,
+                "address {address:#04X} lost: sent Cannot Claim and stopped using it"
+            ),
+            ClaimEvent::AddressInUse { address, id } => write!(
+                f,
+                "another node sends from our address {address:#04X} (frame id {id:08X}): two nodes at one address"
+            ),
+        }
+    }
 }
 
 /// Sans-IO address claim state machine. Time is a monotonic `Duration` supplied by the caller.
@@ -214,6 +280,16 @@ impl AddressClaimer {
             return out;
         };
         if self.state == ClaimState::Idle {
+            return out;
+        }
+        if id.source_address == self.address
+            && id.pgn != Pgn::ADDRESS_CLAIMED
+            && self.state != ClaimState::CannotClaim
+        {
+            out.events.push(ClaimEvent::AddressInUse {
+                address: self.address,
+                id: frame.id(),
+            });
             return out;
         }
         if id.pgn == Pgn::REQUEST {
@@ -319,3 +395,104 @@ pub async fn claim_address<B: Bus>(
         }
     }
 }
+
+/// What [`claim_at_start`] leaves: the claimer (keep feeding it received frames), what
+/// happened, and the frames that arrived during the claim, for the node to handle now.
+#[derive(Debug)]
+pub struct Started {
+    /// The claimer, in [`ClaimState::Claimed`].
+    pub claimer: AddressClaimer,
+    /// Events (a won conflict, then `Claimed`).
+    pub events: Vec<ClaimEvent>,
+    /// Every other bus event received while claiming, in order.
+    pub deferred: Vec<BusEvent>,
+}
+
+/// A claim at start that failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ClaimError {
+    /// The bus failed.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// Our address is taken.
+    #[error("{iface}: {event}")]
+    Conflict {
+        /// Interface.
+        iface: String,
+        /// What happened (fatal: see [`ClaimEvent::is_fatal`]).
+        event: ClaimEvent,
+        /// Every event, in order.
+        events: Vec<ClaimEvent>,
+    },
+}
+
+/// Claims `address` with `name` on `bus` (J1939-81: Address Claimed, then 250 ms without a
+/// winning contender). Frames other than address management received meanwhile are kept in
+/// [`Started::deferred`]. Fails with [`ClaimError::Conflict`] on a fatal event.
+pub async fn claim_at_start<B: Bus>(
+    bus: &B,
+    name: Name,
+    address: u8,
+) -> Result<Started, ClaimError> {
+    let mut claimer = AddressClaimer::new(name, address);
+    let t0 = tokio::time::Instant::now();
+    let mut events = Vec::new();
+    let mut deferred = Vec::new();
+    for f in claimer.start(Duration::ZERO).frames {
+        bus.send(&f).await?;
+    }
+    loop {
+        let now = t0.elapsed();
+        events.extend(claimer.poll(now).events);
+        if claimer.state() == ClaimState::Claimed {
+            return Ok(Started {
+                claimer,
+                events,
+                deferred,
+            });
+        }
+        let wait = claimer.deadline().unwrap_or(now).saturating_sub(now);
+        let ev = match tokio::time::timeout(wait, bus.recv()).await {
+            Err(_elapsed) => continue,
+            Ok(ev) => ev?,
+        };
+        let BusEvent::Frame { frame, .. } = &ev else {
+            deferred.push(ev);
+            continue;
+        };
+        let out = claimer.handle_frame(frame, t0.elapsed());
+        for f in &out.frames {
+            bus.send(f).await?;
+        }
+        let fatal = out.events.iter().find(|e| e.is_fatal()).copied();
+        events.extend(out.events);
+        if let Some(event) = fatal {
+            return Err(ClaimError::Conflict {
+                iface: bus.name().to_string(),
+                event,
+                events,
+            });
+        }
+        let management = frame
+            .j1939_id()
+            .is_some_and(|id| id.pgn == Pgn::ADDRESS_CLAIMED || id.pgn == Pgn::REQUEST);
+        if !management {
+            deferred.push(ev);
+        }
+    }
+}
+
+/// The NAME the plant claims with: industry group 2 (agricultural and forestry equipment),
+/// device class 1 (tractor), not self-configurable; identity number 0xB0F0 and manufacturer
+/// code 0 (hitchbench has no registered code).
+pub const PLANT_NAME: Name = Name::builder()
+    .with_identity_number(0xB0F0)
+    .with_industry_group(2)
+    .with_device_class(1)
+    .with_function(0);
+/// The NAME the emulated hitch ECU claims with: as [`PLANT_NAME`], identity number 0xB080.
+pub const ECU_NAME: Name = Name::builder()
+    .with_identity_number(0xB080)
+    .with_industry_group(2)
+    .with_device_class(1)
+    .with_function(0);

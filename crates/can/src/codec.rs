@@ -476,6 +476,14 @@ pub enum DbcLoadError {
         /// Parser message with the position.
         detail: String,
     },
+    /// Two messages the bench could not tell apart.
+    #[error("DBC {path}: {what}")]
+    Duplicate {
+        /// File path or label.
+        path: String,
+        /// Which messages and what they share.
+        what: String,
+    },
     /// A signal that cannot be compiled.
     #[error("DBC {path}: message {message} signal {signal}: {what}")]
     Signal {
@@ -603,6 +611,47 @@ impl Database {
         }
         by_id.sort_unstable();
         by_pgn.sort_unstable();
+        let name = |i: usize| messages.get(i).map_or("?", |m| m.name.as_str());
+        for w in by_id.windows(2) {
+            if let [(a, i), (b, j)] = w
+                && a == b
+            {
+                return Err(DbcLoadError::Duplicate {
+                    path: label.to_string(),
+                    what: format!(
+                        "messages {} and {} have the same identifier {:#X}",
+                        name(*i),
+                        name(*j),
+                        a & !0x8000_0000
+                    ),
+                });
+            }
+        }
+        for w in by_pgn.windows(2) {
+            if let [(a, i), (b, j)] = w
+                && a == b
+            {
+                return Err(DbcLoadError::Duplicate {
+                    path: label.to_string(),
+                    what: format!(
+                        "J1939PG messages {} and {} have the same PGN {a} ({a:#X}); frames are matched by PGN, so one of them could never be received",
+                        name(*i),
+                        name(*j)
+                    ),
+                });
+            }
+        }
+        for (i, m) in messages.iter().enumerate() {
+            if let Some(first) = messages.iter().take(i).find(|o| o.name == m.name) {
+                return Err(DbcLoadError::Duplicate {
+                    path: label.to_string(),
+                    what: format!(
+                        "two messages are named {} ({:#X} and {:#X})",
+                        m.name, first.id, m.id
+                    ),
+                });
+            }
+        }
         Ok(Database {
             messages,
             by_id,
@@ -789,6 +838,14 @@ pub fn compile_signal(
         _ => u64::MAX,
     };
     let (min, max) = (num(&s.min), num(&s.max));
+    if !(min.is_finite() && max.is_finite()) {
+        return Err(format!("range [{min}|{max}] is not finite"));
+    }
+    if min > max {
+        return Err(format!(
+            "range [{min}|{max}] is inverted: the minimum is above the maximum"
+        ));
+    }
     let mut def = SignalDef {
         name: s.name.clone(),
         unit: s.unit.clone(),

@@ -167,6 +167,13 @@ impl IdFilter {
             IdFilter::pgn(pgn)
         }
     }
+    /// Any frame from source address `sa` (any PGN, priority and destination).
+    pub const fn source(sa: u8) -> IdFilter {
+        IdFilter {
+            id: sa as u32,
+            mask: 0xFF,
+        }
+    }
     /// Exactly this identifier.
     pub const fn exact(id: u32) -> IdFilter {
         IdFilter {

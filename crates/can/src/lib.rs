@@ -8,10 +8,13 @@
 //!   [`MappedCodec`].
 //! * [`bus`]: the async [`Bus`] trait with the SocketCAN and in-memory backends, the transmit
 //!   safety policy [`TxPolicy`].
+//! * [`accept`]: which received frames a node uses (message, source address, length) and
+//!   per-kind counts of the rest.
 //! * [`address_claim`]: ISO 11783-5 / J1939-81 NAME and address claim (sans-IO + driver).
 //!
 //! See `crates/can/ARCHITECTURE-can.md`.
 
+pub mod accept;
 pub mod address_claim;
 pub mod bus;
 pub mod codec;
@@ -19,6 +22,7 @@ pub mod frame;
 pub mod id;
 pub mod map;
 
+pub use accept::{InvalidCounts, InvalidKind, Rejection};
 pub use address_claim::{AddressClaimer, ClaimEvent, ClaimState, Name};
 pub use bus::{AnyBus, Bus, BusError, BusEvent, BusStats, TxPolicy};
 pub use codec::{Database, MessageDef, MissingRule, SignalDef, SignalValue};

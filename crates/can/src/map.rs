@@ -9,7 +9,8 @@
 //! [`MappedCodec`] is sans-IO: it turns bench values into frames and frames into bench values;
 //! the caller owns the bus and the clock.
 
-use crate::codec::{Addressing, Database, DbcLoadError, EncodeError, MessageDef};
+use crate::accept::{InvalidKind, Rejection};
+use crate::codec::{Addressing, Database, DbcLoadError, EncodeError, MessageDef, SignalValue};
 use crate::frame::Frame;
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
@@ -25,6 +26,46 @@ pub enum Direction {
     EcuToPlant,
 }
 
+/// Default J1939 source address of the plant (the bench playing the tractor ECU): 0xF0.
+pub const DEFAULT_PLANT_ADDRESS: u8 = 0xF0;
+/// Default J1939 source address of the hitch ECU under test: 0x80.
+pub const DEFAULT_ECU_ADDRESS: u8 = 0x80;
+
+/// The bench signal names the plant and the emulated ECU know (a map may use any subset; a
+/// name outside this set is refused at load, with its line and this list).
+pub const BENCH_SIGNALS: [&str; 24] = [
+    "hitch_position",
+    "hitch_in_work",
+    "hitch_lower_link_force",
+    "draft_n",
+    "wheel_speed_mps",
+    "wheel_distance_m",
+    "wheel_direction",
+    "ground_speed_mps",
+    "ground_distance_m",
+    "ground_direction",
+    "selected_speed_mps",
+    "selected_speed_source",
+    "engine_speed_rpm",
+    "draft_left_n",
+    "draft_right_n",
+    "lockstep_tick",
+    "lockstep_time_s",
+    "wheel_slip",
+    "traction_coefficient",
+    "implement_in_soil",
+    "hitch_at_end_stop",
+    "wheel_spin",
+    "plant_fault",
+    "hitch_position_command",
+];
+
+/// Largest `period_s` of a `[[message]]` [s] (0 = on demand; otherwise at least
+/// [`MIN_PERIOD_S`]).
+pub const MAX_PERIOD_S: f64 = 60.0;
+/// Smallest non-zero `period_s` of a `[[message]]` [s].
+pub const MIN_PERIOD_S: f64 = 0.001;
+
 /// The TOML document.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -32,12 +73,65 @@ pub struct SignalMap {
     /// DBC file, relative to the map file; omitted = the embedded ISOBUS DBC.
     #[serde(default)]
     pub dbc: Option<PathBuf>,
+    /// J1939 source address of the plant (the tractor side); its messages are sent from it
+    /// unless a `[[message]]` names another (the engine's EEC1 from 0x00), and the ECU accepts
+    /// them only from the address they are sent from. Claimed at start on a CAN interface.
+    #[serde(default = "default_plant_address")]
+    pub plant_address: u8,
+    /// J1939 source address of the hitch ECU: its messages are sent from it and the plant
+    /// accepts them only from it. Claimed at start by `hitchbench ecu` / the emulated ECU.
+    #[serde(default = "default_ecu_address")]
+    pub ecu_address: u8,
     /// Per-message settings.
     #[serde(default, rename = "message")]
     pub messages: Vec<MessageEntry>,
     /// Bench signal entries.
     #[serde(default, rename = "signal")]
     pub signals: Vec<SignalEntry>,
+    /// 1-based line of each `[[message]]`'s `message` key and of each `[[signal]]`'s `name`
+    /// key in the text it was parsed from (empty when built in code).
+    #[serde(skip)]
+    lines: Lines,
+}
+
+/// Source lines of the entries (for errors).
+#[derive(Debug, Clone, Default)]
+struct Lines {
+    messages: Vec<usize>,
+    signals: Vec<usize>,
+    period_s: Vec<Option<usize>>,
+}
+
+fn default_plant_address() -> u8 {
+    DEFAULT_PLANT_ADDRESS
+}
+fn default_ecu_address() -> u8 {
+    DEFAULT_ECU_ADDRESS
+}
+
+/// Shadow of the document with spans, to give errors a line number.
+#[derive(Deserialize)]
+struct SpannedDoc {
+    #[serde(default, rename = "message")]
+    messages: Vec<SpannedEntry>,
+    #[serde(default, rename = "signal")]
+    signals: Vec<SpannedSignal>,
+}
+#[derive(Deserialize)]
+struct SpannedEntry {
+    message: toml::Spanned<toml::Value>,
+    #[serde(default)]
+    period_s: Option<toml::Spanned<toml::Value>>,
+}
+#[derive(Deserialize)]
+struct SpannedSignal {
+    name: toml::Spanned<toml::Value>,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text.get(..offset)
+        .map_or(0, |head| head.bytes().filter(|b| *b == b'\n').count())
+        + 1
 }
 
 /// `[[message]]`: one DBC message the bench exchanges.
@@ -128,10 +222,31 @@ pub enum MapError {
 impl SignalMap {
     /// Parses TOML text; `label` names it in errors.
     pub fn from_toml(text: &str, label: &str) -> Result<SignalMap, MapError> {
-        toml::from_str(text).map_err(|e| MapError::Parse {
+        let mut map: SignalMap = toml::from_str(text).map_err(|e| MapError::Parse {
             path: label.to_string(),
             detail: e.to_string(),
-        })
+        })?;
+        // The document parsed, so its shadow does too; without it errors just lack the line.
+        if let Ok(doc) = toml::from_str::<SpannedDoc>(text) {
+            map.lines = Lines {
+                messages: doc
+                    .messages
+                    .iter()
+                    .map(|m| line_of(text, m.message.span().start))
+                    .collect(),
+                period_s: doc
+                    .messages
+                    .iter()
+                    .map(|m| m.period_s.as_ref().map(|p| line_of(text, p.span().start)))
+                    .collect(),
+                signals: doc
+                    .signals
+                    .iter()
+                    .map(|s| line_of(text, s.name.span().start))
+                    .collect(),
+            };
+        }
+        Ok(map)
     }
     /// The shipped ISOBUS map.
     pub fn isobus() -> SignalMap {
@@ -209,6 +324,9 @@ pub struct MappedMessage {
     pub period_s: f64,
     /// Identifier overrides.
     pub addressing: Addressing,
+    /// The J1939 source address the message is sent from and accepted from (J1939PG
+    /// messages; `None` for messages matched by their exact identifier).
+    pub source_address: Option<u8>,
     /// Bench signals carried.
     pub signals: Vec<MappedSignal>,
 }
@@ -217,6 +335,8 @@ pub struct MappedMessage {
 #[derive(Debug, Clone)]
 pub struct MappedCodec {
     db: Database,
+    plant_address: u8,
+    ecu_address: u8,
     messages: Vec<MappedMessage>,
     /// db message index -> mapped message index.
     by_db: Vec<Option<usize>>,
@@ -258,36 +378,116 @@ impl MappedCodec {
         MappedCodec::new(db, &map, &label)
     }
 
-    /// Validates `map` against `db`.
+    /// Validates `map` against `db`: every message and signal exists in the DBC, bench names
+    /// are known ([`BENCH_SIGNALS`]) and mapped once, periods are 0 or in
+    /// [`MIN_PERIOD_S`]`..=`[`MAX_PERIOD_S`], priorities 0..=7, the plant's and the ECU's
+    /// addresses are distinct unicast addresses (0..=0xFD), the ECU's messages are sent from
+    /// `ecu_address` and no plant message from it. Errors name `label` and, for maps parsed
+    /// from text, the line.
     pub fn new(db: Database, map: &SignalMap, label: &str) -> Result<MappedCodec, MapError> {
-        let invalid = |what: String| MapError::Invalid {
-            path: label.to_string(),
+        let at = |line: Option<usize>| match line {
+            Some(l) => format!("{label}:{l}"),
+            None => label.to_string(),
+        };
+        let invalid_at = |line: Option<usize>, what: String| MapError::Invalid {
+            path: at(line),
             what,
         };
+        let invalid = |what: String| invalid_at(None, what);
+        for (key, a) in [
+            ("plant_address", map.plant_address),
+            ("ecu_address", map.ecu_address),
+        ] {
+            if a > 0xFD {
+                return Err(invalid(format!(
+                    "{key} = {a:#04X} is not a unicast J1939 address: expected 0x00 ..= 0xFD (0xFE is the null and 0xFF the global address)"
+                )));
+            }
+        }
+        if map.plant_address == map.ecu_address {
+            return Err(invalid(format!(
+                "plant_address and ecu_address are both {:#04X}: the plant and the ECU need different source addresses",
+                map.plant_address
+            )));
+        }
         let mut messages: Vec<MappedMessage> = Vec::new();
         let mut by_db = vec![None; db.messages().len()];
         for (n, e) in map.messages.iter().enumerate() {
+            let line = map.lines.messages.get(n).copied();
             let idx = db.message_index(&e.message).ok_or_else(|| {
-                invalid(format!(
-                    "[[message]] #{} names DBC message {:?}, which the DBC does not have",
-                    n + 1,
-                    e.message
-                ))
+                invalid_at(
+                    line,
+                    format!(
+                        "[[message]] #{} names DBC message {:?}, which the DBC does not have",
+                        n + 1,
+                        e.message
+                    ),
+                )
             })?;
             if by_db.get(idx).copied().flatten().is_some() {
-                return Err(invalid(format!("message {:?} is listed twice", e.message)));
+                return Err(invalid_at(
+                    line,
+                    format!("message {:?} is listed twice", e.message),
+                ));
             }
-            if !(e.period_s.is_finite() && e.period_s >= 0.0) {
-                return Err(invalid(format!(
-                    "message {:?}: period_s must be >= 0",
-                    e.message
-                )));
+            let period_ok = e.period_s == 0.0
+                || (e.period_s.is_finite() && (MIN_PERIOD_S..=MAX_PERIOD_S).contains(&e.period_s));
+            if !period_ok {
+                return Err(invalid_at(
+                    map.lines.period_s.get(n).copied().flatten().or(line),
+                    format!(
+                        "message {:?}: period_s = {:e} is out of range: expected 0 (on demand) or {MIN_PERIOD_S} ..= {MAX_PERIOD_S} s",
+                        e.message, e.period_s
+                    ),
+                ));
             }
             if e.priority.is_some_and(|p| p > 7) {
-                return Err(invalid(format!(
-                    "message {:?}: priority must be 0..=7",
-                    e.message
-                )));
+                return Err(invalid_at(
+                    line,
+                    format!("message {:?}: priority must be 0..=7", e.message),
+                ));
+            }
+            let def = db
+                .message(idx)
+                .ok_or_else(|| invalid("internal index".into()))?;
+            let direction_address = match e.direction {
+                Direction::PlantToEcu => map.plant_address,
+                Direction::EcuToPlant => map.ecu_address,
+            };
+            let source_address = def
+                .j1939
+                .then(|| e.source_address.unwrap_or(direction_address));
+            if let Some(sa) = source_address {
+                if sa > 0xFD {
+                    return Err(invalid_at(
+                        line,
+                        format!(
+                            "message {:?}: source_address = {sa:#04X} is not a unicast J1939 address (0x00 ..= 0xFD)",
+                            e.message
+                        ),
+                    ));
+                }
+                match e.direction {
+                    Direction::EcuToPlant if sa != map.ecu_address => {
+                        return Err(invalid_at(
+                            line,
+                            format!(
+                                "message {:?} is sent by the ECU but has source_address = {sa:#04X}, not the map's ecu_address = {:#04X}",
+                                e.message, map.ecu_address
+                            ),
+                        ));
+                    }
+                    Direction::PlantToEcu if sa == map.ecu_address => {
+                        return Err(invalid_at(
+                            line,
+                            format!(
+                                "message {:?} is sent by the plant but has source_address = {sa:#04X}, the ECU's address (ecu_address)",
+                                e.message
+                            ),
+                        ));
+                    }
+                    _ => {}
+                }
             }
             if let Some(slot) = by_db.get_mut(idx) {
                 *slot = Some(messages.len());
@@ -299,14 +499,24 @@ impl MappedCodec {
                 period_s: e.period_s,
                 addressing: Addressing {
                     priority: e.priority,
-                    source_address: e.source_address,
+                    source_address,
                     destination: e.destination,
                 },
+                source_address,
                 signals: Vec::new(),
             });
         }
         let mut seen = std::collections::HashSet::new();
         for (n, s) in map.signals.iter().enumerate() {
+            let line = map.lines.signals.get(n).copied();
+            let invalid = |what: String| invalid_at(line, what);
+            if !BENCH_SIGNALS.contains(&s.name.as_str()) {
+                return Err(invalid(format!(
+                    "[[signal]] name = {:?} is not a bench signal; valid names: {}",
+                    s.name,
+                    BENCH_SIGNALS.join(", ")
+                )));
+            }
             if !seen.insert(s.name.as_str()) {
                 return Err(invalid(format!(
                     "bench signal {:?} is mapped twice",
@@ -358,9 +568,27 @@ impl MappedCodec {
         }
         Ok(MappedCodec {
             db,
+            plant_address: map.plant_address,
+            ecu_address: map.ecu_address,
             messages,
             by_db,
         })
+    }
+
+    /// The plant's J1939 source address (map `plant_address`).
+    pub fn plant_address(&self) -> u8 {
+        self.plant_address
+    }
+    /// The ECU's J1939 source address (map `ecu_address`).
+    pub fn ecu_address(&self) -> u8 {
+        self.ecu_address
+    }
+    /// The source address of the node sending in `direction`.
+    pub fn address_of(&self, sender: Direction) -> u8 {
+        match sender {
+            Direction::PlantToEcu => self.plant_address,
+            Direction::EcuToPlant => self.ecu_address,
+        }
     }
 
     /// The compiled DBC.
@@ -445,6 +673,70 @@ impl MappedCodec {
             sink(s.name.as_str(), v);
         }
         Some(mapped)
+    }
+
+    /// Acceptance of a received frame by the node that receives the messages sent in
+    /// `sent_by` (the ECU: [`Direction::PlantToEcu`]; the plant: [`Direction::EcuToPlant`]).
+    /// Accepted: a mapped message of that direction, from the source address the map sends it
+    /// from (J1939PG messages; messages matched by exact identifier carry no address), with at
+    /// least the DBC message's data length. Otherwise the [`Rejection`] says why, in this order:
+    /// unknown identifier, foreign source address, the receiver's own message, short frame.
+    pub fn accept(
+        &self,
+        frame: &Frame,
+        sent_by: Direction,
+    ) -> Result<&MappedMessage, Rejection<'_>> {
+        let reject = |kind, message| Rejection { kind, message };
+        let Some(di) = self.db.lookup(frame) else {
+            return Err(reject(InvalidKind::UnknownId, None));
+        };
+        let Some(mapped) = self
+            .by_db
+            .get(di)
+            .copied()
+            .flatten()
+            .and_then(|mi| self.messages.get(mi))
+        else {
+            return Err(reject(InvalidKind::UnknownId, None));
+        };
+        if let (Some(sa), Some(id)) = (mapped.source_address, frame.j1939_id())
+            && id.source_address != sa
+        {
+            return Err(reject(InvalidKind::ForeignSource, Some(mapped)));
+        }
+        if mapped.direction != sent_by {
+            return Err(reject(InvalidKind::OwnMessage, Some(mapped)));
+        }
+        let needed = self.db.message(di).map_or(0, |d| usize::from(d.len));
+        if frame.len() < needed {
+            return Err(reject(InvalidKind::ShortFrame, Some(mapped)));
+        }
+        Ok(mapped)
+    }
+
+    /// Decodes the bench signals of an accepted frame of `mapped` with the kind of each value:
+    /// `sink(bench name, value)`, [`SignalValue::Value`] in SI units (`dbc * scale +
+    /// si_offset`), or the J1939 missing kind. No allocation.
+    #[inline]
+    pub fn decode_values_with<'a>(
+        &'a self,
+        mapped: &'a MappedMessage,
+        frame: &Frame,
+        mut sink: impl FnMut(&'a str, SignalValue),
+    ) {
+        let Some(def) = self.db.message(mapped.message_index) else {
+            return;
+        };
+        for s in &mapped.signals {
+            let v = match def.signals.get(s.signal_index) {
+                Some(d) => match d.decode(frame.data8(), frame.len()) {
+                    SignalValue::Value(v) => SignalValue::Value(v * s.scale + s.si_offset),
+                    other => other,
+                },
+                None => SignalValue::Absent,
+            };
+            sink(s.name.as_str(), v);
+        }
     }
 
     fn def(&self, m: &MappedMessage) -> Result<&MessageDef, MapError> {

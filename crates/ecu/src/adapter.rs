@@ -22,13 +22,25 @@
 //!   when the tick carries no time), and answers with one hitch command frame: that frame is
 //!   the ECU's acknowledgement of the step, which keeps the exchange bit-reproducible.
 //! * **Auto** (default of `hitchbench ecu`): real time until the first tick arrives, lockstep
-//!   from then on.
+//!   from then on. Only the bench's tick counts: an accepted `HbLockstepTick` frame, i.e. from
+//!   the source address the map sends it from (the plant's, 0xF0). Proprietary B PGNs such as
+//!   the tick's 0xFF11 are each manufacturer's own, so another node's 0xFF11 is not a tick.
+//!
+//! Acceptance ([`MappedCodec::accept`]): the node uses a frame only when it is a mapped
+//! plant-to-ECU message from the source address the map sends it from and has the DBC
+//! message's full length. Everything else is counted per [`InvalidKind`] (unknown id, foreign
+//! source, own message, short frame; and inputs that are "error" or "not available"), and the
+//! first frame of each kind is reported as an [`EcuEvent::InvalidFrame`].
 
 use std::future::Future;
 use std::time::Duration;
 
+use hitchbench_can::address_claim::{ClaimError, ECU_NAME, claim_at_start};
 use hitchbench_can::map::MappedMessage;
-use hitchbench_can::{Bus, BusError, BusEvent, Direction, Frame, IdFilter, MappedCodec};
+use hitchbench_can::{
+    Bus, BusError, BusEvent, ClaimEvent, Direction, Frame, IdFilter, InvalidCounts, InvalidKind,
+    MappedCodec, Pgn, SignalValue,
+};
 
 use crate::config::EcuConfig;
 use crate::controller::HitchController;
@@ -97,6 +109,16 @@ pub enum AdapterError {
     /// The bus failed.
     #[error(transparent)]
     Bus(#[from] BusError),
+    /// The ECU's address is taken (see [`hitchbench_can::address_claim`]).
+    #[error(
+        "address claim of the emulated ECU on {iface}: {event}; stopping (check the bus for a second ECU at the map's ecu_address)"
+    )]
+    AddressConflict {
+        /// Interface.
+        iface: String,
+        /// What happened.
+        event: ClaimEvent,
+    },
     /// The bus does not allow transmission.
     #[error(
         "the emulated ECU must transmit its hitch command, but {iface} is listen-only: {reason}"
@@ -155,6 +177,27 @@ pub struct NodeStats {
     pub ticks_skipped: u64,
     /// Lockstep ticks whose time went backwards (a new run); stepped with dt = 0.
     pub ticks_time_reversed: u64,
+    /// Frames not used (and inputs not available or in error), per kind.
+    pub invalid: InvalidCounts,
+}
+
+/// Something the driver should log (and a run record in `/run/events`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum EcuEvent {
+    /// Auto clock: the first tick from the plant switched the node to lockstep.
+    SwitchedToLockstep {
+        /// Tick sequence number.
+        sequence: Option<f64>,
+        /// Tick time [s].
+        time_s: Option<f64>,
+    },
+    /// The first frame (or value) of a kind the node does not use.
+    InvalidFrame {
+        /// Kind.
+        kind: InvalidKind,
+        /// The frame and why (`18FF1133#...: HbLockstepTick from 0x33, sent from 0xF0`).
+        detail: String,
+    },
 }
 
 /// The sans-IO ECU node: controller + signal map + timing. See the module documentation.
@@ -175,6 +218,7 @@ pub struct EcuNode {
     last_tick_time_s: Option<f64>,
     last_outputs: Option<ControllerOutputs>,
     stats: NodeStats,
+    events: Vec<EcuEvent>,
 }
 
 impl EcuNode {
@@ -226,6 +270,7 @@ impl EcuNode {
             last_tick_time_s: None,
             last_outputs: None,
             stats: NodeStats::default(),
+            events: Vec::new(),
         })
     }
 
@@ -252,6 +297,16 @@ impl EcuNode {
     /// Counters.
     pub fn stats(&self) -> NodeStats {
         self.stats
+    }
+
+    /// The events raised since the last call (clock switch, first invalid frame of a kind).
+    pub fn take_events(&mut self) -> Vec<EcuEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// The map's source address of the ECU (what it sends from and claims).
+    pub fn address(&self) -> u8 {
+        self.codec.ecu_address()
     }
 
     /// Whether the node runs in lockstep now (always in `Lockstep`, after the first tick in
@@ -291,10 +346,29 @@ impl EcuNode {
     /// A frame was received at `t_s` (seconds on the driver's monotonic clock). Returns the
     /// command frame to send when the frame was a lockstep tick.
     pub fn on_frame(&mut self, frame: &Frame, t_s: f64) -> Result<Option<Frame>, AdapterError> {
+        let mapped = match self.codec.accept(frame, Direction::PlantToEcu) {
+            Ok(m) => m,
+            Err(r) => {
+                self.stats.frames_ignored += 1;
+                let detail = hitchbench_can::accept::describe(frame, r.message, r.kind);
+                self.invalid(r.kind, detail);
+                return Ok(None);
+            }
+        };
         let mut values: [Option<Option<f64>>; 4] = [None; 4];
         let (mut tick_seq, mut tick_time, mut is_tick) = (None, None, false);
-        let Some(mapped) = self.codec.decode_incoming_with(frame, |name, v| {
-            if let Some(i) = INPUTS.iter().position(|n| *n == name)
+        let (mut errors, mut not_available) = (false, false);
+        self.codec.decode_values_with(mapped, frame, |name, v| {
+            let input = INPUTS.iter().position(|n| *n == name);
+            if input.is_some() || name == SIGNAL_TICK || name == SIGNAL_TICK_TIME {
+                match v {
+                    SignalValue::Value(_) | SignalValue::Absent => {}
+                    SignalValue::NotAvailable => not_available = true,
+                    SignalValue::Error | SignalValue::Reserved => errors = true,
+                }
+            }
+            let v = v.value();
+            if let Some(i) = input
                 && let Some(slot) = values.get_mut(i)
             {
                 *slot = Some(v);
@@ -305,13 +379,17 @@ impl EcuNode {
                 is_tick = true;
                 tick_time = v;
             }
-        }) else {
-            self.stats.frames_ignored += 1;
-            return Ok(None);
-        };
-        if mapped.direction != Direction::PlantToEcu {
-            self.stats.frames_ignored += 1;
-            return Ok(None);
+        });
+        if errors || not_available {
+            let name = mapped.name.clone();
+            if errors {
+                let detail = format!("{}: {name} carries an input in error", frame.to_candump());
+                self.invalid(InvalidKind::ErrorValue, detail);
+            }
+            if not_available {
+                let detail = format!("{}: {name} input not available", frame.to_candump());
+                self.invalid(InvalidKind::NotAvailable, detail);
+            }
         }
         self.stats.frames_decoded += 1;
         for (slot, v) in self.slots.iter_mut().zip(values) {
@@ -328,6 +406,12 @@ impl EcuNode {
             return self.on_tick(tick_seq, tick_time).map(Some);
         }
         Ok(None)
+    }
+
+    fn invalid(&mut self, kind: InvalidKind, detail: String) {
+        if self.stats.invalid.add(kind) {
+            self.events.push(EcuEvent::InvalidFrame { kind, detail });
+        }
     }
 
     /// The timer fired at `t_s`: step the controller and send the command when due. Does
@@ -353,6 +437,10 @@ impl EcuNode {
         if !self.lockstep {
             // Auto: switch to virtual time; what was received so far counts as fresh.
             self.lockstep = true;
+            self.events.push(EcuEvent::SwitchedToLockstep {
+                sequence: seq,
+                time_s,
+            });
             for slot in &mut self.slots {
                 slot.pending = slot.stamp_s.is_some();
             }
@@ -464,20 +552,76 @@ fn find(
 }
 
 /// What a [`run`] did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RunSummary {
     /// The node's counters at the end.
     pub node: NodeStats,
     /// Error frames seen on the bus.
     pub bus_errors: u64,
+    /// Address-claim events (claimed, conflicts won).
+    pub claim_events: Vec<ClaimEvent>,
 }
 
 /// Run `node` on `bus` until `shutdown` completes or the bus closes. Sets the bus's receive
 /// filters to the node's messages, refuses a listen-only bus, logs state and exit-code changes
-/// with `tracing`.
+/// with `tracing`. No address claim: see [`run_claimed`].
 pub async fn run<B: Bus>(
     bus: &B,
     node: &mut EcuNode,
+    shutdown: impl Future<Output = ()>,
+) -> Result<RunSummary, AdapterError> {
+    run_with(bus, node, false, shutdown).await
+}
+
+/// [`run`], first claiming the map's `ecu_address` (J1939-81, [`claim_at_start`]) and
+/// watching it for the rest of the run: a lost claim or another node sending from the address
+/// ends the run with [`AdapterError::AddressConflict`] (after sending Cannot Claim). What a
+/// real or virtual CAN interface needs (`hitchbench ecu`).
+pub async fn run_claimed<B: Bus>(
+    bus: &B,
+    node: &mut EcuNode,
+    shutdown: impl Future<Output = ()>,
+) -> Result<RunSummary, AdapterError> {
+    run_with(bus, node, true, shutdown).await
+}
+
+/// Receive filters for [`EcuNode::receive_filters`] plus what address management needs:
+/// Address Claimed, Request, and every frame from the ECU's own address (another node).
+pub fn claim_filters(node: &EcuNode) -> Vec<IdFilter> {
+    let mut f = node.receive_filters();
+    f.push(IdFilter::pgn(Pgn::ADDRESS_CLAIMED));
+    f.push(IdFilter::pgn(Pgn::REQUEST));
+    f.push(IdFilter::source(node.address()));
+    f
+}
+
+/// Logs the node's events: the clock switch at INFO, the first invalid frame of each kind at
+/// WARN. Returns them for callers that also record them.
+pub fn log_events(bus: &str, node: &mut EcuNode) -> Vec<EcuEvent> {
+    let events = node.take_events();
+    for e in &events {
+        match e {
+            EcuEvent::SwitchedToLockstep { sequence, time_s } => tracing::info!(
+                bus,
+                ?sequence,
+                ?time_s,
+                "auto clock: the plant's lockstep tick arrived, switching to lockstep"
+            ),
+            EcuEvent::InvalidFrame { kind, detail } => tracing::warn!(
+                bus,
+                kind = kind.as_str(),
+                %detail,
+                "ignoring frames of this kind (first one; counted from now on)"
+            ),
+        }
+    }
+    events
+}
+
+async fn run_with<B: Bus>(
+    bus: &B,
+    node: &mut EcuNode,
+    claim: bool,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunSummary, AdapterError> {
     if !bus.tx_policy().is_allowed() {
@@ -490,49 +634,108 @@ pub async fn run<B: Bus>(
             reason,
         });
     }
-    bus.set_filters(&node.receive_filters())?;
+    let mut summary = RunSummary::default();
+    let mut claimer = None;
+    let mut deferred = Vec::new();
+    if claim {
+        bus.set_filters(&claim_filters(node))?;
+        let started = claim_at_start(bus, ECU_NAME, node.address())
+            .await
+            .map_err(|e| match e {
+                ClaimError::Bus(b) => AdapterError::Bus(b),
+                ClaimError::Conflict { iface, event, .. } => {
+                    AdapterError::AddressConflict { iface, event }
+                }
+            })?;
+        for e in &started.events {
+            tracing::info!(bus = bus.name(), "{e}");
+        }
+        summary.claim_events = started.events;
+        claimer = Some(started.claimer);
+        deferred = started.deferred;
+    } else {
+        bus.set_filters(&node.receive_filters())?;
+    }
     let start = tokio::time::Instant::now();
     let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
-    let mut summary = RunSummary::default();
     let mut last_reported = None;
     let mut down_since: Option<tokio::time::Instant> = None;
+    let mut deferred = deferred.into_iter();
     tokio::pin!(shutdown);
-    tracing::info!(bus = bus.name(), "emulated hitch ECU running");
+    tracing::info!(
+        bus = bus.name(),
+        address = format!("{:#04X}", node.address()),
+        "emulated hitch ECU running"
+    );
     loop {
         let timer_s = node.next_timer_s();
         let deadline = timer_s.map(|t| start + Duration::from_secs_f64(t.max(0.0)));
-        let out = tokio::select! {
-            biased;
-            () = &mut shutdown => break,
-            event = bus.recv() => match event {
-                Ok(BusEvent::Frame { frame, .. }) => {
+        let event = match deferred.next() {
+            Some(ev) => Some(Ok(ev)),
+            None => tokio::select! {
+                biased;
+                () = &mut shutdown => break,
+                event = bus.recv() => Some(event),
+                () = sleep_until(deadline) => None,
+            },
+        };
+        let out = match event {
+            Some(Ok(BusEvent::Frame { frame, .. })) => {
+                if let Some(c) = claimer.as_mut() {
+                    let o = c.handle_frame(&frame, start.elapsed());
+                    for f in &o.frames {
+                        bus.send(f).await?;
+                    }
+                    for e in o.events {
+                        if e.is_fatal() {
+                            tracing::error!(bus = bus.name(), "{e}");
+                            return Err(AdapterError::AddressConflict {
+                                iface: bus.name().to_owned(),
+                                event: e,
+                            });
+                        }
+                        tracing::warn!(bus = bus.name(), "{e}");
+                        summary.claim_events.push(e);
+                    }
+                }
+                let management = frame
+                    .j1939_id()
+                    .is_some_and(|id| id.pgn == Pgn::ADDRESS_CLAIMED || id.pgn == Pgn::REQUEST);
+                if management && claimer.is_some() {
+                    None
+                } else {
                     node.on_frame(&frame, since(tokio::time::Instant::now()))?
                 }
-                Ok(BusEvent::Error(e)) => {
-                    summary.bus_errors += 1;
-                    tracing::warn!(bus = bus.name(), error = %e.description, "CAN error frame");
-                    None
-                }
-                Ok(BusEvent::InterfaceDown { reason }) => {
-                    tracing::warn!(bus = bus.name(), %reason, "interface_down: inputs will go stale");
-                    down_since.get_or_insert_with(tokio::time::Instant::now);
-                    None
-                }
-                Ok(BusEvent::InterfaceUp) => {
-                    let down_s = down_since.take().map_or(0.0, |t| t.elapsed().as_secs_f64());
-                    tracing::warn!(bus = bus.name(), down_s, "interface_up: interface up again after {down_s:.3} s");
-                    None
-                }
-                Err(BusError::Closed { .. }) => break,
-                Err(e) => return Err(e.into()),
-            },
-            () = sleep_until(deadline) => {
+            }
+            Some(Ok(BusEvent::Error(e))) => {
+                summary.bus_errors += 1;
+                tracing::warn!(bus = bus.name(), error = %e.description, "CAN error frame");
+                None
+            }
+            Some(Ok(BusEvent::InterfaceDown { reason })) => {
+                tracing::warn!(bus = bus.name(), %reason, "interface_down: inputs will go stale");
+                down_since.get_or_insert_with(tokio::time::Instant::now);
+                None
+            }
+            Some(Ok(BusEvent::InterfaceUp)) => {
+                let down_s = down_since.take().map_or(0.0, |t| t.elapsed().as_secs_f64());
+                tracing::warn!(
+                    bus = bus.name(),
+                    down_s,
+                    "interface_up: interface up again after {down_s:.3} s"
+                );
+                None
+            }
+            Some(Err(BusError::Closed { .. })) => break,
+            Some(Err(e)) => return Err(e.into()),
+            None => {
                 // The sleep ended, so the deadline has passed; converting it to a Duration
                 // and back may round below it, which would leave the timer due forever.
                 let now_s = since(tokio::time::Instant::now()).max(timer_s.unwrap_or(0.0));
                 node.on_timer(now_s)?
             }
         };
+        log_events(bus.name(), node);
         if let Some(frame) = out {
             match bus.send(&frame).await {
                 Ok(()) => {}
@@ -559,7 +762,11 @@ pub async fn run<B: Bus>(
         }
     }
     summary.node = node.stats();
-    tracing::info!(?summary, "emulated hitch ECU stopped");
+    tracing::info!(
+        invalid_frames = %summary.node.invalid.to_text(),
+        ?summary,
+        "emulated hitch ECU stopped"
+    );
     Ok(summary)
 }
 

@@ -296,6 +296,8 @@ fn maps_without_the_command_or_with_it_the_wrong_way_are_refused() {
     for m in &mut map.messages {
         if m.message == "RearHitchStatus" {
             m.direction = hitchbench_can::Direction::EcuToPlant;
+            // The map refuses an ECU message that is not sent from the ECU's address.
+            m.source_address = Some(map.ecu_address);
         }
     }
     let codec = MappedCodec::new(db, &map, "test map").unwrap();

@@ -203,11 +203,16 @@ pub enum EventKind {
     /// The CAN socket's fault counters changed (socket drops, error frames, ENOBUFS retries,
     /// failed sends; rate-limited; the numbers are on `/can/stats`).
     BusCounters,
+    /// The first received frame of a kind a node does not use (unknown id, foreign source,
+    /// short frame, error / not-available value); later ones are counted in the summary.
+    InvalidFrame,
+    /// J1939 address claim: another node claimed or uses one of the bench's addresses.
+    AddressConflict,
 }
 
 impl EventKind {
     /// All kinds, in schema order.
-    pub const ALL: [EventKind; 12] = [
+    pub const ALL: [EventKind; 14] = [
         EventKind::Start,
         EventKind::Stop,
         EventKind::Phase,
@@ -220,6 +225,8 @@ impl EventKind {
         EventKind::InterfaceDown,
         EventKind::InterfaceUp,
         EventKind::BusCounters,
+        EventKind::InvalidFrame,
+        EventKind::AddressConflict,
     ];
 
     /// The snake_case name used in the JSON payload.
@@ -237,6 +244,8 @@ impl EventKind {
             EventKind::InterfaceDown => "interface_down",
             EventKind::InterfaceUp => "interface_up",
             EventKind::BusCounters => "bus_counters",
+            EventKind::InvalidFrame => "invalid_frame",
+            EventKind::AddressConflict => "address_conflict",
         }
     }
 }

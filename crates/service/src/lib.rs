@@ -11,6 +11,7 @@
 
 pub mod battery;
 pub mod bus_monitor;
+pub mod claim;
 pub mod clock;
 pub mod config;
 pub mod node;

@@ -14,9 +14,20 @@
 //! The driver sends those frames, then feeds every received frame to
 //! [`PlantNode::on_frame`]. In lockstep the ECU answers each tick with exactly one hitch
 //! command frame (`hitch_position_command`), its acknowledgement of the step.
+//!
+//! Acceptance ([`MappedCodec::accept`]): the node uses a frame only when it is the ECU's
+//! command message from the map's `ecu_address` with the DBC message's full length; everything
+//! else is counted per [`InvalidKind`] ([`NodeCounters::invalid`]) and the first frame of each
+//! kind in a run raises [`NodeEvent::InvalidFrame`]. Only a command frame with a valid command
+//! value counts as the ECU being alive: a "not available" or "error" command is the ECU's
+//! answer to a lockstep tick (the driver stops waiting) but neither changes the input nor
+//! clears or postpones an ECU timeout. Before its first valid hitch position the emulated ECU
+//! sends "not available"; the plant sends its position with the first step's frames, so in
+//! lockstep the first answer already carries a command and in real time the next command
+//! period does (well inside the 3-period timeout).
 
 use hitchbench_can::map::{MapError, MappedMessage};
-use hitchbench_can::{Direction, Frame, MappedCodec};
+use hitchbench_can::{Direction, Frame, InvalidCounts, InvalidKind, MappedCodec, SignalValue};
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
 
 /// Bench name of the ECU's hitch command (fraction of stroke).
@@ -76,6 +87,15 @@ pub enum NodeEvent {
         /// How long the timeout lasted [s].
         after_s: f64,
     },
+    /// The first received frame (or command value) of a kind the plant does not use.
+    InvalidFrame {
+        /// Arrival time [s].
+        t_s: f64,
+        /// Kind.
+        kind: InvalidKind,
+        /// The frame and why.
+        detail: String,
+    },
 }
 
 /// What one step produced.
@@ -126,6 +146,8 @@ pub struct NodeCounters {
     pub frames_ignored: u64,
     /// Timeouts entered.
     pub ecu_timeouts: u64,
+    /// Frames not used (and command values not available or in error), per kind.
+    pub invalid: InvalidCounts,
 }
 
 /// The sans-IO plant node (module docs).
@@ -243,30 +265,54 @@ impl PlantNode {
         index as f64 * self.settings.step_s
     }
 
-    /// A received frame at `t_s` (the current step's time in lockstep). ECU command frames
-    /// update the held input and clear a timeout; others are counted and ignored. Returns
-    /// whether it was an ECU frame (in lockstep: the answer to the tick).
+    /// A received frame at `t_s` (the current step's time in lockstep). A command frame
+    /// accepted from the ECU (module docs) with a valid command updates the held input and
+    /// clears a timeout; one whose command is "not available" or "error" is counted and changes
+    /// neither; every other frame is counted per kind and ignored. Returns whether it was an
+    /// accepted command frame of the ECU (in lockstep: the answer to the tick), valid or not.
     pub fn on_frame(&mut self, frame: &Frame, t_s: f64) -> bool {
-        let mut command = None;
-        let mut has_command = false;
-        let Some(m) = self.codec.decode_incoming_with(frame, |name, v| {
-            if name == SIGNAL_COMMAND {
-                has_command = true;
-                command = v;
+        let mapped = match self.codec.accept(frame, Direction::EcuToPlant) {
+            Ok(m) => m,
+            Err(r) => {
+                self.counters.frames_ignored += 1;
+                let detail = hitchbench_can::accept::describe(frame, r.message, r.kind);
+                self.invalid(t_s, r.kind, detail);
+                return false;
             }
-        }) else {
+        };
+        let mut command = None;
+        self.codec.decode_values_with(mapped, frame, |name, v| {
+            if name == SIGNAL_COMMAND {
+                command = Some(v);
+            }
+        });
+        let Some(command) = command else {
             self.counters.frames_ignored += 1;
             return false;
         };
-        if m.direction != Direction::EcuToPlant || !has_command {
-            self.counters.frames_ignored += 1;
-            return false;
-        }
         self.counters.ecu_frames += 1;
-        // A frame saying "not available" shows the ECU is alive but gives no new command.
-        if let Some(c) = command.filter(|c| c.is_finite()) {
-            self.command = c.clamp(0.0, 1.0);
-        }
+        let c = match command {
+            SignalValue::Value(c) if c.is_finite() => c,
+            SignalValue::NotAvailable | SignalValue::Absent => {
+                let detail = format!(
+                    "{}: {} with the command not available (not counted as the ECU alive)",
+                    frame.to_candump(),
+                    mapped.name
+                );
+                self.invalid(t_s, InvalidKind::NotAvailable, detail);
+                return true;
+            }
+            _ => {
+                let detail = format!(
+                    "{}: {} with the command in error (not counted as the ECU alive)",
+                    frame.to_candump(),
+                    mapped.name
+                );
+                self.invalid(t_s, InvalidKind::ErrorValue, detail);
+                return true;
+            }
+        };
+        self.command = c.clamp(0.0, 1.0);
         self.last_ecu_t_s = t_s;
         if let Some(since) = self.timed_out_since_s.take() {
             self.pending_events.push(NodeEvent::EcuResumed {
@@ -275,6 +321,13 @@ impl PlantNode {
             });
         }
         true
+    }
+
+    fn invalid(&mut self, t_s: f64, kind: InvalidKind, detail: String) {
+        if self.counters.invalid.add(kind) {
+            self.pending_events
+                .push(NodeEvent::InvalidFrame { t_s, kind, detail });
+        }
     }
 
     /// Runs grid step `index` (module docs). Indices must increase; a gap (skipped real-time
@@ -535,16 +588,105 @@ mod tests {
         assert!((out.hitch_command - 0.5).abs() < 0.005);
     }
 
+    /// Issue 12: a "not available" command is the ECU's answer but not a sign of life: it
+    /// neither changes the input nor keeps the timeout away; it is counted, with one event.
     #[test]
-    fn a_not_available_command_keeps_the_ecu_alive_without_changing_the_input() {
+    fn a_not_available_command_does_not_keep_the_ecu_alive() {
         let mut n = node(true);
         let codec = n.codec().clone();
+        let mut timeout_at = None;
+        let mut invalid_events = 0;
         for k in 0..100 {
             let out = n.step(k).expect("step");
-            assert!(out.events.is_empty(), "step {k}: {:?}", out.events);
+            for e in &out.events {
+                match e {
+                    NodeEvent::EcuTimeout { t_s, .. } => timeout_at = Some(*t_s),
+                    NodeEvent::InvalidFrame { kind, .. } => {
+                        assert_eq!(*kind, InvalidKind::NotAvailable);
+                        invalid_events += 1;
+                    }
+                    other => panic!("step {k}: {other:?}"),
+                }
+            }
             assert!(n.on_frame(&command_frame(&codec, None), out.t_s));
         }
         assert_eq!(n.hitch_command(), 1.0);
+        // No valid command since the start: over 3 periods of 0.1 s at the 0.31 s step.
+        let t = timeout_at.expect("timed out");
+        assert!((t - 0.31).abs() < 1e-9, "timeout at {t}");
+        assert_eq!(n.counters().invalid.not_available, 100);
+        assert_eq!(invalid_events, 1);
+        assert!(n.is_ecu_timed_out());
+    }
+
+    /// A command frame with DLC 1 (the command byte missing) and one with "not available"
+    /// do not clear an ECU timeout; a valid one does.
+    #[test]
+    fn short_and_not_available_commands_do_not_clear_a_timeout() {
+        let mut n = node(false);
+        let codec = n.codec().clone();
+        for k in 0..40 {
+            n.step(k).expect("step");
+        }
+        assert!(n.is_ecu_timed_out());
+        let full = command_frame(&codec, Some(0.5));
+        // Same identifier, one data byte (the front hitch command only).
+        let dlc1 = Frame::extended(full.id(), &full.data()[..1]).expect("frame");
+        assert!(!n.on_frame(&dlc1, 0.40));
+        assert!(n.on_frame(&command_frame(&codec, None), 0.41));
+        let out = n.step(42).expect("step");
+        assert!(n.is_ecu_timed_out() && out.ecu_timeout);
+        assert!(
+            out.events
+                .iter()
+                .all(|e| !matches!(e, NodeEvent::EcuResumed { .. }))
+        );
+        assert_eq!(n.hitch_command(), 1.0);
+        assert_eq!(n.counters().invalid.short_frame, 1);
+        assert_eq!(n.counters().invalid.not_available, 1);
+        assert!(n.on_frame(&full, 0.43));
+        assert!(!n.is_ecu_timed_out());
+        assert!((n.hitch_command() - 0.5).abs() < 0.005);
+    }
+
+    /// A command from another source address (spoofed, or a second ECU) never drives the
+    /// hitch nor keeps the ECU alive; it is counted as foreign with one event.
+    #[test]
+    fn a_command_from_another_source_address_is_ignored_and_counted() {
+        let mut n = node(false);
+        let codec = n.codec().clone();
+        let genuine = command_frame(&codec, Some(0.3));
+        let sa = genuine.j1939_id().expect("j1939").source_address;
+        assert_eq!(sa, codec.ecu_address());
+        let spoofed = Frame::extended((genuine.id() & !0xFF) | 0x81, genuine.data()).expect("f");
+        let mut events = Vec::new();
+        for k in 0..50 {
+            let out = n.step(k).expect("step");
+            events.extend(out.events);
+            assert!(!n.on_frame(&spoofed, out.t_s));
+        }
+        assert_eq!(
+            n.hitch_command(),
+            1.0,
+            "the spoofed 0.3 never drove the hitch"
+        );
+        assert!(n.is_ecu_timed_out());
+        assert_eq!(n.counters().invalid.foreign_source, 50);
+        let foreign: Vec<_> = events
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e,
+                    NodeEvent::InvalidFrame {
+                        kind: InvalidKind::ForeignSource,
+                        ..
+                    }
+                )
+            })
+            .collect();
+        assert_eq!(foreign.len(), 1, "{events:?}");
+        assert!(n.on_frame(&genuine, 0.5));
+        assert!((n.hitch_command() - 0.3).abs() < 0.005);
     }
 
     #[test]
@@ -571,5 +713,9 @@ mod tests {
         let sensor = out.frames.first().expect("a sensor frame").to_owned();
         assert!(!n.on_frame(&sensor, 0.0));
         assert_eq!(n.counters().frames_ignored, 1);
+        // Our own message from our own address: another node at the plant's address.
+        assert_eq!(n.counters().invalid.own_message, 1);
+        assert!(!n.on_frame(&Frame::extended(0x18EA_FF00, &[0; 3]).expect("f"), 0.0));
+        assert_eq!(n.counters().invalid.unknown_id, 1);
     }
 }

@@ -16,6 +16,7 @@
 //! finalised, the run returns normally.
 
 use crate::bus_monitor::{BusMonitor, BusSummary};
+use crate::claim::{Claimant, Watch, is_management};
 use crate::clock::{
     LatenessStats, RtGrant, RtOptions, Schedule, TimingSummary, apply_rt_options, monotonic_now_ns,
     sleep_until_ns,
@@ -26,9 +27,10 @@ use crate::recording::{EcuState, PlantState, RunChannels};
 use crate::scores::{ScoreAcc, ScoreSample, ScoreSettings, Scores};
 use crate::summary::{RunSummary, SummaryAcc};
 use hdrhistogram::Histogram;
+use hitchbench_can::address_claim::{ECU_NAME, PLANT_NAME, Started};
 use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};
-use hitchbench_can::{AnyBus, Bus, BusError, BusEvent, Frame};
-use hitchbench_ecu::adapter::{AdapterError, ClockMode as EcuClock, EcuNode};
+use hitchbench_can::{AnyBus, Bus, BusError, BusEvent, ClaimEvent, Frame, InvalidCounts};
+use hitchbench_ecu::adapter::{AdapterError, ClockMode as EcuClock, EcuEvent, EcuNode};
 use hitchbench_plant::plant::Plant;
 use hitchbench_record::{
     CanDirection, EventKind, LoopTiming, RecordError, Recorder, RecorderOptions, RunEvent, RunInfo,
@@ -172,6 +174,18 @@ pub enum ServiceError {
     /// A thread panicked.
     #[error("the {0} thread panicked")]
     Panic(&'static str),
+    /// One of the bench's J1939 addresses is taken ([`crate::claim`]).
+    #[error(
+        "address claim of the {who} on {iface}: {event}; stopping (another node uses the signal map's address: check the bus, or change plant_address / ecu_address in the map)"
+    )]
+    AddressConflict {
+        /// `plant` or `emulated ECU`.
+        who: &'static str,
+        /// Interface.
+        iface: String,
+        /// What happened.
+        event: ClaimEvent,
+    },
 }
 
 fn unix_ns(t: SystemTime) -> u64 {
@@ -218,6 +232,36 @@ fn event_of(e: &NodeEvent) -> RunEvent {
             EventKind::EcuResumed,
             format!("ECU frames back at t = {t_s:.3} s after {after_s:.3} s of timeout"),
         ),
+        NodeEvent::InvalidFrame { t_s, kind, detail } => {
+            invalid_event("plant", *kind, detail, *t_s)
+        }
+    }
+}
+
+fn invalid_event(who: &str, kind: hitchbench_can::InvalidKind, detail: &str, t_s: f64) -> RunEvent {
+    RunEvent::new(
+        EventKind::InvalidFrame,
+        format!(
+            "{who}: first {kind} frame at t = {t_s:.3} s, ignored: {detail} (further ones are counted in the summary)"
+        ),
+    )
+}
+
+/// Records the emulated ECU's events (clock switch, first invalid frame of a kind).
+fn record_ecu_events(ch: &RunChannels, log_ns: u64, t_s: f64, events: Vec<EcuEvent>) {
+    for e in events {
+        match e {
+            EcuEvent::SwitchedToLockstep { .. } => ch.event(
+                log_ns,
+                RunEvent::new(
+                    EventKind::Info,
+                    "emulated ECU: auto clock switched to lockstep",
+                ),
+            ),
+            EcuEvent::InvalidFrame { kind, detail } => {
+                ch.event(log_ns, invalid_event("emulated ECU", kind, &detail, t_s))
+            }
+        }
     }
 }
 
@@ -234,6 +278,10 @@ struct Ctx<'a> {
     last_progress: Instant,
     latency: Histogram<u64>,
     ecu_timeouts: u64,
+    /// The plant node's invalid-frame counts.
+    invalid: InvalidCounts,
+    /// The emulated ECU's (when it runs in this process).
+    ecu_invalid: Option<InvalidCounts>,
     /// Distance and simulated time when the tractor last made [`STALL_DISTANCE_M`] of progress.
     progress_mark: (f64, f64),
     /// The plant bus's counters and outages, set by the bus drivers when they end.
@@ -447,6 +495,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
             }
         })?,
         ecu_timeouts: 0,
+        invalid: InvalidCounts::default(),
+        ecu_invalid: None,
         progress_mark: (0.0, 0.0),
         bus_summary: BusSummary::default(),
     };
@@ -528,6 +578,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let latency = ctx.latency_summary();
     let ecu_timeouts = ctx.ecu_timeouts;
     let bus_summary = ctx.bus_summary;
+    let (invalid, ecu_invalid) = (ctx.invalid, ctx.ecu_invalid);
     let scores = ctx.scores.finish();
     drop(ctx);
     let stats = recorder
@@ -539,6 +590,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     summary.interface = interface;
     summary.end_reason = end;
     summary.ecu_timeouts = ecu_timeouts;
+    summary.invalid_frames = invalid;
+    summary.ecu_invalid_frames = ecu_invalid;
     summary.overruns = timing.map_or(0, |t| t.overruns);
     summary.dropped_records = stats.dropped_records;
     summary.bus = bus_summary;
@@ -584,7 +637,12 @@ fn pump_in_process(
                 }
             }
         }
+        if let Some(e) = ecu.as_mut() {
+            record_ecu_events(&ctx.ch, log, out.t_s, e.take_events());
+            ctx.ecu_invalid = Some(e.stats().invalid);
+        }
         ctx.ecu_timeouts = node.counters().ecu_timeouts;
+        ctx.invalid = node.counters().invalid;
         if let Some(end) = ctx.after_step(&out) {
             return Ok(end);
         }
@@ -623,7 +681,7 @@ fn check_tx(bus: &impl Bus) -> Result<(), ServiceError> {
 }
 
 /// Lockstep on a SocketCAN interface: the plant driver plus (optionally) the emulated ECU on
-/// its own socket, both on one tokio runtime.
+/// its own socket, both on one tokio runtime. Both claim their addresses first.
 fn lockstep_process(
     node: &mut PlantNode,
     ecu: Option<EcuNode>,
@@ -635,26 +693,75 @@ fn lockstep_process(
     rt.block_on(async {
         let bus = open_bus(iface, allow_tx)?;
         check_tx(&bus)?;
+        let ebus = match &ecu {
+            Some(_) => Some(open_bus(iface, allow_tx)?),
+            None => None,
+        };
+        let log0 = ctx.log_ns(0.0);
+        let (plant_claim, ecu_claim) = claim_both(
+            &bus,
+            ebus.as_ref().zip(ecu.as_ref()),
+            node.codec().plant_address(),
+            &ctx.ch,
+            log0,
+        )
+        .await?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let ecu_ch = ctx.ch.clone();
         let ecu_fut = async move {
-            match ecu {
-                Some(mut e) => {
-                    let ebus = open_bus(iface, allow_tx)?;
-                    ecu_task(&ebus, &mut e, Some(ecu_ch), stop_rx).await
+            match (ecu, ebus) {
+                (Some(mut e), Some(ebus)) => {
+                    ecu_task(&ebus, &mut e, Some(ecu_ch), stop_rx, ecu_claim)
+                        .await
+                        .map(Some)
                 }
-                None => Ok(()),
+                _ => Ok(None),
             }
         };
+        let watch = Watch::new(Claimant::Plant, &plant_claim, iface);
         let plant_fut = async {
-            let r = lockstep_on_bus(&bus, node, ctx).await;
+            let r = lockstep_on_bus(&bus, node, ctx, Some(watch)).await;
             let _ = stop_tx.send(true);
             r
         };
         let (p, e) = tokio::join!(plant_fut, ecu_fut);
-        e?;
+        if let Some(stats) = e? {
+            ctx.ecu_invalid = Some(stats.invalid);
+        }
         p
     })
+}
+
+/// Claims the plant's address on `plant` and, concurrently, the ECU's on its own socket
+/// (setting the ECU socket's filters for the claim first).
+async fn claim_both<B: Bus>(
+    plant: &B,
+    ecu: Option<(&B, &EcuNode)>,
+    plant_address: u8,
+    ch: &RunChannels,
+    log_ns: u64,
+) -> Result<(Started, Option<Started>), ServiceError> {
+    let p = crate::claim::claim(
+        plant,
+        Claimant::Plant,
+        PLANT_NAME,
+        plant_address,
+        ch,
+        log_ns,
+    );
+    let e = async {
+        match ecu {
+            Some((b, n)) => {
+                b.set_filters(&hitchbench_ecu::adapter::claim_filters(n))?;
+                crate::claim::claim(b, Claimant::Ecu, ECU_NAME, n.address(), ch, log_ns)
+                    .await
+                    .map(Some)
+            }
+            None => Ok(None),
+        }
+    };
+    let (p, e) = tokio::join!(p, e);
+    Ok((p?, e?))
 }
 
 /// The plant's lockstep driver on any [`Bus`]: per step, send the sensor frames and the tick,
@@ -665,6 +772,7 @@ async fn lockstep_on_bus<B: Bus>(
     bus: &B,
     node: &mut PlantNode,
     ctx: &mut Ctx<'_>,
+    mut watch: Option<Watch>,
 ) -> Result<String, ServiceError> {
     let wait = Duration::from_secs_f64(ctx.cfg.run.lockstep_answer_timeout_s);
     let mut k = 0u64;
@@ -702,6 +810,29 @@ async fn lockstep_on_bus<B: Bus>(
                 Ok(Ok(BusEvent::Frame { frame, timestamp })) => {
                     ctx.ch
                         .frame(CanDirection::Rx, log, &frame, Some(unix_ns(timestamp)));
+                    if let Some(w) = watch.as_mut() {
+                        let answers = match w.on_frame(&frame, Some(&ctx.ch), log) {
+                            Ok(f) => f,
+                            Err(b) => {
+                                let (f, e) = *b;
+                                for a in &f {
+                                    if let Err(e) = send_frame(bus, a).await? {
+                                        tracing::warn!(error = %e, "address-claim answer not sent");
+                                    }
+                                }
+                                return Err(e);
+                            }
+                        };
+                        for a in &answers {
+                            if let Err(e) = send_frame(bus, a).await? {
+                                tracing::warn!(error = %e, "address-claim answer not sent");
+                            }
+                            ctx.ch.frame(CanDirection::Tx, log, a, None);
+                        }
+                        if is_management(&frame) {
+                            continue;
+                        }
+                    }
                     if node.on_frame(&frame, out.t_s) {
                         last_answer = Some(timestamp);
                         break;
@@ -730,6 +861,7 @@ async fn lockstep_on_bus<B: Bus>(
             ctx.ch.bus_stats(log, &rec);
         }
         ctx.ecu_timeouts = node.counters().ecu_timeouts;
+        ctx.invalid = node.counters().invalid;
         if let Some(end) = ctx.after_step(&out) {
             let st = bus.stats();
             ctx.ch.bus_stats(log, &mon.record(wall_s(), st, true));
@@ -752,20 +884,37 @@ async fn send_frame<B: Bus>(bus: &B, f: &Frame) -> Result<Result<(), BusError>, 
 }
 
 /// The emulated ECU on a bus (lockstep or real time per its node), recording `/ecu/state`
-/// after each controller step. Ends when `stop` turns true or the bus closes.
+/// after each controller step and its events (clock switch, first invalid frame of a kind)
+/// in `/run/events`. With `claim` (its address claimed on this bus, see [`claim_both`]) the
+/// frames received during the claim are handled first and every frame is checked against the
+/// claim. Ends when `stop` turns true or the bus closes; returns the node's counters.
 pub async fn ecu_task<B: Bus>(
     bus: &B,
     node: &mut EcuNode,
     ch: Option<RunChannels>,
     mut stop: tokio::sync::watch::Receiver<bool>,
-) -> Result<(), ServiceError> {
+    claim: Option<Started>,
+) -> Result<hitchbench_ecu::NodeStats, ServiceError> {
     if !bus.tx_policy().is_allowed() {
         return Err(ServiceError::ListenOnly {
             iface: bus.name().to_string(),
             reason: "the emulated ECU must send its hitch command".into(),
         });
     }
-    bus.set_filters(&node.receive_filters())?;
+    let (mut watch, deferred) = match claim {
+        Some(started) => {
+            bus.set_filters(&hitchbench_ecu::adapter::claim_filters(node))?;
+            (
+                Some(Watch::new(Claimant::Ecu, &started, bus.name())),
+                started.deferred,
+            )
+        }
+        None => {
+            bus.set_filters(&node.receive_filters())?;
+            (None, Vec::new())
+        }
+    };
+    let mut deferred = deferred.into_iter();
     let start = tokio::time::Instant::now();
     let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
     let mut steps = node.stats().steps;
@@ -776,17 +925,56 @@ pub async fn ecu_task<B: Bus>(
         let deadline = node
             .next_timer_s()
             .map(|t| start + Duration::from_secs_f64(t.max(0.0)));
-        let out = tokio::select! {
-            biased;
-            _ = stop.changed() => break,
-            ev = bus.recv() => match ev {
-                Ok(BusEvent::Frame { frame, .. }) => node.on_frame(&frame, since(tokio::time::Instant::now()))?,
-                Ok(_) => None,
-                Err(BusError::Closed { .. }) => break,
-                Err(e) => return Err(e.into()),
+        let ev = match deferred.next() {
+            Some(ev) => Some(Ok(ev)),
+            None => tokio::select! {
+                biased;
+                _ = stop.changed() => break,
+                ev = bus.recv() => Some(ev),
+                () = sleep_opt(deadline) => None,
             },
-            () = sleep_opt(deadline) => node.on_timer(since(tokio::time::Instant::now()))?,
         };
+        let out = match ev {
+            Some(Ok(BusEvent::Frame { frame, .. })) => {
+                if let Some(w) = watch.as_mut() {
+                    let log = unix_ns(SystemTime::now());
+                    match w.on_frame(&frame, ch.as_ref(), log) {
+                        Ok(answers) => {
+                            for a in &answers {
+                                if let Err(e) = send_frame(bus, a).await? {
+                                    tracing::warn!(error = %e, "address-claim answer not sent");
+                                }
+                            }
+                        }
+                        Err(b) => {
+                            let (answers, e) = *b;
+                            for a in &answers {
+                                if let Err(e) = send_frame(bus, a).await? {
+                                    tracing::warn!(error = %e, "address-claim answer not sent");
+                                }
+                            }
+                            return Err(e);
+                        }
+                    }
+                }
+                if watch.is_some() && is_management(&frame) {
+                    None
+                } else {
+                    node.on_frame(&frame, since(tokio::time::Instant::now()))?
+                }
+            }
+            Some(Ok(_)) => None,
+            Some(Err(BusError::Closed { .. })) => break,
+            Some(Err(e)) => return Err(e.into()),
+            None => node.on_timer(since(tokio::time::Instant::now()))?,
+        };
+        let events = hitchbench_ecu::adapter::log_events(bus.name(), node);
+        if let Some(ch) = &ch
+            && !events.is_empty()
+        {
+            let t = since(tokio::time::Instant::now());
+            record_ecu_events(ch, unix_ns(SystemTime::now()), t, events);
+        }
         if let Some(f) = out
             && let Err(e) = send_frame(bus, &f).await?
         {
@@ -802,7 +990,7 @@ pub async fn ecu_task<B: Bus>(
             }
         }
     }
-    Ok(())
+    Ok(node.stats())
 }
 
 async fn sleep_opt(deadline: Option<tokio::time::Instant>) {
@@ -847,6 +1035,21 @@ fn realtime(
         }
     };
     check_tx(&plant_bus)?;
+    // On a CAN interface both nodes claim their addresses before the loop starts.
+    let (mut plant_watch, ecu_claim) = match iface {
+        Some(i) => {
+            let log0 = unix_ns(SystemTime::now());
+            let (p, e) = rt.block_on(claim_both(
+                &plant_bus,
+                ecu_bus.as_ref().zip(ecu.as_ref()),
+                node.codec().plant_address(),
+                &ctx.ch,
+                log0,
+            ))?;
+            (Some(Watch::new(Claimant::Plant, &p, i)), e)
+        }
+        None => (None, None),
+    };
     let (rx_tx, rx_rx) = std::sync::mpsc::channel::<Received>();
     let (tx_tx, mut tx_rx) = tokio::sync::mpsc::unbounded_channel::<Frame>();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -865,7 +1068,7 @@ fn realtime(
     let wall_start_ns = ctx.wall_start_ns;
     let loop_thread = std::thread::Builder::new()
         .name("hitchbench-plant-rt".into())
-        .spawn(move || -> Result<(LatenessStats, RtGrant, u64), ServiceError> {
+        .spawn(move || -> Result<(LatenessStats, RtGrant, crate::node::NodeCounters), ServiceError> {
             let grant = apply_rt_options(&rt_opts);
             let mut schedule = Schedule::new(monotonic_now_ns() + period_ns, period_ns);
             let start_ns = schedule.next_deadline_ns();
@@ -939,7 +1142,7 @@ fn realtime(
             let end_ns = unix_ns(SystemTime::now());
             ch.timing(end_ns, timing_of(&stats, &stats, (monotonic_now_ns() - start_ns) as f64 * 1e-9));
             let _ = wall_start_ns;
-            Ok((stats, grant, node.counters().ecu_timeouts))
+            Ok((stats, grant, node.counters()))
         })
         .map_err(|source| ServiceError::Io {
             what: "starting the real-time loop thread",
@@ -956,6 +1159,7 @@ fn realtime(
         let mon = &mon;
         let rx_bus = plant_bus.clone();
         let mut rx_stop = stop_rx.clone();
+        let rx_done = done.clone();
         let rx_task = async move {
             loop {
                 let ev = tokio::select! {
@@ -966,12 +1170,27 @@ fn realtime(
                 match ev {
                     Ok(BusEvent::Frame { frame, timestamp }) => {
                         let mono = monotonic_now_ns();
-                        rx_ch.frame(
-                            CanDirection::Rx,
-                            unix_ns(SystemTime::now()),
-                            &frame,
-                            Some(unix_ns(timestamp)),
-                        );
+                        let now_ns = unix_ns(SystemTime::now());
+                        rx_ch.frame(CanDirection::Rx, now_ns, &frame, Some(unix_ns(timestamp)));
+                        if let Some(w) = plant_watch.as_mut() {
+                            let (answers, fatal) = match w.on_frame(&frame, Some(&rx_ch), now_ns) {
+                                Ok(a) => (a, None),
+                                Err(b) => (b.0, Some(b.1)),
+                            };
+                            for a in &answers {
+                                if let Err(e) = send_frame(&*rx_bus, a).await? {
+                                    tracing::warn!(error = %e, "address-claim answer not sent");
+                                }
+                                rx_ch.frame(CanDirection::Tx, now_ns, a, None);
+                            }
+                            if let Some(e) = fatal {
+                                rx_done.store(true, Ordering::Relaxed);
+                                return Err(e);
+                            }
+                            if is_management(&frame) {
+                                continue;
+                            }
+                        }
                         if rx_tx
                             .send(Received {
                                 frame,
@@ -1031,8 +1250,10 @@ fn realtime(
         let ecu_stop = stop_rx.clone();
         let ecu_task_fut = async move {
             match (ecu, ecu_bus) {
-                (Some(mut e), Some(b)) => ecu_task(&b, &mut e, ecu_ch, ecu_stop).await,
-                _ => Ok(()),
+                (Some(mut e), Some(b)) => ecu_task(&b, &mut e, ecu_ch, ecu_stop, ecu_claim)
+                    .await
+                    .map(Some),
+                _ => Ok(None),
             }
         };
         // Consume step outputs on a blocking-friendly poll (the loop thread sends every step).
@@ -1077,11 +1298,14 @@ fn realtime(
         .bus_stats(unix_ns(SystemTime::now()), &m.record(wall_s(), st, true));
     ctx.bus_summary = m.summary(wall_s(), st);
     drop(m);
-    let (stats, grant, timeouts) = loop_thread
+    let (stats, grant, counters) = loop_thread
         .join()
         .map_err(|_| ServiceError::Panic("real-time loop"))??;
-    io_result?;
-    ctx.ecu_timeouts = timeouts;
+    if let Some(ecu_stats) = io_result? {
+        ctx.ecu_invalid = Some(ecu_stats.invalid);
+    }
+    ctx.ecu_timeouts = counters.ecu_timeouts;
+    ctx.invalid = counters.invalid;
     let end = end.unwrap_or_else(|| "stopped by signal".to_string());
     Ok((end, Some(stats.summary()), grant.warnings))
 }

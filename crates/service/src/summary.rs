@@ -75,6 +75,11 @@ pub struct RunSummary {
     pub slip_loss_j: f64,
     /// ECU timeouts entered.
     pub ecu_timeouts: u64,
+    /// Received frames the plant did not use, per kind (`unknown_id`, `foreign_source`,
+    /// `own_message`, `short_frame`, `error_value` / `not_available` commands).
+    pub invalid_frames: hitchbench_can::InvalidCounts,
+    /// The same for the emulated ECU when it runs in this process (`null` otherwise).
+    pub ecu_invalid_frames: Option<hitchbench_can::InvalidCounts>,
     /// Real-time loop overruns (0 in lockstep).
     pub overruns: u64,
     /// Records the recorder dropped.
@@ -175,6 +180,8 @@ impl SummaryAcc {
             drawbar_work_j: self.drawbar_work_j,
             slip_loss_j: self.slip_loss_j,
             ecu_timeouts: 0,
+            invalid_frames: hitchbench_can::InvalidCounts::default(),
+            ecu_invalid_frames: None,
             overruns: 0,
             dropped_records: 0,
             recorded_messages: 0,

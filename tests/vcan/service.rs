@@ -31,7 +31,7 @@ pub fn cases() -> Vec<Case> {
 
 /// PGNs of the shipped map's messages (ISO 11783-7 / SAE J1939-71 numbers; the Proprietary B
 /// ones are hitchbench's).
-const PGNS: [(&str, u32); 10] = [
+const PGNS: [(&str, u32); 11] = [
     ("RearHitchStatus", 65093),
     ("WheelBasedSpeedDistance", 65096),
     ("GroundBasedSpeedDistance", 65097),
@@ -40,6 +40,7 @@ const PGNS: [(&str, u32); 10] = [
     ("HbLowerLinkForces", 0xFF10),
     ("HbLockstepTick", 0xFF11),
     ("HbPlantDiagnostics", 0xFF12),
+    ("HbLockstepAck", 0xFF13),
     ("HitchPtoCommands", 65090),
     ("", 0),
 ];
@@ -128,11 +129,27 @@ fn summary_of(out: &crate::harness::TextOutput) -> Result<serde_json::Value> {
 
 fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let mut ecu = spawn_ecu(env, "auto", "ecu.log")?;
-    // Only the tick (PGN 0xFF11 from 0xF0) and the ECU's command (PGN 65090 from 0x80), so
-    // candump keeps up in the VM.
-    let dump = env.candump(&["0CFF11F0:1FFFFFFF", "0CFE4280:1FFFFFFF"], "candump.log")?;
+    // Only the tick (PGN 0xFF11 from 0xF0), the ECU's command (PGN 65090 from 0x80) and its
+    // acknowledgement (PGN 0xFF13 from 0x80), so candump keeps up in the VM.
+    let dump = env.candump(
+        &[
+            "0CFF11F0:1FFFFFFF",
+            "0CFE4280:1FFFFFFF",
+            "0CFF1380:1FFFFFFF",
+        ],
+        "candump.log",
+    )?;
     let rec = env.work_dir.join("plant.mcap");
-    let mut plant = spawn_plant(env, &["--lockstep", "--duration-s", "2"], &rec)?;
+    // The emulated (TCG) test VM can stall a process for longer than the default 50 ms
+    // answer timeout; with 5 s the plant waits for every answer, so the order is strict.
+    let config = env.work_dir.join("lockstep.toml");
+    std::fs::write(&config, "[run]\nlockstep_answer_timeout_s = 5.0\n")?;
+    let config = config.to_string_lossy().into_owned();
+    let mut plant = spawn_plant(
+        env,
+        &["--lockstep", "--duration-s", "2", "--config", &config],
+        &rec,
+    )?;
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
     std::thread::sleep(Duration::from_secs(1));
@@ -141,29 +158,69 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     // Steps at t = 0, 0.01, ..., 2.00 s.
     ensure!(steps == 201, "2 s at 10 ms: {steps} steps");
     ensure!(s["ecu_timeouts"] == 0, "ECU timeouts in lockstep: {s}");
-    // Every tick on the bus once, in order: LockstepSequence is the first 4 bytes, LE.
-    let mut seqs = Vec::new();
-    let mut first_tick_s = None;
-    let mut answers_after_first_tick = 0u64;
+    // Every tick on the bus once, in order, and every one acknowledged once, in order, with
+    // the tick's sequence (both: the first 4 bytes, little endian). The auto-clock ECU runs in
+    // real time until it reads the first tick, so one real-time command may come after the
+    // first tick and before the first acknowledgement; from the first acknowledgement on,
+    // exactly one command precedes each acknowledgement and each tick follows the previous
+    // acknowledgement (the plant waited for it).
+    let seq_of = |frame: &str| {
+        let data = frame.split_once('#').map(|(_, d)| d).unwrap_or("");
+        u32::from_str_radix(data.get(0..8).unwrap_or(""), 16)
+            .unwrap_or(u32::MAX)
+            .swap_bytes()
+    };
+    let (mut ticks, mut acks) = (Vec::new(), Vec::new());
+    let mut commands_since_ack = None::<u32>;
+    let mut order = Vec::new();
     for l in &lines {
         match message_of(&l.frame) {
             Some("HbLockstepTick") => {
-                let data = l.frame.split_once('#').map(|(_, d)| d).unwrap_or("");
-                let b = u32::from_str_radix(data.get(0..8).unwrap_or(""), 16).unwrap_or(u32::MAX);
-                seqs.push(b.swap_bytes());
-                first_tick_s.get_or_insert(l.timestamp_s);
+                ticks.push(seq_of(&l.frame));
+                order.push(format!("T{}", seq_of(&l.frame)));
             }
-            Some("HitchPtoCommands") if first_tick_s.is_some() => answers_after_first_tick += 1,
+            Some("HbLockstepAck") => {
+                let seq = seq_of(&l.frame);
+                if let Some(n) = commands_since_ack {
+                    ensure!(
+                        n == 1,
+                        "{n} ECU command frames before the acknowledgement of tick {seq}"
+                    );
+                }
+                commands_since_ack = Some(0);
+                acks.push(seq);
+                order.push(format!("A{seq}"));
+            }
+            Some("HitchPtoCommands") => {
+                if let Some(n) = commands_since_ack.as_mut() {
+                    *n += 1;
+                }
+                if !ticks.is_empty() {
+                    order.push("C".into());
+                }
+            }
             _ => {}
         }
     }
     let expected: Vec<u32> = (0..201).collect();
-    ensure!(seqs == expected, "tick sequence on the bus: {seqs:?}");
-    // Exactly one ECU answer per tick.
-    ensure!(
-        answers_after_first_tick == steps,
-        "{answers_after_first_tick} ECU command frames after the first tick, {steps} ticks"
-    );
+    ensure!(ticks == expected, "tick sequence on the bus: {ticks:?}");
+    ensure!(acks == expected, "acknowledgements on the bus: {acks:?}");
+    // Lockstep: tick k+1 only after the acknowledgement of tick k.
+    let mut last_ack = None;
+    for o in &order {
+        if let Some(a) = o.strip_prefix('A') {
+            last_ack = a.parse::<u32>().ok();
+        } else if let Some(t) = o.strip_prefix('T').and_then(|t| t.parse::<u32>().ok())
+            && t > 0
+        {
+            ensure!(
+                last_ack == Some(t - 1),
+                "tick {t} sent before the acknowledgement of tick {}: {:?}",
+                t - 1,
+                &order[..order.len().min(40)]
+            );
+        }
+    }
     // The plant's recording holds every answer it received, and a state per step.
     let r = hitchbench_record::RecordingReader::open(&rec)?;
     ensure!(r.message_count("/can/decoded/HitchPtoCommands") >= steps);

@@ -33,7 +33,7 @@ pub const DEFAULT_ECU_ADDRESS: u8 = 0x80;
 
 /// The bench signal names the plant and the emulated ECU know (a map may use any subset; a
 /// name outside this set is refused at load, with its line and this list).
-pub const BENCH_SIGNALS: [&str; 24] = [
+pub const BENCH_SIGNALS: [&str; 25] = [
     "hitch_position",
     "hitch_in_work",
     "hitch_lower_link_force",
@@ -51,6 +51,7 @@ pub const BENCH_SIGNALS: [&str; 24] = [
     "draft_right_n",
     "lockstep_tick",
     "lockstep_time_s",
+    "lockstep_ack",
     "wheel_slip",
     "traction_coefficient",
     "implement_in_soil",

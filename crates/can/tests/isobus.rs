@@ -267,7 +267,10 @@ fn default_map_roundtrip_in_si_units() {
     let cmd = c
         .encode_outgoing(Direction::EcuToPlant, &[("hitch_position_command", 0.62)])
         .unwrap();
-    assert_eq!(cmd.len(), 1);
+    // The command and the lockstep acknowledgement (Proprietary B 0xFF13, priority 3, from
+    // 0x80: J1939 id 3 << 26 | 0xFF13 << 8 | 0x80).
+    assert_eq!(cmd.len(), 2);
+    assert_eq!(cmd[1].id(), (3 << 26) | (0xFF13 << 8) | 0x80);
     assert_eq!(cmd[0].id(), 0x0CFE_4280);
     assert_eq!(cmd[0].data()[1], 155); // 62 % / 0.4
     assert_eq!(cmd[0].data()[0], 0xFF); // front command n/a

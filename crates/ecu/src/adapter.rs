@@ -61,6 +61,12 @@ pub const SIGNAL_COMMAND: &str = "hitch_position_command";
 pub const SIGNAL_TICK: &str = "lockstep_tick";
 /// Bench name of the lockstep tick's simulated time [s].
 pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
+/// The lockstep acknowledgement (ECU to plant, optional in a map): the sequence number of the
+/// tick just answered, sent right after the command frame. The plant takes the answer to tick
+/// `k` to be complete when the acknowledgement of `k` arrives, so a command frame that was on
+/// its way before the ECU saw the tick (auto clock, a late answer to an earlier tick) cannot
+/// be taken for the answer and shift the exchange by one step.
+pub const SIGNAL_TICK_ACK: &str = "lockstep_ack";
 
 /// The lockstep sequence number wraps at 2^32.
 const TICK_SEQUENCE_MODULUS: f64 = 4_294_967_296.0;
@@ -205,6 +211,10 @@ pub enum EcuEvent {
 pub struct EcuNode {
     codec: MappedCodec,
     command_message: usize,
+    /// The message carrying [`SIGNAL_TICK_ACK`], when the map has one.
+    ack_message: Option<usize>,
+    /// The acknowledgement of the last tick, to send after its command frame.
+    pending_ack: Option<Frame>,
     controller: HitchController,
     params: EcuParams,
     operator: OperatorSettings,
@@ -242,6 +252,15 @@ impl EcuNode {
             Direction::PlantToEcu,
             "every control mode needs the measured hitch position",
         )?;
+        let ack_message = match codec.message_of_signal(SIGNAL_TICK_ACK) {
+            None => None,
+            Some(_) => Some(find(
+                &codec,
+                SIGNAL_TICK_ACK,
+                Direction::EcuToPlant,
+                "it acknowledges the plant's lockstep tick",
+            )?),
+        };
         for signal in [SIGNAL_DRAFT, SIGNAL_WHEEL_SPEED, SIGNAL_GROUND_SPEED] {
             if let Some(m) = codec.message_of_signal(signal)
                 && m.direction != Direction::PlantToEcu
@@ -257,6 +276,8 @@ impl EcuNode {
         Ok(Self {
             codec,
             command_message,
+            ack_message,
+            pending_ack: None,
             controller: HitchController::new(config.params),
             params: config.params,
             operator: config.operator,
@@ -481,7 +502,22 @@ impl EcuNode {
             }
         }
         self.step(now, dt);
-        self.command_frame()
+        let command = self.command_frame()?;
+        self.pending_ack = match (self.ack_message, self.last_tick_seq) {
+            (Some(i), Some(seq)) => match self.codec.messages().get(i) {
+                Some(m) => Some(self.codec.encode_message(m, &[(SIGNAL_TICK_ACK, seq)])?),
+                None => None,
+            },
+            _ => None,
+        };
+        Ok(command)
+    }
+
+    /// The acknowledgement of the tick just answered ([`SIGNAL_TICK_ACK`]), to send after the
+    /// command frame that [`EcuNode::on_frame`] returned; `None` when the map has no
+    /// acknowledgement or no tick was answered since the last call.
+    pub fn take_ack(&mut self) -> Option<Frame> {
+        self.pending_ack.take()
     }
 
     fn step(&mut self, now_s: f64, dt_s: f64) {
@@ -736,7 +772,8 @@ async fn run_with<B: Bus>(
             }
         };
         log_events(bus.name(), node);
-        if let Some(frame) = out {
+        let ack = node.take_ack();
+        for frame in out.into_iter().chain(ack) {
             match bus.send(&frame).await {
                 Ok(()) => {}
                 // Refused or closed: nothing more can be sent.

@@ -13,7 +13,13 @@
 //!
 //! The driver sends those frames, then feeds every received frame to
 //! [`PlantNode::on_frame`]. In lockstep the ECU answers each tick with exactly one hitch
-//! command frame (`hitch_position_command`), its acknowledgement of the step.
+//! command frame (`hitch_position_command`). When the map has the acknowledgement
+//! (`lockstep_ack`, `HbLockstepAck` in the shipped map) the ECU sends it after the command
+//! with the tick's sequence number, and the answer to tick `k` is complete only with the
+//! acknowledgement of `k` ([`PlantNode::take_ack`]): a command frame that was already on its
+//! way (an auto-clock ECU's last real-time command, a late answer to an earlier tick) is used
+//! as a command but never taken for the answer. Without it (a map for a real ECU) the first
+//! command frame after the tick is the answer.
 //!
 //! Acceptance ([`MappedCodec::accept`]): the node uses a frame only when it is the ECU's
 //! command message from the map's `ecu_address` with the DBC message's full length; everything
@@ -36,6 +42,9 @@ pub const SIGNAL_COMMAND: &str = "hitch_position_command";
 pub const SIGNAL_TICK: &str = "lockstep_tick";
 /// Bench name of the lockstep tick time [s].
 pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
+/// Bench name of the ECU's acknowledgement of a tick (the tick's sequence number; optional in
+/// a map, see `hitchbench_ecu::adapter::SIGNAL_TICK_ACK`).
+pub const SIGNAL_TICK_ACK: &str = "lockstep_ack";
 
 /// Node settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -158,6 +167,9 @@ pub struct PlantNode {
     settings: NodeSettings,
     tx: Vec<TxSlot>,
     tick: Option<usize>,
+    /// The map has an ECU-to-plant message with [`SIGNAL_TICK_ACK`].
+    acknowledged: bool,
+    last_ack: Option<f64>,
     limits: Vec<Limit>,
     ecu_timeout_s: f64,
     command: f64,
@@ -214,12 +226,18 @@ impl PlantNode {
             return Err(NodeError::NoTick);
         }
         let limits = signal_limits(&codec);
+        let acknowledged = codec.messages().iter().any(|m| {
+            m.direction == Direction::EcuToPlant
+                && m.signals.iter().any(|s| s.name == SIGNAL_TICK_ACK)
+        });
         Ok(PlantNode {
             plant,
             codec,
             settings,
             tx,
             tick,
+            acknowledged,
+            last_ack: None,
             limits,
             ecu_timeout_s: settings.ecu_timeout_periods * cmd_period_s,
             command: settings.initial_hitch_command,
@@ -230,6 +248,21 @@ impl PlantNode {
             pending_events: Vec::new(),
             counters: NodeCounters::default(),
         })
+    }
+
+    /// Whether the ECU acknowledges ticks (the map has [`SIGNAL_TICK_ACK`] from the ECU).
+    pub fn acknowledged(&self) -> bool {
+        self.acknowledged
+    }
+
+    /// The sequence number of the last acknowledgement received since the previous call.
+    pub fn take_ack(&mut self) -> Option<f64> {
+        self.last_ack.take()
+    }
+
+    /// The sequence number of step `index`'s tick (32 bit, wrapping).
+    pub fn tick_sequence(index: u64) -> f64 {
+        (index % (1u64 << 32)) as f64
     }
 
     /// The settings.
@@ -281,12 +314,21 @@ impl PlantNode {
             }
         };
         let mut command = None;
+        let mut ack = None;
         self.codec.decode_values_with(mapped, frame, |name, v| {
             if name == SIGNAL_COMMAND {
                 command = Some(v);
+            } else if name == SIGNAL_TICK_ACK {
+                ack = Some(v);
             }
         });
+        if let Some(SignalValue::Value(seq)) = ack {
+            self.last_ack = Some(seq);
+        }
         let Some(command) = command else {
+            if ack.is_some() {
+                return false;
+            }
             self.counters.frames_ignored += 1;
             return false;
         };
@@ -375,7 +417,7 @@ impl PlantNode {
         if self.settings.lockstep
             && let Some(m) = self.tick.and_then(|i| self.codec.messages().get(i))
         {
-            let seq = (index % (1u64 << 32)) as f64;
+            let seq = Self::tick_sequence(index);
             let time = t_s.rem_euclid(4_294_967.295);
             let tick_values = [(SIGNAL_TICK, seq), (SIGNAL_TICK_TIME, time)];
             frames.push(self.codec.encode_message(m, &tick_values)?);

@@ -630,6 +630,10 @@ fn pump_in_process(
             {
                 ctx.ch.frame(CanDirection::Rx, log, &answer, None);
                 node.on_frame(&answer, out.t_s);
+                if let Some(ack) = e.take_ack() {
+                    ctx.ch.frame(CanDirection::Rx, log, &ack, None);
+                    node.on_frame(&ack, out.t_s);
+                }
                 if ctx.ch.is_recorded()
                     && let Some(o) = e.last_outputs()
                 {
@@ -833,8 +837,16 @@ async fn lockstep_on_bus<B: Bus>(
                             continue;
                         }
                     }
-                    if node.on_frame(&frame, out.t_s) {
+                    let command = node.on_frame(&frame, out.t_s);
+                    if command {
                         last_answer = Some(timestamp);
+                    }
+                    let answered = if node.acknowledged() {
+                        node.take_ack() == Some(PlantNode::tick_sequence(k))
+                    } else {
+                        command
+                    };
+                    if answered {
                         break;
                     }
                 }
@@ -975,11 +987,13 @@ pub async fn ecu_task<B: Bus>(
             let t = since(tokio::time::Instant::now());
             record_ecu_events(ch, unix_ns(SystemTime::now()), t, events);
         }
-        if let Some(f) = out
-            && let Err(e) = send_frame(bus, &f).await?
-        {
-            // The plant side records what reaches it; the ECU's own socket counts the failure.
-            tracing::debug!(error = %e, "emulated ECU: command frame not sent");
+        let ack = node.take_ack();
+        for f in out.into_iter().chain(ack) {
+            if let Err(e) = send_frame(bus, &f).await? {
+                // The plant side records what reaches it; the ECU's own socket counts the
+                // failure.
+                tracing::debug!(error = %e, "emulated ECU: command frame not sent");
+            }
         }
         let s = node.stats().steps;
         if s != steps {

@@ -64,18 +64,40 @@ fn operating_point_json_at_25_cm_7_kmh() {
     // Both axles driven in the default config (front-wheel assist).
     assert_eq!(v["mobility_number"].as_array().map(Vec::len), Some(2));
     assert_eq!(v["traction_limited"], serde_json::Value::Bool(false));
-    // mu* = sum H / driven normal load (equilibrium block), checked from the JSON fields.
+    // mu* = implement draught / driven normal load (equilibrium block), checked from the
+    // JSON fields.
     let loads: f64 = v["axle_loads_n"]
         .as_array()
         .expect("array")
         .iter()
         .filter_map(|x| x.as_f64())
         .sum();
-    let mu = num(&v, "plough_horizontal_n") / loads;
+    let mu = num(&v, "implement_draught_n") / loads;
     assert!((mu - num(&v, "mu_star")).abs() < 1e-9);
+    // The implement draught is the share forces plus landside, heel and gauge-wheel friction,
+    // all reported.
+    let sum = |k: &str| -> f64 {
+        v[k].as_array()
+            .expect("array")
+            .iter()
+            .filter_map(|x| x.as_f64())
+            .sum()
+    };
+    let parts = num(&v, "plough_horizontal_n")
+        + sum("landside_friction_n")
+        + sum("heel_friction_n")
+        + num(&v, "gauge_rolling_resistance_n");
+    let d = num(&v, "implement_draught_n");
+    assert!((parts - d).abs() < 1e-6 * d, "parts {parts} vs draught {d}");
     // D497 medium, 5 x 0.40 m at 25 cm, 7 km/h: 31.6 kN (plant-model.md) within +-40 %.
-    let h = num(&v, "plough_horizontal_n");
-    assert!((h / 31_600.0 - 1.0).abs() < 0.4, "sum H {h}");
+    assert!((d / 31_600.0 - 1.0).abs() < 0.4, "implement draught {d}");
+    // The load pins read tension, more than the implement draught (top link in compression).
+    let pins = num(&v, "draft_n");
+    assert!(
+        pins > d && pins < 2.0 * d,
+        "load-pin draft {pins} vs draught {d}"
+    );
+    assert!(num(&v, "top_link_force_n") < 0.0);
 }
 
 #[test]
@@ -107,7 +129,12 @@ fn operating_point_table_and_errors() {
         .expect("runs");
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("draft F_AX [kN]") && text.contains("raised") && text.contains("true"));
+    assert!(
+        text.contains("load-pin draft [kN]")
+            && text.contains("implement draught [kN]")
+            && text.contains("raised")
+            && text.contains("true")
+    );
 
     let out = hitchbench()
         .args(["operating-point", "--depth-m", "2.0", "--speed-kmh", "7"])

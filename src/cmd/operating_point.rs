@@ -113,8 +113,18 @@ fn to_json(out: &PlantOutputs) -> serde_json::Value {
         "draft_n": out.draft_n,
         "draft_left_n": out.draft_left_n,
         "draft_right_n": out.draft_right_n,
+        "implement_draught_n": out.implement_draught_n,
         "plough_horizontal_n": out.plough_horizontal_n,
         "plough_vertical_n": out.plough_vertical_n,
+        "top_link_force_n": out.top_link_force_n,
+        "lift_rod_force_n": out.lift_rod_force_n,
+        "lift_arm_torque_nm": out.lift_arm_torque_nm,
+        "heel_normal_n": out.contacts.heel_normal_n[..out.body_count].to_vec(),
+        "heel_friction_n": out.contacts.heel_friction_n[..out.body_count].to_vec(),
+        "landside_friction_n": out.contacts.landside_friction_n[..out.body_count].to_vec(),
+        "gauge_wheel_n": out.contacts.gauge_normal_n,
+        "gauge_rolling_resistance_n": out.contacts.gauge_rolling_resistance_n,
+        "lift_capacity_exceeded": out.flags.lift_capacity_exceeded,
         "slip": out.slip,
         "mu_star": out.mu_star,
         "ground_speed_mps": out.ground_speed_mps,
@@ -144,7 +154,7 @@ fn table(out: &PlantOutputs) -> String {
     let depths: Vec<String> = out.depths().iter().map(|d| format!("{:.3}", d)).collect();
     row("depths [m]", depths.join(" "));
     row("mean depth [m]", format!("{:.3}", out.mean_depth_m));
-    row("draft F_AX [kN]", format!("{:.2}", out.draft_n / 1e3));
+    row("load-pin draft [kN]", format!("{:.2}", out.draft_n / 1e3));
     row(
         "  left / right pin [kN]",
         format!(
@@ -154,8 +164,37 @@ fn table(out: &PlantOutputs) -> String {
         ),
     );
     row(
-        "plough sum H [kN]",
+        "implement draught [kN]",
+        format!("{:.2}", out.implement_draught_n / 1e3),
+    );
+    row(
+        "  share/mouldboard H [kN]",
         format!("{:.2}", out.plough_horizontal_n / 1e3),
+    );
+    let sum = |a: &[f64]| a[..out.body_count].iter().sum::<f64>() / 1e3;
+    row(
+        "  landside/heel friction [kN]",
+        format!(
+            "{:.2} / {:.2}",
+            sum(&out.contacts.landside_friction_n),
+            sum(&out.contacts.heel_friction_n)
+        ),
+    );
+    row(
+        "  gauge wheel rolling [kN]",
+        format!("{:.2}", out.contacts.gauge_rolling_resistance_n / 1e3),
+    );
+    row(
+        "heel / gauge normal [kN]",
+        format!(
+            "{:.2} / {:.2}",
+            sum(&out.contacts.heel_normal_n),
+            out.contacts.gauge_normal_n / 1e3
+        ),
+    );
+    row(
+        "top link (+tension) [kN]",
+        format!("{:.2}", out.top_link_force_n / 1e3),
     );
     row(
         "plough sum V [kN]",

@@ -233,9 +233,11 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
         s.depth_mean_m, s.depth_rms_error_m, s.target_depth_m, s.in_work_time_s
     );
     println!(
-        "  draft mean {:.1} kN, max {:.1} kN; slip mean {:.1} %, max {:.1} %; traction-limited {:.2} s",
+        "  load-pin draft mean {:.1} kN, max {:.1} kN; implement draught mean {:.1} kN; \
+         slip mean {:.1} %, max {:.1} %; traction-limited {:.2} s",
         s.draft_mean_n / 1e3,
         s.draft_max_n / 1e3,
+        s.implement_draught_mean_n / 1e3,
         s.slip_mean * 100.0,
         s.slip_max * 100.0,
         s.traction_limited_s

@@ -372,6 +372,25 @@ pub struct HitchConfig {
     pub lift_rod_mass_kg: f64,
     /// Share of the lower-link draft carried by the left pin (0.5: symmetric, the default).
     pub left_pin_fraction: f64,
+    /// Sensing axis of the lower-link load pins, angle to the tractor's x axis [deg]
+    /// (counter-clockwise, fixed in the tractor body). A pin measures shear along its axis;
+    /// 0 (along the tractor's x axis) is the usual mounting (dynamics.md s.1).
+    pub load_pin_axis_deg: f64,
+    /// Lift cylinders acting on the lift arms (both sides together).
+    pub lift_cylinder_count: u32,
+    /// Lift cylinder bore [m]: 95 and 105 mm on tractors of this class [S: dynamics.md s.3,
+    /// workshop manual copy].
+    pub lift_cylinder_bore_m: f64,
+    /// Relief (shock) valve pressure of the lift circuit [Pa]: 200-210 bar on a Bosch EHR5
+    /// [S: dynamics.md s.3].
+    pub relief_pressure_pa: f64,
+    /// Effective lever of the cylinder force about the lift-arm pivot [m] (the cylinder's
+    /// perpendicular distance from the rocker shaft). [E] not measured. The preset default
+    /// 0.40 m (2 x 105 mm at 200 bar: ~139 kN m at the rocker shaft) is set to cover what
+    /// the preset geometry needs to hold the default 2.1 t plough raised (~110-117 kN m,
+    /// lift rods ~190 kN): that geometry is not yet audited against ISO 730 (issue 13 item
+    /// 4); a shaft torque of 50-80 kN m would be usual for the class.
+    pub lift_cylinder_lever_m: f64,
 }
 
 impl HitchConfig {
@@ -404,7 +423,31 @@ impl HitchConfig {
             lift_arm_mass_kg: 50.0 * mass_k,
             lift_rod_mass_kg: 20.0 * mass_k,
             left_pin_fraction: 0.5,
+            load_pin_axis_deg: 0.0,
+            lift_cylinder_count: 2,
+            lift_cylinder_bore_m: 0.105 * k.sqrt(),
+            relief_pressure_pa: 200.0e5,
+            lift_cylinder_lever_m: 0.40 * k,
         }
+    }
+
+    /// Largest torque the lift hydraulics can apply to the lift arms [N m]: relief pressure
+    /// x total cylinder area x lever, n p (pi D^2 / 4) r.
+    pub fn lift_capacity_nm(&self) -> f64 {
+        f64::from(self.lift_cylinder_count)
+            * self.relief_pressure_pa
+            * std::f64::consts::PI
+            * self.lift_cylinder_bore_m
+            * self.lift_cylinder_bore_m
+            / 4.0
+            * self.lift_cylinder_lever_m
+    }
+
+    /// Unit vector of the load pins' sensing axis in the world frame for a tractor pitch
+    /// [rad].
+    pub fn load_pin_axis(&self, tractor_pitch_rad: f64) -> [f64; 2] {
+        let a = tractor_pitch_rad + self.load_pin_axis_deg.to_radians();
+        [a.cos(), a.sin()]
     }
 
     fn validate(&self, key: &str) -> Result<(), ConfigError> {
@@ -480,6 +523,41 @@ impl HitchConfig {
             0.0,
             1.0,
             "",
+        )?;
+        check_range(
+            &format!("{key}.load_pin_axis_deg"),
+            self.load_pin_axis_deg,
+            -45.0,
+            45.0,
+            "deg",
+        )?;
+        check_range(
+            &format!("{key}.lift_cylinder_count"),
+            f64::from(self.lift_cylinder_count),
+            1.0,
+            4.0,
+            "",
+        )?;
+        check_range(
+            &format!("{key}.lift_cylinder_bore_m"),
+            self.lift_cylinder_bore_m,
+            0.03,
+            0.2,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.relief_pressure_pa"),
+            self.relief_pressure_pa,
+            50.0e5,
+            350.0e5,
+            "Pa",
+        )?;
+        check_range(
+            &format!("{key}.lift_cylinder_lever_m"),
+            self.lift_cylinder_lever_m,
+            0.03,
+            0.6,
+            "m",
         )
     }
 
@@ -515,6 +593,11 @@ struct RawHitch {
     lift_arm_mass_kg: Option<f64>,
     lift_rod_mass_kg: Option<f64>,
     left_pin_fraction: Option<f64>,
+    load_pin_axis_deg: Option<f64>,
+    lift_cylinder_count: Option<u32>,
+    lift_cylinder_bore_m: Option<f64>,
+    relief_pressure_pa: Option<f64>,
+    lift_cylinder_lever_m: Option<f64>,
 }
 
 impl TryFrom<RawHitch> for HitchConfig {
@@ -522,6 +605,9 @@ impl TryFrom<RawHitch> for HitchConfig {
 
     fn try_from(r: RawHitch) -> Result<Self, String> {
         let base = r.category.map(HitchConfig::iso730);
+        let lift = base
+            .clone()
+            .unwrap_or_else(|| HitchConfig::iso730(HitchCategory::III));
         macro_rules! pick {
             ($f:ident) => {
                 match (r.$f, base.as_ref()) {
@@ -554,6 +640,15 @@ impl TryFrom<RawHitch> for HitchConfig {
             lift_arm_mass_kg: pick!(lift_arm_mass_kg),
             lift_rod_mass_kg: pick!(lift_rod_mass_kg),
             left_pin_fraction: r.left_pin_fraction.unwrap_or(0.5),
+            // Sensor and lift-capacity keys default to the Cat III preset's values when no
+            // category is given (they do not change the geometry).
+            load_pin_axis_deg: r.load_pin_axis_deg.unwrap_or(0.0),
+            lift_cylinder_count: r.lift_cylinder_count.unwrap_or(lift.lift_cylinder_count),
+            lift_cylinder_bore_m: r.lift_cylinder_bore_m.unwrap_or(lift.lift_cylinder_bore_m),
+            relief_pressure_pa: r.relief_pressure_pa.unwrap_or(lift.relief_pressure_pa),
+            lift_cylinder_lever_m: r
+                .lift_cylinder_lever_m
+                .unwrap_or(lift.lift_cylinder_lever_m),
         })
     }
 }
@@ -578,18 +673,44 @@ impl From<HitchConfig> for RawHitch {
             lift_arm_mass_kg: Some(h.lift_arm_mass_kg),
             lift_rod_mass_kg: Some(h.lift_rod_mass_kg),
             left_pin_fraction: Some(h.left_pin_fraction),
+            load_pin_axis_deg: Some(h.load_pin_axis_deg),
+            lift_cylinder_count: Some(h.lift_cylinder_count),
+            lift_cylinder_bore_m: Some(h.lift_cylinder_bore_m),
+            relief_pressure_pa: Some(h.relief_pressure_pa),
+            lift_cylinder_lever_m: Some(h.lift_cylinder_lever_m),
         }
     }
 }
 
-/// A gauge (depth) wheel: a unilateral vertical spring at a point of the plough frame.
+/// A gauge (depth, support) wheel on the plough frame: what an operator sets is its height,
+/// the tyre-and-soil contact is a unilateral spring (it lifts off), and its rolling
+/// resistance adds to the implement draught (see [`crate::multibody`] for the force system).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GaugeWheelConfig {
-    /// Lowest point of the wheel, plough frame [m].
-    pub contact_point_m: Point2,
-    /// Vertical stiffness (tire and soil) [N/m]; pushes up only when below the surface.
+    /// Position of the wheel's contact point along the plough frame, x [m] (behind the last
+    /// body on a mounted reversible plough).
+    pub x_m: f64,
+    /// The depth setting (the operator's adjustment): the wheel's lowest point sits this far
+    /// above the share tips' level in the plough frame [m]. With the plough level on flat
+    /// ground the wheel touches the surface when the shares run this deep.
+    pub depth_setting_m: f64,
+    /// Vertical stiffness of tyre and soil in series [N/m]; pushes up only when the contact
+    /// point is below the surface. [E] 50-400 kN/m: a 10.0/80-12 class implement tyre at
+    /// 2-3 bar is ~200-400 kN/m on a hard surface (scaled from the 495/70R24 figures in
+    /// dynamics.md s.4, 328-645 kN/m [S]), the soil under it in series softens it.
     pub stiffness_n_per_m: f64,
+    /// Rolling resistance coefficient of the wheel on the land it runs on, force / wheel load
+    /// (dimensionless). [E] 0.04-0.25: Wismer-Luth's towed-wheel MRR = 1.2 / Cn + 0.04
+    /// (plant-model.md s.4 [T]) gives 0.08-0.16 for a small wheel at Cn 10-30.
+    #[serde(default = "GaugeWheelConfig::default_rolling_resistance")]
+    pub rolling_resistance_coefficient: f64,
+}
+
+impl GaugeWheelConfig {
+    fn default_rolling_resistance() -> f64 {
+        0.10
+    }
 }
 
 /// The mounted plough.
@@ -614,10 +735,35 @@ pub struct PloughConfig {
     /// Surcharge on the failure wedge q [Pa].
     #[serde(default)]
     pub surcharge_pa: f64,
-    /// Share of each body's draught taken by landside and heel friction (0..0.9); Godwin et
-    /// al. (2007) measured 15-30 % [S: abstract].
-    #[serde(default)]
-    pub landside_fraction: f64,
+    /// Lateral soil force on each body's share and mouldboard over its draught H
+    /// (dimensionless): the furrow slice is pushed sideways and the landside takes the
+    /// reaction from the furrow wall, so landside normal force = ratio x H and landside
+    /// friction = tan(delta) x that (Kepner et al.; Gill & Vanden Berg: the "useful" soil force
+    /// has a lateral component resisted by the landside). [E] 0.1-0.5 (no measured ratio found;
+    /// 0.3 with tan(22 deg) puts landside friction at ~11 % of the share draught, heel friction
+    /// adds the rest of Godwin et al.'s (2007) 15-30 % [S: abstract]).
+    #[serde(default = "PloughConfig::default_side_force_ratio")]
+    pub side_force_ratio: f64,
+    /// Angle through which the mouldboard turns the furrow slice's path relative to the body
+    /// (entry along travel to exit off the wing) [deg], for the soil acceleration term of the
+    /// mouldboard ([`crate::plough::mouldboard_momentum_coefficient`]); 0 leaves only the
+    /// wedge's own term. [E] 60-150 deg: the wing leaves the slice moving sideways, up and
+    /// over (inverted), default 110 deg.
+    #[serde(default = "PloughConfig::default_mouldboard_turn_angle")]
+    pub mouldboard_turn_angle_deg: f64,
+    /// The heel (rear end of the landside and sole) of every body relative to its share tip,
+    /// plough frame [m]: [x, y]. A landside is ~0.5-0.8 m long [E]; the heel sits a few mm
+    /// above the share point's level ("vertical suction", Kepner et al.: a clearance that
+    /// lets the share point enter; [E] 3-13 mm). Landside friction and the heel's floor
+    /// contact act at this point.
+    #[serde(default = "PloughConfig::default_heel_offset")]
+    pub heel_offset_m: Point2,
+    /// Stiffness of the furrow floor under one heel/sole [N/m], a penalty contact on the
+    /// heel's penetration below the floor its share cuts. [E] 0.1-5 MN/m: a sole of ~0.05 m^2
+    /// on a floor with a modulus of subgrade reaction of 5-50 MN/m^3 (soft to medium soils,
+    /// textbook plate-sinkage values) gives 0.25-2.5 MN/m.
+    #[serde(default = "PloughConfig::default_heel_stiffness")]
+    pub heel_stiffness_n_per_m: f64,
     /// Share tip of each body, front body first, plough frame [m].
     pub share_tips_m: Vec<Point2>,
     /// Optional gauge wheel.
@@ -638,8 +784,40 @@ impl PloughConfig {
             width_m: self.furrow_width_m,
             rake_angle_rad: self.rake_angle_deg.to_radians(),
             surcharge_pa: self.surcharge_pa,
-            landside_fraction: self.landside_fraction,
+            // Landside and heel friction are forces of their own in the plant (multibody).
+            landside_fraction: 0.0,
+            mouldboard_turn_angle_rad: self.mouldboard_turn_angle_deg.to_radians(),
         }
+    }
+
+    fn default_side_force_ratio() -> f64 {
+        0.3
+    }
+
+    fn default_mouldboard_turn_angle() -> f64 {
+        110.0
+    }
+
+    fn default_heel_offset() -> Point2 {
+        [-0.60, 0.008]
+    }
+
+    fn default_heel_stiffness() -> f64 {
+        5.0e5
+    }
+
+    /// The lowest share tip's y in the plough frame [m] (the gauge wheel's reference level).
+    pub fn lowest_tip_y_m(&self) -> f64 {
+        self.share_tips_m
+            .iter()
+            .map(|p| p[1])
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The gauge wheel's contact point in the plough frame [m], if fitted.
+    pub fn gauge_contact_point_m(&self) -> Option<Point2> {
+        self.gauge_wheel
+            .map(|g| [g.x_m, self.lowest_tip_y_m() + g.depth_setting_m])
     }
 
     fn validate(&self, key: &str) -> Result<(), ConfigError> {
@@ -692,11 +870,39 @@ impl PloughConfig {
             "Pa",
         )?;
         check_range(
-            &format!("{key}.landside_fraction"),
-            self.landside_fraction,
+            &format!("{key}.side_force_ratio"),
+            self.side_force_ratio,
             0.0,
-            0.9,
+            1.0,
             "",
+        )?;
+        check_range(
+            &format!("{key}.mouldboard_turn_angle_deg"),
+            self.mouldboard_turn_angle_deg,
+            0.0,
+            180.0,
+            "deg",
+        )?;
+        check_range(
+            &format!("{key}.heel_offset_m[0]"),
+            self.heel_offset_m[0],
+            -2.0,
+            0.0,
+            "m (behind the share tip)",
+        )?;
+        check_range(
+            &format!("{key}.heel_offset_m[1]"),
+            self.heel_offset_m[1],
+            -0.05,
+            0.10,
+            "m",
+        )?;
+        check_range(
+            &format!("{key}.heel_stiffness_n_per_m"),
+            self.heel_stiffness_n_per_m,
+            1.0e4,
+            1.0e8,
+            "N/m",
         )?;
         if self.share_tips_m.len() != self.body_count {
             return Err(ConfigError::invalid(
@@ -712,10 +918,13 @@ impl PloughConfig {
             check_point(&format!("{key}.share_tips_m[{i}]"), *p, 10.0)?;
         }
         if let Some(g) = &self.gauge_wheel {
-            check_point(
-                &format!("{key}.gauge_wheel.contact_point_m"),
-                g.contact_point_m,
-                10.0,
+            check_range(&format!("{key}.gauge_wheel.x_m"), g.x_m, -10.0, 2.0, "m")?;
+            check_range(
+                &format!("{key}.gauge_wheel.depth_setting_m"),
+                g.depth_setting_m,
+                0.0,
+                0.6,
+                "m",
             )?;
             check_range(
                 &format!("{key}.gauge_wheel.stiffness_n_per_m"),
@@ -723,6 +932,13 @@ impl PloughConfig {
                 1.0e3,
                 1.0e7,
                 "N/m",
+            )?;
+            check_range(
+                &format!("{key}.gauge_wheel.rolling_resistance_coefficient"),
+                g.rolling_resistance_coefficient,
+                0.0,
+                0.5,
+                "",
             )?;
         }
         Ok(())

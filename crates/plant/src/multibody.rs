@@ -17,9 +17,58 @@
 //! weight W_ref and the wheelbase L_ref so that every row reads in metres and one tolerance
 //! fits all. The tire normal force is F_N = k (R - (y_axle - h_surface)) for positive
 //! deflection, zero otherwise (a wheel may lift off). The plough forces H, V per body act at
-//! the share tips and are held fixed during one Newton solve ([`Loads`]); the plant iterates
-//! forces and pose to a fixed point. Whether horizontal forces enter row 17 is
+//! the share tips and are held fixed (or linearised) during one Newton solve ([`Loads`]); the
+//! plant iterates forces and pose to a fixed point. Landside, heel and gauge-wheel forces
+//! follow the pose inside the solve (below). Whether horizontal forces enter row 17 is
 //! [`SolverConfig::horizontal_forces_in_moment`](crate::config::SolverConfig).
+//!
+//! # Soil reactions on the plough (the force system)
+//!
+//! After Kepner et al., "Principles of Farm Machinery" (forces on a mouldboard body) and Gill &
+//! Vanden Berg, "Soil Dynamics in Tillage and Traction" (dynamics.md s.1): the soil acts on
+//! each body through the share and mouldboard, the landside (against the furrow wall) and the
+//! heel or sole (on the furrow floor); the gauge wheel, if fitted, rolls on the land. In the
+//! plane (x forward, y up), for body i with share tip T_i and heel E_i = T_i + heel offset:
+//!
+//! ```text
+//!        top link pin U ----- (top link to the tractor)
+//!            |
+//!   lower-link balls O ------ (lower links to the tractor, load pins)
+//!            |\
+//!            | \  plough frame          CG: weight m g
+//!            |  \_______________________________________________ gauge wheel G
+//!            |        body i                                        |  N_G (up)
+//!   surface ----------------------------------------------------   o  <- mu_G N_G
+//!         <- H_i  \  share/mouldboard                                 (rolling resistance)
+//!            T_i  |\____ landside ____ E_i (heel)
+//!            V_i  v      <- tan(delta) (N_L,i + N_E,i)   ^ N_E,i (furrow floor)
+//!   floor the share cuts  ==================================
+//!   (N_L,i: landside normal, lateral, out of the plane = side ratio x H_i)
+//! ```
+//!
+//! - Share and mouldboard: H_i, V_i from the earthmoving equation at the tip ([`crate::plough`]).
+//! - Landside: the lateral soil force on share and mouldboard is reacted by the furrow wall,
+//!   N_L,i = r_side H_i (`plough.side_force_ratio`); its friction tan(delta) N_L,i opposes
+//!   travel, applied at the heel point.
+//! - Heel/sole: a unilateral penalty contact. The floor under the heel is the floor the share
+//!   cuts, carried back parallel to the surface: y_floor = h(x_E) - d_i with the working depth
+//!   d_i = h(x_T) - y_T (the surface itself when the share is out of the soil); the normal
+//!   force is N_E,i = k_E max(0, y_floor - y_E) (`plough.heel_stiffness_n_per_m`), upward, and
+//!   its friction tan(delta) N_E,i opposes travel. So the plough's weight and the downward soil
+//!   force V go into the furrow floor exactly where the geometry puts the heel on it, and how
+//!   much they do comes out of the statics of the whole system: the linkage fixes the plough to
+//!   the tractor for a given hitch position, so heel, gauge wheel and tires share the load
+//!   through the tractor's heave and pitch (rows 16-17).
+//! - Gauge wheel: N_G = k_G max(0, h(x_G) - y_G), upward, rolling resistance mu_G N_G opposing
+//!   travel at the contact point.
+//!
+//! The implement draught is D = sum_i (H_i + tan(delta) (N_L,i + N_E,i)) + mu_G N_G; it is
+//! what the tractor pulls (the traction split, [`TractionSplit`]). The load pins see it only
+//! through the linkage: [`Reactions`] gives the lower links' force on the tractor, which the
+//! plant resolves along the pins' sensing axis. Frictions are horizontal and normals vertical
+//! (the floor is taken parallel to the surface, whose slope stays below a few per cent). All
+//! contact forces and their derivatives enter rows 16-17 and the Newton Jacobian with the
+//! sampled surfaces held, as the tire springs do.
 //!
 //! The Jacobian Phi_q is analytic ([`Multibody::jacobian`]); the reaction forces come from
 //! Lagrange multipliers of the linkage sub-system (bodies 1-5, tractor held): rows 0-14 and
@@ -93,8 +142,8 @@ pub struct Loads {
     /// h_j + slope_j (x_axle - x_ref,j).
     pub wheel_surface_slope: [f64; 2],
     pub wheel_ref_x_m: [f64; 2],
-    /// Surface height under the gauge wheel [m].
-    pub gauge_surface_m: f64,
+    /// Surfaces and friction under the plough's contacts (held during a solve).
+    pub surfaces: ContactSurfaces,
     /// Plough draught H per body, positive opposing travel [N].
     pub plough_h_n: [f64; MAX_BODIES],
     /// Plough vertical force V per body, positive pulling the body down [N].
@@ -114,13 +163,17 @@ pub struct Loads {
     pub speed_per_pull_mps_per_n: f64,
 }
 
-/// Traction as a function of the pose: the pull plus the plough response's draught change,
-/// shared by the driven axles in proportion to their tire normal forces at the pose,
-/// T_j = (pull + sum_i dH_i) W_j / sum_driven W.
+/// Traction as a function of the pose: the pull plus the change of the implement draught
+/// (share forces of the linear response, landside, heel and gauge-wheel friction) from the
+/// reference, shared by the driven axles in proportion to their tire normal forces at the
+/// pose, T_j = (pull + D(q) - D_ref) W_j / sum_driven W.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TractionSplit {
     /// Pull at the reference pose [N].
     pub pull_n: f64,
+    /// Implement draught D at the reference pose, as [`Multibody::implement_draught_n`] gives it
+    /// there [N].
+    pub draught_ref_n: f64,
     /// Which axles are driven, front and rear.
     pub driven: [bool; 2],
 }
@@ -142,6 +195,76 @@ pub struct PloughResponse {
     pub dv_dv_n_s_per_m: f64,
 }
 
+/// What the plough's contacts see of the field, sampled at a pose and held during a solve.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ContactSurfaces {
+    /// Surface height above each share tip and each heel [m]: the floor a body's share cuts
+    /// is `tip_surface_m - depth`, carried back to its heel parallel to the surface (module
+    /// docs, "Soil reactions").
+    pub tip_surface_m: [f64; MAX_BODIES],
+    pub heel_surface_m: [f64; MAX_BODIES],
+    /// Soil-metal friction coefficient tan(delta) at each body (landside and heel friction).
+    pub friction_tan: [f64; MAX_BODIES],
+    /// Surface height under the gauge wheel [m].
+    pub gauge_surface_m: f64,
+}
+
+/// Soil reactions on the plough besides the share forces, and the load-pin view of the
+/// linkage, at one pose (see the module docs, "Soil reactions").
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ContactForces {
+    /// Heel (sole) normal force from the furrow floor, upward, per body [N].
+    pub heel_normal_n: [f64; MAX_BODIES],
+    /// Heel friction tan(delta) x heel normal, opposing travel, per body [N].
+    pub heel_friction_n: [f64; MAX_BODIES],
+    /// Landside normal force from the furrow wall (lateral, out of the plane), per body [N].
+    pub landside_normal_n: [f64; MAX_BODIES],
+    /// Landside friction tan(delta) x landside normal, opposing travel, per body [N].
+    pub landside_friction_n: [f64; MAX_BODIES],
+    /// Heel positions, world frame [m] (x, y): where heel and landside forces act.
+    pub heel_points_m: [[f64; 2]; MAX_BODIES],
+    /// Gauge-wheel normal force, upward [N] (0: lifted off or not fitted).
+    pub gauge_normal_n: f64,
+    /// Gauge-wheel rolling resistance, opposing travel [N].
+    pub gauge_rolling_resistance_n: f64,
+    /// Gauge-wheel contact point, world frame [m] (0, 0 when not fitted).
+    pub gauge_point_m: [f64; 2],
+}
+
+impl ContactForces {
+    /// Sum of the horizontal contact forces opposing travel (landside, heel, gauge wheel) [N].
+    pub fn horizontal_n(&self) -> f64 {
+        self.heel_friction_n.iter().sum::<f64>()
+            + self.landside_friction_n.iter().sum::<f64>()
+            + self.gauge_rolling_resistance_n
+    }
+}
+
+/// One force on the plough at a point, with its derivatives w.r.t. the plough's q.
+#[derive(Debug, Clone, Copy, Default)]
+struct PointForce {
+    /// Application point (world) and perp(A s) of its local vector.
+    p: Vector2<f64>,
+    bp: Vector2<f64>,
+    /// Local vector s (plough frame).
+    s: Vector2<f64>,
+    /// Force (x, y) [N] and d f_x / d q_plough, d f_y / d q_plough.
+    f: Vector2<f64>,
+    dfx: [f64; 3],
+    dfy: [f64; 3],
+}
+
+/// The contact forces of one pose with their derivatives (see [`Multibody::contact_terms`]).
+#[derive(Debug, Clone, Copy)]
+struct ContactTerms {
+    forces: [PointForce; MAX_BODIES + 1],
+    count: usize,
+    report: ContactForces,
+    /// Horizontal contact forces opposing travel, and their derivatives.
+    horizontal_n: f64,
+    d_horizontal: [f64; 3],
+}
+
 /// The linear plough response at one pose (see [`Multibody::plough_linear`]).
 #[derive(Debug, Clone, Copy)]
 struct PloughLinear {
@@ -151,9 +274,6 @@ struct PloughLinear {
     /// Their derivatives w.r.t. the plough's x, y, phi.
     dh: [[f64; 3]; MAX_BODIES],
     dv: [[f64; 3]; MAX_BODIES],
-    /// Summed draught change from the reference and its derivative.
-    dh_sum: f64,
-    d_dh_sum: [f64; 3],
 }
 
 impl Loads {
@@ -165,7 +285,7 @@ impl Loads {
             wheel_surface_m: [0.0; 2],
             wheel_surface_slope: [0.0; 2],
             wheel_ref_x_m: [0.0; 2],
-            gauge_surface_m: 0.0,
+            surfaces: ContactSurfaces::default(),
             plough_h_n: [0.0; MAX_BODIES],
             plough_v_n: [0.0; MAX_BODIES],
             traction_n: [0.0; 2],
@@ -199,6 +319,14 @@ pub struct Reactions {
     pub lift_arm_on_tractor_n: [f64; 2],
     /// Torque the lift hydraulics apply to the lift arms (driving-constraint multiplier) [N m].
     pub lift_arm_torque_nm: f64,
+    /// Axial force of the top link at the tractor, tension positive [N].
+    pub top_link_axial_n: f64,
+    /// Axial force of the lift rods (both) at the lift arms, tension positive [N].
+    pub lift_rod_axial_n: f64,
+    /// Force of the lower links on the plough at the balls [N] (x, y).
+    pub lower_link_on_plough_n: [f64; 2],
+    /// Force of the top link on the plough at its pin [N] (x, y).
+    pub top_link_on_plough_n: [f64; 2],
 }
 
 impl Reactions {
@@ -220,6 +348,14 @@ pub struct Multibody {
     tips: [Vector2<f64>; MAX_BODIES],
     body_count: usize,
     gauge: Option<(Vector2<f64>, f64)>,
+    /// Gauge-wheel rolling resistance coefficient.
+    gauge_rr: f64,
+    /// Heel of each body, plough frame [m].
+    heels: [Vector2<f64>; MAX_BODIES],
+    /// Furrow-floor stiffness under one heel [N/m].
+    heel_k: f64,
+    /// Lateral over longitudinal soil force on a body (landside normal = ratio x H).
+    side_ratio: f64,
     horizontal_in_moment: bool,
     w_ref_n: f64,
     l_ref_m: f64,
@@ -329,6 +465,10 @@ impl Multibody {
         for (dst, src) in tips.iter_mut().zip(&p.share_tips_m) {
             *dst = v2(*src);
         }
+        let mut heels = [Vector2::zeros(); MAX_BODIES];
+        for (dst, src) in heels.iter_mut().zip(&tips) {
+            *dst = src + v2(p.heel_offset_m);
+        }
         let mass_kg = [
             t.mass_kg,
             h.lower_link_mass_kg,
@@ -359,7 +499,14 @@ impl Multibody {
             body_count: p.body_count.min(MAX_BODIES),
             gauge: p
                 .gauge_wheel
-                .map(|g| (v2(g.contact_point_m), g.stiffness_n_per_m)),
+                .zip(p.gauge_contact_point_m())
+                .map(|(g, c)| (v2(c), g.stiffness_n_per_m)),
+            gauge_rr: p
+                .gauge_wheel
+                .map_or(0.0, |g| g.rolling_resistance_coefficient),
+            heels,
+            heel_k: p.heel_stiffness_n_per_m,
+            side_ratio: p.side_force_ratio,
             horizontal_in_moment: cfg.solver.horizontal_forces_in_moment,
             w_ref_n: mass_kg.iter().sum::<f64>() * G_MPS2,
             l_ref_m: t.wheelbase_m,
@@ -430,7 +577,7 @@ impl Multibody {
     /// Gauge-wheel vertical force [N] (upward, zero when above the surface or not fitted).
     pub fn gauge_force_n(&self, q: &Coords, loads: &Loads) -> f64 {
         match (self.gauge, self.gauge_point(q)) {
-            (Some((_, k)), Some(p)) => k * (loads.gauge_surface_m - p.y).max(0.0),
+            (Some((_, k)), Some(p)) => k * (loads.surfaces.gauge_surface_m - p.y).max(0.0),
             _ => 0.0,
         }
     }
@@ -542,8 +689,35 @@ impl Multibody {
         let (sp, cp) = sc[PLOUGH];
         let cpl = 3 * PLOUGH;
         let lin = self.plough_linear(&pos(PLOUGH), sp, cp, loads);
-        let dh_sum = lin.dh_sum;
-        let d_dh_sum = lin.d_dh_sum;
+        let contacts = self.contact_terms(&pos(PLOUGH), sp, cp, &loads.surfaces, &lin.h, &lin.dh);
+        // Implement draught D(q) and its derivative (for the traction split).
+        let mut draught = contacts.horizontal_n;
+        let mut d_draught = contacts.d_horizontal;
+        for i in 0..self.body_count {
+            draught += lin.h[i];
+            for (d, x) in d_draught.iter_mut().zip(&lin.dh[i]) {
+                *d += x;
+            }
+        }
+        for pf in &contacts.forces[..contacts.count] {
+            // Force (f_x, f_y) at p: F_y += f_y, M += (p_x - x_ref) f_y - p_y f_x.
+            fy += pf.f.y;
+            m += (pf.p.x - x_ref) * pf.f.y;
+            dm[cpl] += pf.f.y;
+            dm[cpl + 2] += pf.f.y * pf.bp.x;
+            if self.horizontal_in_moment {
+                m += -pf.p.y * pf.f.x;
+                dm[cpl + 1] += -pf.f.x;
+                dm[cpl + 2] += -pf.f.x * pf.bp.y;
+            }
+            for c in 0..3 {
+                dfy[cpl + c] += pf.dfy[c];
+                dm[cpl + c] += (pf.p.x - x_ref) * pf.dfy[c];
+                if self.horizontal_in_moment {
+                    dm[cpl + c] += -pf.p.y * pf.dfx[c];
+                }
+            }
+        }
         for i in 0..self.body_count {
             let a = rot(cp, sp, &self.tips[i]);
             let p = pos(PLOUGH) + a;
@@ -571,7 +745,7 @@ impl Multibody {
             && let Some(split) = loads.traction_split
         {
             // Traction following the pose: M = -sum_j y_surface,j P W_j / S.
-            let pull = split.pull_n + dh_sum;
+            let pull = split.pull_n + draught - split.draught_ref_n;
             let (mut sum_w, mut d_sum_w) = (0.0, [0.0; 3]);
             for axle in 0..2 {
                 if split.driven[axle] {
@@ -589,7 +763,7 @@ impl Multibody {
                     let y = loads.wheel_surface_m[axle];
                     let share = tire_n[axle] / sum_w;
                     m += -y * pull * share;
-                    for (c, dc) in d_dh_sum.iter().enumerate() {
+                    for (c, dc) in d_draught.iter().enumerate() {
                         dm[cpl + c] += -y * share * dc;
                     }
                     for c in 0..3 {
@@ -598,23 +772,6 @@ impl Multibody {
                         dm[c] += -y * pull * d_share;
                     }
                 }
-            }
-        }
-        if let Some((s, k)) = self.gauge {
-            let a = rot(cp, sp, &s);
-            let p = pos(PLOUGH) + a;
-            let bp = perp(&a);
-            let pen = loads.gauge_surface_m - p.y;
-            let f = k * pen.max(0.0);
-            fy += f;
-            m += (p.x - x_ref) * f;
-            dm[cpl] += f;
-            dm[cpl + 2] += bp.x * f;
-            if pen > 0.0 {
-                dfy[cpl + 1] += -k;
-                dfy[cpl + 2] += -k * bp.y;
-                dm[cpl + 1] += (p.x - x_ref) * -k;
-                dm[cpl + 2] += (p.x - x_ref) * (-k * bp.y);
             }
         }
         let sf = 1.0 / self.w_ref_n;
@@ -789,8 +946,18 @@ impl Multibody {
                 Vector2::new(-frozen.plough_h_n[i], -frozen.plough_v_n[i]),
             );
         }
-        if let Some((s, _)) = self.gauge {
-            add(PLOUGH, &s, Vector2::new(0.0, self.gauge_force_n(q, loads)));
+        let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
+        let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
+        let contacts = self.contact_terms(
+            &rp,
+            sp,
+            cp,
+            &frozen.surfaces,
+            &frozen.plough_h_n,
+            &[[0.0; 3]; MAX_BODIES],
+        );
+        for pf in &contacts.forces[..contacts.count] {
+            add(PLOUGH, &pf.s, pf.f);
         }
         g
     }
@@ -859,11 +1026,19 @@ impl Multibody {
             }
         };
         self.lambda_prev = lambda;
+        // Link axes: top link from its tractor pivot to the plough, lift rod from the lift arm
+        // to the lower link (their body x axes).
+        let (s_tl, c_tl) = q[3 * TOP_LINK + 2].sin_cos();
+        let (s_rod, c_rod) = q[3 * LIFT_ROD + 2].sin_cos();
         Ok(Reactions {
             lower_link_on_tractor_n: [-lambda[0], -lambda[1]],
             top_link_on_tractor_n: [-lambda[2], -lambda[3]],
             lift_arm_on_tractor_n: [-lambda[4], -lambda[5]],
             lift_arm_torque_nm: -lambda[14],
+            top_link_axial_n: -lambda[2] * c_tl - lambda[3] * s_tl,
+            lift_rod_axial_n: -lambda[6] * c_rod - lambda[7] * s_rod,
+            lower_link_on_plough_n: [lambda[10], lambda[11]],
+            top_link_on_plough_n: [lambda[12], lambda[13]],
         })
     }
 
@@ -877,6 +1052,10 @@ impl Multibody {
         for (t, s) in tips.iter_mut().zip(&self.tips).take(self.body_count) {
             *t = rp + rot(cp, sp, s);
         }
+        let mut heels = [Vector2::zeros(); MAX_BODIES];
+        for (t, s) in heels.iter_mut().zip(&self.heels).take(self.body_count) {
+            *t = rp + rot(cp, sp, s);
+        }
         Kinematics {
             tips,
             axles: [
@@ -884,7 +1063,168 @@ impl Multibody {
                 rt + rot(ct, st, &self.axle[1]),
             ],
             gauge: self.gauge.map(|(s, _)| rp + rot(cp, sp, &s)),
+            heels,
+            plough_origin: rp,
+            plough_sin_cos: (sp, cp),
         }
+    }
+
+    /// The soil reactions besides the share forces at the plough pose (origin `rp`, sin/cos of
+    /// its angle) for share draughts `h` (and their derivatives `dh` w.r.t. the plough's q):
+    /// per body the landside (normal = side ratio x H, friction tan(delta) x normal) and the
+    /// heel on the furrow floor (normal = k x penetration below the floor the share cuts,
+    /// friction tan(delta) x normal), both at the heel point; the gauge wheel (normal = k x
+    /// penetration below the surface, rolling resistance = coefficient x normal) at its
+    /// contact point. Friction and rolling resistance are horizontal, opposing travel;
+    /// normals vertical. Derivatives hold the sampled surfaces fixed (as the tire springs do).
+    fn contact_terms(
+        &self,
+        rp: &Vector2<f64>,
+        sp: f64,
+        cp: f64,
+        surf: &ContactSurfaces,
+        h: &[f64; MAX_BODIES],
+        dh: &[[f64; 3]; MAX_BODIES],
+    ) -> ContactTerms {
+        let mut out = ContactTerms {
+            forces: [PointForce::default(); MAX_BODIES + 1],
+            count: 0,
+            report: ContactForces::default(),
+            horizontal_n: 0.0,
+            d_horizontal: [0.0; 3],
+        };
+        for i in 0..self.body_count {
+            let mu = surf.friction_tan[i];
+            let a_t = rot(cp, sp, &self.tips[i]);
+            let p_t = rp + a_t;
+            let bp_t = perp(&a_t);
+            let a_h = rot(cp, sp, &self.heels[i]);
+            let p_h = rp + a_h;
+            let bp_h = perp(&a_h);
+            // Landside: normal = ratio x H (lateral), friction opposing travel.
+            let n_l = self.side_ratio * h[i].max(0.0);
+            let f_l = mu * n_l;
+            let d_fl = if h[i] > 0.0 {
+                dh[i].map(|d| mu * self.side_ratio * d)
+            } else {
+                [0.0; 3]
+            };
+            // Heel: penetration below the floor the share cuts (the surface when the share is
+            // out of the soil), carried back parallel to the surface.
+            let depth = surf.tip_surface_m[i] - p_t.y;
+            let (floor, d_floor) = if depth > 0.0 {
+                (surf.heel_surface_m[i] - depth, [0.0, 1.0, bp_t.y])
+            } else {
+                (surf.heel_surface_m[i], [0.0; 3])
+            };
+            let pen = floor - p_h.y;
+            let (n_h, d_nh) = if pen > 0.0 {
+                let k = self.heel_k;
+                (
+                    k * pen,
+                    [
+                        k * d_floor[0],
+                        k * (d_floor[1] - 1.0),
+                        k * (d_floor[2] - bp_h.y),
+                    ],
+                )
+            } else {
+                (0.0, [0.0; 3])
+            };
+            let f_h = mu * n_h;
+            let mut pf = PointForce {
+                p: p_h,
+                bp: bp_h,
+                s: self.heels[i],
+                f: Vector2::new(-(f_l + f_h), n_h),
+                ..PointForce::default()
+            };
+            for c in 0..3 {
+                pf.dfx[c] = -(d_fl[c] + mu * d_nh[c]);
+                pf.dfy[c] = d_nh[c];
+                out.d_horizontal[c] += d_fl[c] + mu * d_nh[c];
+            }
+            out.horizontal_n += f_l + f_h;
+            out.forces[out.count] = pf;
+            out.count += 1;
+            let r = &mut out.report;
+            r.heel_normal_n[i] = n_h;
+            r.heel_friction_n[i] = f_h;
+            r.landside_normal_n[i] = n_l;
+            r.landside_friction_n[i] = f_l;
+            r.heel_points_m[i] = [p_h.x, p_h.y];
+        }
+        if let Some((s, k)) = self.gauge {
+            let a = rot(cp, sp, &s);
+            let p = rp + a;
+            let bp = perp(&a);
+            let pen = surf.gauge_surface_m - p.y;
+            let (g, dg) = if pen > 0.0 {
+                (k * pen, [0.0, -k, -k * bp.y])
+            } else {
+                (0.0, [0.0; 3])
+            };
+            let c_rr = self.gauge_rr;
+            let mut pf = PointForce {
+                p,
+                bp,
+                s,
+                f: Vector2::new(-c_rr * g, g),
+                ..PointForce::default()
+            };
+            for (c, dgc) in dg.iter().enumerate() {
+                pf.dfx[c] = -c_rr * dgc;
+                pf.dfy[c] = *dgc;
+                out.d_horizontal[c] += c_rr * dgc;
+            }
+            out.horizontal_n += c_rr * g;
+            out.forces[out.count] = pf;
+            out.count += 1;
+            out.report.gauge_normal_n = g;
+            out.report.gauge_rolling_resistance_n = c_rr * g;
+            out.report.gauge_point_m = [p.x, p.y];
+        }
+        out
+    }
+
+    /// The contact forces ([`ContactForces`]) at the pose of `kin` for share draughts `h_n`.
+    pub fn contacts_at(
+        &self,
+        kin: &Kinematics,
+        surf: &ContactSurfaces,
+        h_n: &[f64; MAX_BODIES],
+    ) -> ContactForces {
+        let (sp, cp) = kin.plough_sin_cos;
+        self.contact_terms(
+            &kin.plough_origin,
+            sp,
+            cp,
+            surf,
+            h_n,
+            &[[0.0; 3]; MAX_BODIES],
+        )
+        .report
+    }
+
+    /// The contact forces ([`ContactForces`]) at pose `q` under `loads` (the share forces of
+    /// the linear response evaluated at `q`).
+    pub fn contact_forces(&self, q: &Coords, loads: &Loads) -> ContactForces {
+        let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
+        let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
+        let lin = self.plough_linear(&rp, sp, cp, loads);
+        self.contact_terms(&rp, sp, cp, &loads.surfaces, &lin.h, &lin.dh)
+            .report
+    }
+
+    /// Implement draught D at pose `q` under `loads` [N]: every horizontal force of the soil
+    /// on the plough opposing travel (share forces of the linear response, landside, heel and
+    /// gauge-wheel rolling resistance).
+    pub fn implement_draught_n(&self, q: &Coords, loads: &Loads) -> f64 {
+        let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
+        let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
+        let lin = self.plough_linear(&rp, sp, cp, loads);
+        let c = self.contact_terms(&rp, sp, cp, &loads.surfaces, &lin.h, &lin.dh);
+        lin.h[..self.body_count].iter().sum::<f64>() + c.horizontal_n
     }
 
     /// Plough forces of the linear response ([`Loads::plough_response`]) at the plough pose
@@ -896,8 +1236,6 @@ impl Multibody {
             v: [0.0; MAX_BODIES],
             dh: [[0.0; 3]; MAX_BODIES],
             dv: [[0.0; 3]; MAX_BODIES],
-            dh_sum: 0.0,
-            d_dh_sum: [0.0; 3],
         };
         // Depth changes and their derivatives; the depth-driven draught change S.
         let mut dd = [0.0; MAX_BODIES];
@@ -940,10 +1278,6 @@ impl Multibody {
                 out.dv[i][c] = r.dv_dd_n_per_m * ddd[i][c] + r.dv_dv_n_s_per_m * d_dvel[c];
             }
         }
-        out.dh_sum = s + khv * dvel;
-        for c in 0..3 {
-            out.d_dh_sum[c] = ds[c] + khv * d_dvel[c];
-        }
         out
     }
 
@@ -967,7 +1301,12 @@ impl Multibody {
         let (sp, cp) = q[3 * PLOUGH + 2].sin_cos();
         let rp = Vector2::new(q[3 * PLOUGH], q[3 * PLOUGH + 1]);
         let lin = self.plough_linear(&rp, sp, cp, loads);
-        let dh_sum = lin.dh_sum;
+        let draught = if loads.traction_split.is_some() {
+            let c = self.contact_terms(&rp, sp, cp, &loads.surfaces, &lin.h, &lin.dh);
+            lin.h[..self.body_count].iter().sum::<f64>() + c.horizontal_n
+        } else {
+            0.0
+        };
         for i in 0..self.body_count {
             out.plough_h_n[i] = lin.h[i];
             out.plough_v_n[i] = lin.v[i];
@@ -984,7 +1323,7 @@ impl Multibody {
                 }
             }
             let sum_w = w[0] + w[1];
-            let pull = split.pull_n + dh_sum;
+            let pull = split.pull_n + draught - split.draught_ref_n;
             for j in [FRONT, REAR] {
                 out.traction_n[j] = if sum_w > 0.0 {
                     pull * w[j] / sum_w
@@ -1014,6 +1353,11 @@ pub struct Kinematics {
     pub tips: [Vector2<f64>; MAX_BODIES],
     pub axles: [Vector2<f64>; 2],
     pub gauge: Option<Vector2<f64>>,
+    /// Heel of each body [m].
+    pub heels: [Vector2<f64>; MAX_BODIES],
+    /// Plough frame origin [m] and sin, cos of its angle.
+    pub plough_origin: Vector2<f64>,
+    pub plough_sin_cos: (f64, f64),
 }
 
 fn set_body(q: &mut Coords, b: usize, origin: Vector2<f64>, angle_rad: f64) {

@@ -20,10 +20,14 @@ use crate::equilibrium::{PullDemand, TractionDemand, traction_demand};
 use crate::field::{FieldProfile, FieldSample};
 use crate::hitch_actuator::HitchActuator;
 use crate::multibody::{
-    Coords, FRONT, Kinematics, LIFT_ARM, Loads, Multibody, NQ, PloughResponse, REAR, SolveError,
-    TractionSplit,
+    ContactForces, ContactSurfaces, Coords, FRONT, Kinematics, LIFT_ARM, Loads, Multibody, NQ,
+    PloughResponse, REAR, SolveError, TractionSplit,
 };
 use nalgebra::Vector2;
+
+/// Sign of the lift-arm torque that lifts (the lift arm's angle falls as the hitch rises, so
+/// lifting is a clockwise, negative torque).
+const LIFTING_TORQUE_SIGN: f64 = -1.0;
 
 /// Pose change per step [m or rad] below which the Newton warm start is not extrapolated.
 const EXTRAPOLATE_MIN_M: f64 = 1e-7;
@@ -97,6 +101,10 @@ pub struct PlantFlags {
     pub solver_not_converged: bool,
     /// The tractor has passed the end of the field profile (the last sample is held).
     pub end_of_field: bool,
+    /// The lift arms need more torque than the lift hydraulics can give (relief pressure x
+    /// cylinder area x lever, [`crate::config::HitchConfig::lift_capacity_nm`]): the hitch
+    /// cannot rise; the actuator holds its position.
+    pub lift_capacity_exceeded: bool,
 }
 
 /// Body poses for recording: the 18 absolute coordinates [x, y, phi] per body (tractor, lower
@@ -120,22 +128,47 @@ impl Pose {
 /// Outputs of one plant step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantOutputs {
-    /// Draught F_AX: rearward horizontal force of the lower links on the tractor, both pins [N].
+    /// Load-pin draft: what the lower-link load pins report, the sum of both pins [N]. Each
+    /// pin measures the lower link's force on the tractor along the sensing axis fixed in the
+    /// tractor body (`hitch.load_pin_axis_deg`, default the tractor's x axis), tension
+    /// (the links pulling the tractor rearward) positive, as ISOBUS SPN 1879 ("positive
+    /// opposes forward travel"). Not the implement draught: see `implement_draught_n`.
     pub draft_n: f64,
-    /// Left lower-link pin share of `draft_n` [N].
+    /// Left lower-link pin's reading (`hitch.left_pin_fraction` of `draft_n`) [N].
     pub draft_left_n: f64,
-    /// Right lower-link pin share of `draft_n` [N].
+    /// Right lower-link pin's reading [N].
     pub draft_right_n: f64,
     /// Vertical force of the lower links on the tractor pivots, positive downward [N].
     pub lower_link_vertical_n: f64,
     /// Horizontal force of the top link on the tractor, positive pushing forward (compression) [N].
     pub top_link_horizontal_n: f64,
+    /// Top-link force along the link at the tractor, tension positive (compression negative) [N].
+    pub top_link_force_n: f64,
+    /// Lift-rod force (both rods) along the rods, tension positive [N].
+    pub lift_rod_force_n: f64,
     /// Torque of the lift hydraulics on the lift arms [N m].
     pub lift_arm_torque_nm: f64,
-    /// Sum of the plough bodies' horizontal forces H [N].
+    /// Implement draught: every horizontal force of the soil on the plough opposing travel
+    /// (share and mouldboard, landside and heel friction, gauge-wheel rolling resistance) [N].
+    /// This is what the tractor pulls; the load pins see it only through the linkage.
+    pub implement_draught_n: f64,
+    /// Sum of the share/mouldboard forces H of the earthmoving equation over the bodies [N]
+    /// (part of `implement_draught_n`).
     pub plough_horizontal_n: f64,
-    /// Sum of the plough bodies' vertical forces V (positive down) [N].
+    /// Sum of the share/mouldboard vertical forces V (positive down) [N].
     pub plough_vertical_n: f64,
+    /// Landside, heel and gauge-wheel forces at the pose (the ones the linkage reactions
+    /// balance).
+    pub contacts: ContactForces,
+    /// Share/mouldboard force per body (H opposing travel, V downward) [N], as the linkage
+    /// reactions balance them (within the coupling tolerance of `plough_horizontal_n`).
+    pub body_forces_n: [[f64; 2]; MAX_BODIES],
+    /// Force of the lower links on the tractor at their pivots, world frame [N] (x, y).
+    pub lower_link_on_tractor_n: [f64; 2],
+    /// Force of the lower links on the plough at the balls, world frame [N] (x, y).
+    pub lower_link_on_plough_n: [f64; 2],
+    /// Force of the top link on the plough at its pin, world frame [N] (x, y).
+    pub top_link_on_plough_n: [f64; 2],
     /// Wheel circumferential speed omega r [m/s].
     pub wheel_speed_mps: f64,
     /// Ground speed (1 - slip) omega r [m/s].
@@ -284,6 +317,11 @@ pub struct Plant {
     tires: [AxleTire; 2],
     rolling_radius_m: f64,
     field_length_m: f64,
+    /// Contact surfaces and friction for a field where they do not vary (else the values at
+    /// distance 0), and whether they vary.
+    constant_surfaces: ContactSurfaces,
+    surface_varies: bool,
+    friction_varies: bool,
     state: State,
 }
 
@@ -345,6 +383,10 @@ fn combined_slip(sum: &CurveSum, mu_star: f64) -> Option<(f64, f64)> {
     Some((s, s_peak))
 }
 
+/// Field samples at one pose: under the front and rear axle, and what the plough's contacts
+/// see.
+type Samples = ([FieldSample; 2], ContactSurfaces);
+
 /// Result of one coupled solve (before it is accepted as the new state).
 struct Solved {
     warm: Warm,
@@ -387,7 +429,23 @@ impl Plant {
         });
         let tires = [axle(&config.tractor.front_axle), axle(rear)];
         let field_length_m = field.length_m();
+        let surface_varies = field.may_vary(crate::field::Parameter::SurfaceHeightM);
+        let friction_varies = field.may_vary(crate::field::Parameter::SoilMetalFrictionDeg);
+        let mut constant_surfaces = ContactSurfaces::default();
+        {
+            let h0 = field.sample_parameter(crate::field::Parameter::SurfaceHeightM, 0.0);
+            let d0 = field.sample_parameter(crate::field::Parameter::SoilMetalFrictionDeg, 0.0);
+            let t0 = d0.to_radians().tan();
+            let t0 = if t0.is_finite() { t0.max(0.0) } else { 0.0 };
+            constant_surfaces.tip_surface_m = [h0; MAX_BODIES];
+            constant_surfaces.heel_surface_m = [h0; MAX_BODIES];
+            constant_surfaces.friction_tan = [t0; MAX_BODIES];
+            constant_surfaces.gauge_surface_m = h0;
+        }
         let mut plant = Plant {
+            constant_surfaces,
+            surface_varies,
+            friction_varies,
             force_memo: [None; MAX_BODIES],
             stats: SolveStats::default(),
             history: None,
@@ -490,6 +548,20 @@ impl Plant {
             result = self.solve_coupled(distance, position, SpeedSpec::Wheel(omega), warm, false);
             self.stats.fell_back = true;
         }
+        if let (HitchInput::Command(_), Ok(solved)) = (inputs.hitch, &result)
+            && solved.outputs.flags.lift_capacity_exceeded
+            && position > prev.hitch_position_fraction
+        {
+            // The lift cannot give the torque this position needs: the hitch does not rise
+            // (the relief valve opens); it stays where it was, flagged.
+            let held = self.actuator.set_measured(prev.hitch_position_fraction);
+            result = self
+                .solve_steady(distance, held, SpeedSpec::Wheel(omega), warm)
+                .map(|mut s| {
+                    s.outputs.flags.lift_capacity_exceeded = true;
+                    s
+                });
+        }
         match result {
             Ok(solved) => {
                 self.accept(solved);
@@ -530,6 +602,13 @@ impl Plant {
         }
         for d in delta {
             moved = moved.max(d.abs());
+        }
+        // A jump of the hitch in the last step (e.g. the first step after start-up, lowered
+        // from raised) is no trend to continue: the solve starts from the last pose.
+        let arm_prev = q_prev[3 * LIFT_ARM + 2] - q_prev[2];
+        let arm_last = q_last[3 * LIFT_ARM + 2] - q_last[2];
+        if (arm_last - arm_prev).abs() > REASSEMBLE_RAD {
+            return true;
         }
         let ratio = if ratio.is_finite() {
             ratio.clamp(0.0, 1.0)
@@ -737,15 +816,45 @@ impl Plant {
             .sample_parameter(crate::field::Parameter::SurfaceHeightM, x)
     }
 
-    /// Field under the wheels and the gauge wheel at a pose.
-    fn wheel_samples(&self, kin: &Kinematics) -> ([FieldSample; 2], Option<f64>) {
-        (
-            [
-                self.sample(kin.axles[FRONT].x),
-                self.sample(kin.axles[REAR].x),
-            ],
-            kin.gauge.map(|g| self.sample(g.x).surface_height_m),
-        )
+    /// Field under the wheels, the share tips, the heels and the gauge wheel at a pose (a
+    /// parameter that does not vary along the field is taken from `constant_surfaces`).
+    fn wheel_samples(&self, kin: &Kinematics) -> Samples {
+        let axles = [
+            self.sample(kin.axles[FRONT].x),
+            self.sample(kin.axles[REAR].x),
+        ];
+        let mut surf = self.constant_surfaces;
+        let n = self.mb.body_count();
+        if self.surface_varies {
+            for i in 0..n {
+                surf.tip_surface_m[i] = self.sample_surface(kin.tips[i].x);
+                surf.heel_surface_m[i] = self.sample_surface(kin.heels[i].x);
+            }
+            if let Some(g) = kin.gauge {
+                surf.gauge_surface_m = self.sample_surface(g.x);
+            }
+        }
+        if self.friction_varies {
+            for i in 0..n {
+                surf.friction_tan[i] = self.friction_tan_at(kin.tips[i].x);
+            }
+        }
+        (axles, surf)
+    }
+
+    /// tan(delta) of the soil at `x_m`.
+    fn friction_tan_at(&self, x_m: f64) -> f64 {
+        let len = self.field_length_m;
+        let x = if len.is_finite() {
+            x_m.clamp(0.0, len.max(0.0))
+        } else {
+            x_m.max(0.0)
+        };
+        let delta = self
+            .field
+            .sample_parameter(crate::field::Parameter::SoilMetalFrictionDeg, x);
+        let t = delta.to_radians().tan();
+        if t.is_finite() { t.max(0.0) } else { 0.0 }
     }
 
     /// One pass of the coupling at the pose of `kin`: depths and plough forces (at plough speed `v_in`,
@@ -756,13 +865,13 @@ impl Plant {
     fn evaluate(
         &mut self,
         kin: &Kinematics,
-        axle_samples: &[FieldSample; 2],
+        samples: &Samples,
         v_in: f64,
         speed: SpeedSpec,
         prev: &[BodyForce; MAX_BODIES],
         linearised: bool,
     ) -> Eval {
-        let mut e = self.evaluate_once(kin, axle_samples, v_in, speed, prev, linearised);
+        let mut e = self.evaluate_once(kin, samples, v_in, speed, prev, linearised);
         if linearised {
             // Newton coupling: settle the plough speed term at this pose (the speed responds to
             // the draught only through the slip: a contraction of ~1e-3, so one or two rounds),
@@ -774,7 +883,7 @@ impl Plant {
                     break;
                 }
                 let forces = e.forces;
-                e = self.evaluate_once(kin, axle_samples, e.v_out, speed, &forces, true);
+                e = self.evaluate_once(kin, samples, e.v_out, speed, &forces, true);
             }
         }
         e
@@ -784,12 +893,13 @@ impl Plant {
     fn evaluate_once(
         &mut self,
         kin: &Kinematics,
-        axle_samples: &[FieldSample; 2],
+        samples: &Samples,
         v_in: f64,
         speed: SpeedSpec,
         prev: &[BodyForce; MAX_BODIES],
         slopes: bool,
     ) -> Eval {
+        let (axle_samples, surf) = samples;
         let n = self.mb.body_count();
         let r = self.rolling_radius_m;
         let mut e = Eval {
@@ -800,6 +910,8 @@ impl Plant {
             depth_slopes: [ForceSlopes::default(); MAX_BODIES],
             h_sum: 0.0,
             v_sum: 0.0,
+            contacts: ContactForces::default(),
+            draught: 0.0,
             axle_loads: [0.0; 2],
             bn: [0.0; 2],
             mu_star: 0.0,
@@ -829,6 +941,10 @@ impl Plant {
             e.h_sum += f.horizontal_n;
             e.v_sum += f.vertical_n;
         }
+        // Landside, heel and gauge-wheel forces at this pose (the surfaces held as sampled).
+        let h_n = e.forces.map(|f| f.horizontal_n);
+        e.contacts = self.mb.contacts_at(kin, surf, &h_n);
+        e.draught = e.h_sum + e.contacts.horizontal_n();
         // Axle loads, mobility numbers, mu*, slip.
         let mut sum = CurveSum {
             big_a: 0.0,
@@ -867,7 +983,7 @@ impl Plant {
             }
         }
         let demand = PullDemand {
-            plough_horizontal_n: e.h_sum,
+            plough_horizontal_n: e.draught,
             non_driven_rolling_resistance_n: non_driven_rr,
             ..PullDemand::default()
         };
@@ -1023,7 +1139,7 @@ impl Plant {
         if linearised {
             let kin = self.mb.kinematics(&q);
             let s = self.wheel_samples(&kin);
-            current = Some(self.evaluate(&kin, &s.0, v0, speed, &warm_forces, true));
+            current = Some(self.evaluate(&kin, &s, v0, speed, &warm_forces, true));
             samples = Some(s);
         }
         let mut converged = None;
@@ -1031,16 +1147,15 @@ impl Plant {
             self.stats.coupling_iterations += 1;
             // Field under the wheels and the gauge wheel at the current pose (held during the
             // Newton solve; the wheels move micrometres in x within a step).
-            let (axle_samples, gauge) = match samples.take() {
+            let pass_samples = match samples.take() {
                 Some(s) => s,
                 None => self.wheel_samples(&self.mb.kinematics(&q)),
             };
+            let axle_samples = pass_samples.0;
             for j in [FRONT, REAR] {
                 loads.wheel_surface_m[j] = axle_samples[j].surface_height_m;
             }
-            if let Some(g) = gauge {
-                loads.gauge_surface_m = g;
-            }
+            loads.surfaces = pass_samples.1;
             if let Some(e) = &current {
                 for j in [FRONT, REAR] {
                     loads.wheel_ref_x_m[j] = e.axle_x_m[j];
@@ -1057,6 +1172,7 @@ impl Plant {
                 if solver.horizontal_forces_in_moment && e.traction_share.iter().any(|s| *s > 0.0) {
                     loads.traction_split = Some(TractionSplit {
                         pull_n: e.pull,
+                        draught_ref_n: e.draught,
                         driven: [self.tires[FRONT].driven, self.tires[REAR].driven],
                     });
                 }
@@ -1088,7 +1204,7 @@ impl Plant {
             let e = match current {
                 // Newton did not move and the speed is settled: the same evaluation.
                 Some(e) if q == q_before && e.v_out == e.v_in => {
-                    samples = Some((axle_samples, gauge));
+                    samples = Some(pass_samples);
                     e
                 }
                 // Newton: everything at the new pose, the wheel surfaces too (kept for the
@@ -1096,14 +1212,14 @@ impl Plant {
                 Some(_) => {
                     let kin = self.mb.kinematics(&q);
                     let s = self.wheel_samples(&kin);
-                    let e = self.evaluate(&kin, &s.0, v, speed, &forces, true);
+                    let e = self.evaluate(&kin, &s, v, speed, &forces, true);
                     samples = Some(s);
                     e
                 }
                 // Fixed point: the wheel surfaces as held in the solve.
                 None => {
                     let kin = self.mb.kinematics(&q);
-                    self.evaluate(&kin, &axle_samples, v, speed, &forces, false)
+                    self.evaluate(&kin, &pass_samples, v, speed, &forces, false)
                 }
             };
             // What the pose solve balanced: the held (or linearised) forces at the new pose.
@@ -1137,7 +1253,9 @@ impl Plant {
         let _ = v;
         // The multipliers with the loads the final pose balances.
         let reac = self.mb.reactions(&q, &held)?;
-        let draft = reac.draft_n();
+        let axis = self.config.hitch.load_pin_axis(q[2]);
+        let f_ll = reac.lower_link_on_tractor_n;
+        let draft = -(f_ll[0] * axis[0] + f_ll[1] * axis[1]);
         let left = self.config.hitch.left_pin_fraction;
         let r = self.rolling_radius_m;
         let mut coordinates = [0.0; NQ];
@@ -1150,9 +1268,17 @@ impl Plant {
             draft_right_n: draft * (1.0 - left),
             lower_link_vertical_n: -reac.lower_link_on_tractor_n[1],
             top_link_horizontal_n: reac.top_link_on_tractor_n[0],
+            top_link_force_n: reac.top_link_axial_n,
+            lift_rod_force_n: reac.lift_rod_axial_n,
             lift_arm_torque_nm: reac.lift_arm_torque_nm,
+            implement_draught_n: e.draught,
             plough_horizontal_n: e.h_sum,
             plough_vertical_n: e.v_sum,
+            contacts: self.mb.contact_forces(&q, &held),
+            body_forces_n: std::array::from_fn(|i| [held.plough_h_n[i], held.plough_v_n[i]]),
+            lower_link_on_tractor_n: reac.lower_link_on_tractor_n,
+            lower_link_on_plough_n: reac.lower_link_on_plough_n,
+            top_link_on_plough_n: reac.top_link_on_plough_n,
             wheel_speed_mps: crate::slip::wheel_speed_mps(e.omega, r),
             ground_speed_mps: e.ground,
             slip: e.slip,
@@ -1177,6 +1303,8 @@ impl Plant {
                 traction_limited: e.traction_limited,
                 solver_not_converged: false,
                 end_of_field: x_m >= self.field_length_m,
+                lift_capacity_exceeded: LIFTING_TORQUE_SIGN * reac.lift_arm_torque_nm
+                    > self.config.hitch.lift_capacity_nm(),
             },
         };
         if !all_finite(&outputs) {
@@ -1207,8 +1335,13 @@ struct Eval {
     depths: [f64; MAX_BODIES],
     forces: [BodyForce; MAX_BODIES],
     depth_slopes: [ForceSlopes; MAX_BODIES],
+    /// Share forces summed (earthmoving equation) [N].
     h_sum: f64,
     v_sum: f64,
+    /// Landside, heel and gauge-wheel forces.
+    contacts: ContactForces,
+    /// Implement draught: `h_sum` plus the horizontal contact forces [N].
+    draught: f64,
     axle_loads: [f64; 2],
     bn: [f64; 2],
     mu_star: f64,
@@ -1236,6 +1369,9 @@ fn all_finite(o: &PlantOutputs) -> bool {
         o.draft_n,
         o.lower_link_vertical_n,
         o.top_link_horizontal_n,
+        o.top_link_force_n,
+        o.lift_rod_force_n,
+        o.implement_draught_n,
         o.lift_arm_torque_nm,
         o.plough_horizontal_n,
         o.plough_vertical_n,
@@ -1260,7 +1396,15 @@ fn empty_outputs() -> PlantOutputs {
         draft_right_n: 0.0,
         lower_link_vertical_n: 0.0,
         top_link_horizontal_n: 0.0,
+        top_link_force_n: 0.0,
+        lift_rod_force_n: 0.0,
         lift_arm_torque_nm: 0.0,
+        implement_draught_n: 0.0,
+        contacts: ContactForces::default(),
+        body_forces_n: [[0.0; 2]; MAX_BODIES],
+        lower_link_on_tractor_n: [0.0; 2],
+        lower_link_on_plough_n: [0.0; 2],
+        top_link_on_plough_n: [0.0; 2],
         plough_horizontal_n: 0.0,
         plough_vertical_n: 0.0,
         wheel_speed_mps: 0.0,

@@ -67,6 +67,11 @@ pub struct BodyGeometry {
     /// 15-30 % of the draught. 0 gives the plain equation.
     #[serde(default)]
     pub landside_fraction: f64,
+    /// Angle through which the mouldboard turns the furrow slice's path relative to the body,
+    /// entry (rearward along travel) to exit off the wing \[rad\]; 0: no mouldboard momentum
+    /// term (the plain earthmoving equation). See [`mouldboard_momentum_coefficient`].
+    #[serde(default)]
+    pub mouldboard_turn_angle_rad: f64,
 }
 
 impl BodyGeometry {
@@ -87,6 +92,7 @@ impl BodyGeometry {
             rake_angle_rad: 40f64.to_radians(),
             surcharge_pa: 0.0,
             landside_fraction: 0.20,
+            mouldboard_turn_angle_rad: 0.0,
         }
     }
 }
@@ -96,6 +102,28 @@ impl Default for BodyGeometry {
     fn default() -> Self {
         BodyGeometry::mouldboard_default()
     }
+}
+
+/// The mouldboard's soil acceleration coefficient C (dimensionless): the draught of turning
+/// the furrow slice is H_a = (gamma / g) v^2 d w C.
+///
+/// Momentum balance of the slice in the body frame (\[D\] here, the form of the acceleration
+/// forces discussed by Gill & Vanden Berg; not checked against their text): soil enters at the travel
+/// speed v (mass flow rho v d w), slides along the curved surface through the angle theta and
+/// leaves off the wing. Friction on a curved guide slows it by e^(-mu theta) (mu = tan delta,
+/// the normal force per unit turning angle being the slice's momentum flux, the belt-friction
+/// relation), so the exit speed is v e^(-mu theta) at the angle theta to the entry direction.
+/// The force on the body along travel is rho v d w (v - v e^(-mu theta) cos theta):
+/// C = 1 - e^(-mu theta) cos theta. The wedge's own acceleration term (N_a) covers the
+/// soil failing ahead of the share; this one covers the slice's turn on the mouldboard. The
+/// exit's vertical component is not resolved (V unchanged). 0 for theta <= 0.
+pub fn mouldboard_momentum_coefficient(turn_angle_rad: f64, friction_tan: f64) -> f64 {
+    if !(turn_angle_rad.is_finite() && turn_angle_rad > 0.0) {
+        return 0.0;
+    }
+    let theta = turn_angle_rad.min(std::f64::consts::PI);
+    let mu = finite_nonneg(friction_tan);
+    1.0 - (-mu * theta).exp() * theta.cos()
 }
 
 /// Force on one body, in the direction convention of the paper's Fig. 5.
@@ -173,6 +201,8 @@ struct Wedge {
     dw: f64,
     /// alpha + delta + phi \[rad\].
     alpha_delta_phi: f64,
+    /// Mouldboard momentum coefficient C ([`mouldboard_momentum_coefficient`]).
+    accel_c: f64,
 }
 
 /// Smallest failure angle searched \[rad\] (1 deg).
@@ -195,6 +225,7 @@ impl Wedge {
         };
         let (sad, cad) = (alpha + delta).sin_cos();
         Wedge {
+            accel_c: mouldboard_momentum_coefficient(body.mouldboard_turn_angle_rad, delta.tan()),
             alpha_delta_phi: alpha + delta + phi,
             ka: 1.0 / alpha.tan(),
             tp: phi.tan(),
@@ -253,6 +284,12 @@ impl Wedge {
     fn force(&self, x: f64) -> f64 {
         let (n, _, d, _) = self.parts(x);
         self.dw * n / d
+    }
+
+    /// Mouldboard momentum draught (gamma / g) v^2 d w C \[N\].
+    #[inline]
+    fn accel_draught_n(&self) -> f64 {
+        self.gamma_over_g * self.speed_mps * self.speed_mps * self.dw * self.accel_c
     }
 
     /// Golden-section search on beta (robust, ~45 evaluations).
@@ -335,7 +372,7 @@ impl Wedge {
         let adhesion_n = self.ca * self.dw;
         let h_wedge = f * self.sad + adhesion_n * self.ka;
         let landside = clamp_finite(body.landside_fraction, 0.0, 0.9);
-        let h = h_wedge / (1.0 - landside);
+        let h = h_wedge / (1.0 - landside) + self.accel_draught_n();
         let v = f * self.cad - adhesion_n;
         if h.is_finite() && v.is_finite() {
             BodyForce {
@@ -371,9 +408,11 @@ impl Wedge {
         };
         let landside = clamp_finite(body.landside_fraction, 0.0, 0.9);
         let (dh_dd, dh_dv) = if force.horizontal_n > 0.0 {
+            let k_acc = self.gamma_over_g * self.accel_c;
             (
-                (df_dd * self.sad + self.ca * w * self.ka) / (1.0 - landside),
-                df_dv * self.sad / (1.0 - landside),
+                (df_dd * self.sad + self.ca * w * self.ka) / (1.0 - landside)
+                    + k_acc * self.speed_mps * self.speed_mps * w,
+                df_dv * self.sad / (1.0 - landside) + 2.0 * k_acc * self.speed_mps * self.dw,
             )
         } else {
             (0.0, 0.0)

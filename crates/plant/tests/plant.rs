@@ -42,8 +42,22 @@ fn working_state(cfg: &PlantConfig) -> (Multibody, Coords, Loads) {
     }
     loads.traction_n = [10_000.0, 21_000.0];
     loads.wheel_surface_m = [0.02, -0.01];
-    loads.gauge_surface_m = 0.05;
+    // The gauge wheel 10 cm into the surface at the assembled pose.
+    loads.surfaces.gauge_surface_m = mb.gauge_point(&q).expect("gauge wheel fitted").y + 0.10;
+    // Landside and heel friction and the heels on a sloped floor (surface heights differ
+    // under tips and heels), so the Jacobian checks cover the contact forces too.
+    for i in 0..mb.body_count() {
+        loads.surfaces.friction_tan[i] = 0.4;
+        loads.surfaces.tip_surface_m[i] = 0.02 - 0.004 * i as f64;
+        loads.surfaces.heel_surface_m[i] = 0.05 - 0.004 * i as f64;
+    }
     mb.solve(&mut q, &loads, 1e-11, 50).expect("solves");
+    let c = mb.contact_forces(&q, &loads);
+    assert!(
+        c.heel_normal_n.iter().filter(|n| **n > 0.0).count() >= 2,
+        "heels off the floor in the Jacobian pose: {:?}",
+        c.heel_normal_n
+    );
     (mb, q, loads)
 }
 
@@ -70,6 +84,7 @@ fn check_jacobian(cfg: &PlantConfig) {
     if cfg.solver.horizontal_forces_in_moment {
         lin.traction_split = Some(TractionSplit {
             pull_n: 31_000.0,
+            draught_ref_n: 29_000.0,
             driven: [true, true],
         });
     }
@@ -450,11 +465,13 @@ fn config_errors_name_the_key_and_the_range() {
 #[test]
 fn reactions_balance_the_plough_forces() {
     // Statics of the linkage: the forces it puts on the tractor sum to minus the external
-    // loads on it (sum x = -sum H, sum y = -(weights + sum V) + gauge wheel).
+    // loads on it (sum x = -(sum H + landside, heel and gauge-wheel friction), sum y =
+    // -(weights + sum V) + heel and gauge-wheel normal forces).
     let cfg = default_config();
     let (mut mb, q, loads) = working_state(&cfg);
     let r = mb.reactions(&q, &loads).expect("reactions");
-    let h_sum: f64 = loads.plough_h_n.iter().sum();
+    let c = mb.contact_forces(&q, &loads);
+    let h_sum: f64 = loads.plough_h_n.iter().sum::<f64>() + c.horizontal_n();
     let v_sum: f64 = loads.plough_v_n.iter().sum();
     let fx = r.lower_link_on_tractor_n[0] + r.top_link_on_tractor_n[0] + r.lift_arm_on_tractor_n[0];
     let fy = r.lower_link_on_tractor_n[1] + r.top_link_on_tractor_n[1] + r.lift_arm_on_tractor_n[1];
@@ -467,7 +484,13 @@ fn reactions_balance_the_plough_forces() {
         * G_MPS2;
     assert!((fx + h_sum).abs() < 1e-6, "sum x {fx} vs -{h_sum}");
     let gauge = mb.gauge_force_n(&q, &loads);
-    assert!((fy + w_link + v_sum - gauge).abs() < 1e-6, "sum y {fy}");
+    assert!((gauge - c.gauge_normal_n).abs() < 1e-9);
+    let heel: f64 = c.heel_normal_n.iter().sum();
+    assert!(heel > 0.0 && c.horizontal_n() > 0.0);
+    assert!(
+        (fy + w_link + v_sum - gauge - heel).abs() < 1e-6,
+        "sum y {fy}"
+    );
 }
 
 #[test]

@@ -51,6 +51,8 @@ pub struct FlagsState {
     pub end_of_field: bool,
     /// No ECU frame for the configured periods: the input is held.
     pub ecu_timeout: bool,
+    /// The lift needs more torque than its hydraulics give: the hitch cannot rise.
+    pub lift_capacity_exceeded: bool,
 }
 
 /// One `/plant/state` record. Contains no wall-clock value, so virtual-time runs give
@@ -72,11 +74,12 @@ pub struct PlantState {
     /// Absolute coordinates [x, y, phi] of tractor, lower link, top link, lift arm, lift rod,
     /// plough [m, m, rad].
     pub pose: [f64; 18],
-    /// Draught [N].
+    /// Load-pin draft: both lower-link pins along their sensing axis, tension positive [N]
+    /// (what the ECU sees; not the implement draught).
     pub draft_n: f64,
-    /// Left pin share [N].
+    /// Left pin [N].
     pub draft_left_n: f64,
-    /// Right pin share [N].
+    /// Right pin [N].
     pub draft_right_n: f64,
     /// Lower links, vertical [N].
     pub lower_link_vertical_n: f64,
@@ -84,10 +87,27 @@ pub struct PlantState {
     pub top_link_horizontal_n: f64,
     /// Lift-arm torque [N m].
     pub lift_arm_torque_nm: f64,
-    /// Plough horizontal force [N].
+    /// Share/mouldboard horizontal force, earthmoving equation [N].
     pub plough_horizontal_n: f64,
-    /// Plough vertical force [N].
+    /// Share/mouldboard vertical force [N].
     pub plough_vertical_n: f64,
+    /// Implement draught: every horizontal soil force on the plough [N] (what the tractor
+    /// pulls; not the load-pin draft).
+    pub implement_draught_n: f64,
+    /// Top-link force along the link, tension positive [N].
+    pub top_link_force_n: f64,
+    /// Lift-rod force (both), tension positive [N].
+    pub lift_rod_force_n: f64,
+    /// Heel normal forces, summed over the bodies [N].
+    pub heel_normal_n: f64,
+    /// Heel friction, summed [N].
+    pub heel_friction_n: f64,
+    /// Landside friction, summed [N].
+    pub landside_friction_n: f64,
+    /// Gauge-wheel normal force [N].
+    pub gauge_wheel_n: f64,
+    /// Gauge-wheel rolling resistance [N].
+    pub gauge_rolling_resistance_n: f64,
     /// Working depth per body [m].
     pub depths_m: Vec<f64>,
     /// Mean working depth [m].
@@ -136,6 +156,14 @@ impl PlantState {
             lift_arm_torque_nm: o.lift_arm_torque_nm,
             plough_horizontal_n: o.plough_horizontal_n,
             plough_vertical_n: o.plough_vertical_n,
+            implement_draught_n: o.implement_draught_n,
+            top_link_force_n: o.top_link_force_n,
+            lift_rod_force_n: o.lift_rod_force_n,
+            heel_normal_n: o.contacts.heel_normal_n.iter().sum(),
+            heel_friction_n: o.contacts.heel_friction_n.iter().sum(),
+            landside_friction_n: o.contacts.landside_friction_n.iter().sum(),
+            gauge_wheel_n: o.contacts.gauge_normal_n,
+            gauge_rolling_resistance_n: o.contacts.gauge_rolling_resistance_n,
             depths_m: o.depths().to_vec(),
             mean_depth_m: o.mean_depth_m,
             wheel_speed_mps: o.wheel_speed_mps,
@@ -159,6 +187,7 @@ impl PlantState {
                 solver_not_converged: o.flags.solver_not_converged,
                 end_of_field: o.flags.end_of_field,
                 ecu_timeout,
+                lift_capacity_exceeded: o.flags.lift_capacity_exceeded,
             },
         }
     }
@@ -184,6 +213,17 @@ impl PlantState {
         o.f64("lift_arm_torque_nm", self.lift_arm_torque_nm);
         o.f64("plough_horizontal_n", self.plough_horizontal_n);
         o.f64("plough_vertical_n", self.plough_vertical_n);
+        o.f64("implement_draught_n", self.implement_draught_n);
+        o.f64("top_link_force_n", self.top_link_force_n);
+        o.f64("lift_rod_force_n", self.lift_rod_force_n);
+        o.f64("heel_normal_n", self.heel_normal_n);
+        o.f64("heel_friction_n", self.heel_friction_n);
+        o.f64("landside_friction_n", self.landside_friction_n);
+        o.f64("gauge_wheel_n", self.gauge_wheel_n);
+        o.f64(
+            "gauge_rolling_resistance_n",
+            self.gauge_rolling_resistance_n,
+        );
         o.array("depths_m", &self.depths_m);
         o.f64("mean_depth_m", self.mean_depth_m);
         o.f64("wheel_speed_mps", self.wheel_speed_mps);
@@ -211,6 +251,7 @@ impl PlantState {
             go.bool("solver_not_converged", g.solver_not_converged);
             go.bool("end_of_field", g.end_of_field);
             go.bool("ecu_timeout", g.ecu_timeout);
+            go.bool("lift_capacity_exceeded", g.lift_capacity_exceeded);
         }
     }
 }
@@ -237,6 +278,7 @@ pub fn plant_state_schema() -> serde_json::Value {
         "solver_not_converged",
         "end_of_field",
         "ecu_timeout",
+        "lift_capacity_exceeded",
     ]
     .iter()
     .map(|k| (k.to_string(), json!({"type": "boolean"})))
@@ -257,6 +299,14 @@ pub fn plant_state_schema() -> serde_json::Value {
         "lift_arm_torque_nm",
         "plough_horizontal_n",
         "plough_vertical_n",
+        "implement_draught_n",
+        "top_link_force_n",
+        "lift_rod_force_n",
+        "heel_normal_n",
+        "heel_friction_n",
+        "landside_friction_n",
+        "gauge_wheel_n",
+        "gauge_rolling_resistance_n",
         "mean_depth_m",
         "wheel_speed_mps",
         "ground_speed_mps",

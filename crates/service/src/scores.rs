@@ -44,9 +44,9 @@ pub struct ScoreSample {
     /// Wheel slip (fraction).
     pub slip: f64,
     /// Draft: the implement's horizontal soil force (draught) [N]. From a plant step this is
-    /// the plough's sum H, not the lower-link load-pin signal `draft_n` the controller sees:
-    /// that one also carries the linkage's internal forces (the plough weight's moment through
-    /// the top link) and is no measure of the work done.
+    /// the implement draught (share forces, landside, heel and gauge-wheel friction), not the
+    /// lower-link load-pin signal `draft_n` the controller sees: that one also carries the
+    /// linkage's internal forces and is no measure of the work done.
     pub draft_n: f64,
     /// Ground speed [m/s].
     pub ground_speed_mps: f64,
@@ -70,7 +70,7 @@ impl ScoreSample {
             t_s: out.t_s,
             depth_m: o.mean_depth_m,
             slip: o.slip,
-            draft_n: o.plough_horizontal_n,
+            draft_n: o.implement_draught_n,
             ground_speed_mps: o.ground_speed_mps,
             wheel_speed_mps: o.wheel_speed_mps,
             hitch_command: out.hitch_command,

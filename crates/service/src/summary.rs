@@ -3,9 +3,13 @@
 //! Integrals use the rectangle rule over the plant steps (each step's outputs held for its
 //! `dt`). "In work" means the plough is in the soil (`!flags.raised`): depth, draft and their
 //! errors are taken over in-work steps only, so the lowering at the start does not count.
-//! Energy: drawbar work `W = integral(F_draft * v_ground dt)`; slip loss
-//! `W_slip = integral(F_draft * (v_wheel - v_ground) dt)` (the pull times the slip velocity:
-//! the power the driven wheels spend on slip, Zoz & Grisso 2003 tractive efficiency terms).
+//! Two forces are reported apart: the load-pin draft (`draft_*`, what the lower-link pins
+//! read and the ECU controls on) and the implement draught (`implement_draught_*`, every
+//! horizontal soil force on the plough: what the tractor pulls).
+//! Energy: drawbar work `W = integral(F_draught * v_ground dt)`; slip loss
+//! `W_slip = integral(F_draught * (v_wheel - v_ground) dt)` (the pull times the slip velocity:
+//! the power the driven wheels spend on slip, Zoz & Grisso 2003 tractive efficiency terms),
+//! with F_draught the implement draught.
 
 use hitchbench_plant::plant::PlantOutputs;
 use serde::Serialize;
@@ -22,6 +26,7 @@ pub struct SummaryAcc {
     depth_err_sq_sum: f64,
     draft_sum: f64,
     draft_max_n: f64,
+    draught_sum: f64,
     slip_sum: f64,
     slip_time_s: f64,
     slip_max: f64,
@@ -59,19 +64,21 @@ pub struct RunSummary {
     pub depth_mean_m: f64,
     /// RMS of (mean depth - target) in work [m].
     pub depth_rms_error_m: f64,
-    /// Mean draft in work [N].
+    /// Mean load-pin draft in work (both lower-link pins) [N].
     pub draft_mean_n: f64,
-    /// Largest draft [N].
+    /// Largest load-pin draft [N].
     pub draft_max_n: f64,
+    /// Mean implement draught in work (horizontal soil forces on the plough) [N].
+    pub implement_draught_mean_n: f64,
     /// Mean slip in work.
     pub slip_mean: f64,
     /// Largest slip.
     pub slip_max: f64,
     /// Time traction-limited (wheel spin) [s].
     pub traction_limited_s: f64,
-    /// Drawbar work integral(draft * ground speed dt) [J].
+    /// Drawbar work integral(implement draught * ground speed dt) [J].
     pub drawbar_work_j: f64,
-    /// Slip loss integral(draft * (wheel - ground speed) dt) [J].
+    /// Slip loss integral(implement draught * (wheel - ground speed) dt) [J].
     pub slip_loss_j: f64,
     /// ECU timeouts entered.
     pub ecu_timeouts: u64,
@@ -111,8 +118,9 @@ impl SummaryAcc {
         if o.flags.traction_limited {
             self.traction_limited_s += dt_s;
         }
-        self.drawbar_work_j += o.draft_n * o.ground_speed_mps * dt_s;
-        self.slip_loss_j += o.draft_n * (o.wheel_speed_mps - o.ground_speed_mps) * dt_s;
+        let pull = o.implement_draught_n;
+        self.drawbar_work_j += pull * o.ground_speed_mps * dt_s;
+        self.slip_loss_j += pull * (o.wheel_speed_mps - o.ground_speed_mps) * dt_s;
         self.draft_max_n = self.draft_max_n.max(o.draft_n);
         self.slip_max = self.slip_max.max(o.slip);
         if !o.flags.raised {
@@ -121,6 +129,7 @@ impl SummaryAcc {
             let e = o.mean_depth_m - self.target_depth_m;
             self.depth_err_sq_sum += e * e * dt_s;
             self.draft_sum += o.draft_n * dt_s;
+            self.draught_sum += o.implement_draught_n * dt_s;
             self.slip_sum += o.slip * dt_s;
             self.slip_time_s += dt_s;
         }
@@ -165,6 +174,7 @@ impl SummaryAcc {
             depth_rms_error_m: per_work(self.depth_err_sq_sum).sqrt(),
             draft_mean_n: per_work(self.draft_sum),
             draft_max_n: self.draft_max_n,
+            implement_draught_mean_n: per_work(self.draught_sum),
             slip_mean: if self.slip_time_s > 0.0 {
                 self.slip_sum / self.slip_time_s
             } else {
@@ -203,8 +213,10 @@ mod tests {
             },
             0.01,
         );
-        // Fixed, hand-picked numbers: 20 kN draft, 2.0 m/s wheel, 1.8 m/s ground, 0.2 m depth.
-        o.draft_n = 20_000.0;
+        // Fixed, hand-picked numbers: 20 kN implement draught (25 kN on the pins), 2.0 m/s
+        // wheel, 1.8 m/s ground, 0.2 m depth.
+        o.implement_draught_n = 20_000.0;
+        o.draft_n = 25_000.0;
         o.wheel_speed_mps = 2.0;
         o.ground_speed_mps = 1.8;
         o.slip = 0.1;
@@ -219,6 +231,8 @@ mod tests {
         // 1 s: W = 20 kN * 1.8 m/s * 1 s = 36 kJ; slip loss = 20 kN * 0.2 m/s * 1 s = 4 kJ.
         assert!((s.drawbar_work_j - 36_000.0).abs() < 1e-6);
         assert!((s.slip_loss_j - 4_000.0).abs() < 1e-6);
+        assert!((s.draft_mean_n - 25_000.0).abs() < 1e-6);
+        assert!((s.implement_draught_mean_n - 20_000.0).abs() < 1e-6);
         assert!((s.depth_mean_m - 0.2).abs() < 1e-12);
         assert!((s.depth_rms_error_m - 0.05).abs() < 1e-12);
         assert!((s.real_time_factor - 2.0).abs() < 1e-9);

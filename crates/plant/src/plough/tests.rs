@@ -17,6 +17,7 @@ fn check_body() -> BodyGeometry {
         rake_angle_rad: 20f64.to_radians(),
         surcharge_pa: 0.0,
         landside_fraction: 0.0,
+        mouldboard_turn_angle_rad: 0.0,
     }
 }
 

@@ -175,8 +175,8 @@ ecu_params! {
     draft_reference_warmup_s: "s", default 3.0, range 0.0 ..= 60.0,
         "In-work time after the first entry into work during which the learned reference follows the filtered draft directly (no draft action while learning).";
     // --- Slip control --------------------------------------------------------------------
-    slip_gain_per_slip: "fraction of stroke per unit slip", default 2.0, range 0.0 ..= 20.0,
-        "Slip lift = gain * (slip - (slip_limit - slip_hysteresis)) while slip control is engaged.";
+    slip_gain_per_slip: "fraction of stroke per unit slip", default 5.0, range 0.0 ..= 20.0,
+        "Slip lift = gain * (slip - (slip_limit - slip_hysteresis)) while slip control is engaged (default 5: 0.15 stroke up at the limit; why in bench-configs/ecu/default.toml).";
     slip_hysteresis: "slip fraction", default 0.03, range 0.0 ..= 0.2,
         "Slip control engages above slip_limit and releases below slip_limit - slip_hysteresis.";
     slip_min_wheel_speed_mps: "m/s", default 0.5, range 0.0 ..= 5.0,

@@ -229,9 +229,10 @@ fn run(field_file: &str, params: EcuParams, op: OperatorSettings) -> Run {
 }
 
 /// Position set-point for the slip comparison: fully lowered, the deepest the hitch goes
-/// (about 0.34 m in the default plant). Slip grows with draught, so this is where the wet end
-/// of the field raises slip most; at the 0.24 m standard depth the field raises slip by only
-/// about 2 points (see the report), too little for a 2-point test.
+/// (about 0.36 m mean depth in the default plant since issue 13, the gauge wheel bearing;
+/// 0.34 m before). Slip grows with draught, so this is where the wet end of the field raises
+/// slip most; at the 0.24 m standard depth the field raised slip by only about 2 points
+/// (measured before issue 13), too little for a 2-point test.
 const SLIP_TEST_SETPOINT: f64 = 0.0;
 
 /// Slip limit for a field: the operator's choice "just above the slip on firm soil", i.e. the

@@ -279,6 +279,13 @@ fn draught_within_the_d497_band_over_depth_and_speed() {
 /// `mouldboard_momentum_coefficient`, turn angle 110 deg [E]) the ratio rose from 1.25 to
 /// 1.54-1.56 at 0.18-0.30 m, below the band 1.61-2.17; the speed-independent heel friction
 /// dilutes it. Kept as the target (`cargo nextest run --run-ignored all`), not tuned to pass.
+///
+/// Breakdown measured on h-forces2 (default config, 0.25 m, 4 -> 12 km/h): share/mouldboard
+/// H 23.6 -> 39.2 kN (x1.66), landside friction 2.9 -> 4.8 kN, heel friction 6.5 -> 6.8 kN
+/// (heel normal 16.1 -> 16.7 kN while the bodies' V rises 9.5 -> 12.5 kN). The heel normal is
+/// set by the plough's pitch on the rigid linkage (penalty contact), not by the soil's V, so
+/// the extra V goes into the links: the same cause as the pins in compression at 0.12 m. A
+/// 150 deg turn angle (the top of its estimate range) gives only 1.58-1.60.
 #[test]
 #[ignore = "issue 13 item 5 not met: 12/4 km/h draught ratio 1.54-1.56 against 1.89 +- 15 %"]
 fn draught_ratio_12_over_4_kmh_follows_d497() {

@@ -25,6 +25,16 @@ const DEPTHS_M: [f64; 6] = [0.12, 0.16, 0.20, 0.25, 0.30, 0.35];
 /// Where the load-pin claims hold at the default configuration (issue 13 asks 0.12-0.35 m;
 /// shallower than these the plough hangs nose-down from the rigid linkage, its heels carry
 /// too little of its weight and the top link goes into tension: not met, see the note).
+///
+/// Measured on h-forces2 (operating points, default config): at 0.12 m the heels carry 3.9 kN
+/// of the 20.6 kN plough, top link +47 kN (tension), pins -16 kN at 4 km/h. The lift rods are
+/// in tension at every working pose (25-78 kN, 0.12-0.35 m, 4-12 km/h, with and without the
+/// gauge wheel), so pull-only (slotted) lift rods would not change these poses. The heel load
+/// is set by the plough's pitch on the rigid linkage (penalty contact): one centimetre more
+/// top link (0.62 -> 0.63 m) moves the pins at 0.12 m / 4 km/h from -16 to +15 kN and the
+/// 0.35 m ratio without the gauge wheel from 1.94 to 2.39; with the gauge wheel bearing
+/// (>= 0.30 m here) its force is levered into the pins (ratio 2.2-2.9). Left for a linkage
+/// and contact model in which the heels' share of the load follows from the statics.
 const PINS_POSITIVE_FROM_M: f64 = 0.16;
 const TOP_LINK_COMPRESSED_FROM_M: f64 = 0.20;
 const SPEEDS_KMH: [f64; 5] = [4.0, 6.0, 8.0, 10.0, 12.0];

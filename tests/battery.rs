@@ -218,12 +218,19 @@ fn record_decoded_adds_a_decoded_record_per_frame() {
     let topics = c["messages_per_topic"].as_object().unwrap();
     let rx = topics["/can/rx"].as_u64().unwrap();
     assert!(rx > 1000);
-    // The ECU sends one message (the hitch command) in lockstep: every rx frame is decoded.
+    // The ECU answers each tick with the hitch command and the tick's acknowledgement: every
+    // rx frame is decoded, one of each per step.
+    let n = |t: &str| topics.get(t).and_then(|v| v.as_u64()).unwrap_or(0);
+    let steps = n("/plant/state");
     assert_eq!(
-        topics["/can/decoded/HitchPtoCommands"].as_u64(),
-        Some(rx),
+        (
+            n("/can/decoded/HitchPtoCommands"),
+            n("/can/decoded/HbLockstepAck")
+        ),
+        (steps, steps),
         "{topics:?}"
     );
+    assert_eq!(2 * steps, rx, "{topics:?}");
 }
 
 /// SIGINT mid-battery: the running jobs stop at their next step, their recordings (written

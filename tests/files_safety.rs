@@ -120,7 +120,18 @@ fn in_place_outputs_through_symlinks_hard_links_and_other_spellings_are_refused(
     let cfg = run_file(&dir, "run.toml", "distance_m = 2.0");
     let field = dir.join("field.toml");
     std::fs::write(&field, "length_m = 50.0\n[base]\ncone_index_kpa = 800.0\n").unwrap();
-    let inputs = [rec.clone(), cfg.clone(), field.clone()];
+    // A TOML field whose table is a CSV file: the CSV is an input as well.
+    let table = dir.join("table.csv");
+    std::fs::write(&table, "distance_m,cone_index_kpa\n0,800\n50,900\n").unwrap();
+    let field_csv = dir.join("field-csv.toml");
+    std::fs::write(&field_csv, "csv = \"table.csv\"\n").unwrap();
+    let inputs = [
+        rec.clone(),
+        cfg.clone(),
+        field.clone(),
+        table.clone(),
+        field_csv.clone(),
+    ];
     let before: Vec<String> = inputs.iter().map(|p| sha256(p)).collect();
     let r = rec.to_str().unwrap().to_string();
     type Case = (&'static str, Box<dyn Fn(&str) -> Vec<String>>, PathBuf);
@@ -254,6 +265,25 @@ fn in_place_outputs_through_symlinks_hard_links_and_other_spellings_are_refused(
                 }
             }),
             field.clone(),
+        ),
+        (
+            "run --field F.toml (csv = T) --out T",
+            Box::new({
+                let f = field_csv.to_str().unwrap().to_string();
+                move |o: &str| {
+                    vec![
+                        "run".into(),
+                        "--field".into(),
+                        f.clone(),
+                        "--distance-m".into(),
+                        "1".into(),
+                        "--out".into(),
+                        o.into(),
+                        "--force".into(),
+                    ]
+                }
+            }),
+            table.clone(),
         ),
     ];
     for (k, (what, args, input)) in cases.iter().enumerate() {

@@ -190,6 +190,177 @@ fn skeleton(data: &[u8], out: &mut Vec<u8>) {
     }
 }
 
+/// A small scanner over one JSON payload for the CSV fast path: the scalars in text order,
+/// with their flattened names (`a.b`, `a[i]`, as [`flatten`] names them) when asked. Strings
+/// are given with their quotes. `None` when the text is not the plain JSON this scanner reads
+/// (then the caller parses it with `serde_json`): malformed, or an object key with an escape.
+struct Scan<'a> {
+    b: &'a [u8],
+    i: usize,
+}
+
+impl<'a> Scan<'a> {
+    fn ws(&mut self) {
+        while self.b.get(self.i).is_some_and(|c| c.is_ascii_whitespace()) {
+            self.i += 1;
+        }
+    }
+
+    /// Skips a string starting at its opening quote; returns its bytes with the quotes.
+    fn string(&mut self) -> Option<&'a [u8]> {
+        let start = self.i;
+        if self.b.get(self.i) != Some(&b'"') {
+            return None;
+        }
+        self.i += 1;
+        loop {
+            match *self.b.get(self.i)? {
+                b'\\' => self.i += 2,
+                b'"' => {
+                    self.i += 1;
+                    return self.b.get(start..self.i);
+                }
+                _ => self.i += 1,
+            }
+        }
+    }
+
+    /// One value; calls `out(name, raw)` per scalar. `path` is `None` when names are not
+    /// needed (the per-message pass), else the prefix (restored on return).
+    fn value(
+        &mut self,
+        path: &mut Option<String>,
+        out: &mut dyn FnMut(Option<&str>, &'a [u8]),
+    ) -> Option<()> {
+        self.ws();
+        match *self.b.get(self.i)? {
+            b'{' => {
+                self.i += 1;
+                self.ws();
+                if self.b.get(self.i) == Some(&b'}') {
+                    self.i += 1;
+                    return Some(());
+                }
+                loop {
+                    self.ws();
+                    let key = self.string()?;
+                    let key = key.get(1..key.len() - 1)?;
+                    if key.contains(&b'\\') {
+                        return None;
+                    }
+                    self.ws();
+                    if self.b.get(self.i) != Some(&b':') {
+                        return None;
+                    }
+                    self.i += 1;
+                    let len = path.as_ref().map_or(0, String::len);
+                    if let Some(p) = path.as_mut() {
+                        if len > 0 {
+                            p.push('.');
+                        }
+                        p.push_str(std::str::from_utf8(key).ok()?);
+                    }
+                    self.value(path, out)?;
+                    if let Some(p) = path.as_mut() {
+                        p.truncate(len);
+                    }
+                    self.ws();
+                    match *self.b.get(self.i)? {
+                        b',' => self.i += 1,
+                        b'}' => {
+                            self.i += 1;
+                            return Some(());
+                        }
+                        _ => return None,
+                    }
+                }
+            }
+            b'[' => {
+                self.i += 1;
+                self.ws();
+                if self.b.get(self.i) == Some(&b']') {
+                    self.i += 1;
+                    return Some(());
+                }
+                let mut k = 0usize;
+                loop {
+                    let len = path.as_ref().map_or(0, String::len);
+                    if let Some(p) = path.as_mut() {
+                        let _ = write!(p, "[{k}]");
+                    }
+                    self.value(path, out)?;
+                    if let Some(p) = path.as_mut() {
+                        p.truncate(len);
+                    }
+                    k += 1;
+                    self.ws();
+                    match *self.b.get(self.i)? {
+                        b',' => self.i += 1,
+                        b']' => {
+                            self.i += 1;
+                            return Some(());
+                        }
+                        _ => return None,
+                    }
+                }
+            }
+            b'"' => {
+                let s = self.string()?;
+                out(path.as_deref(), s);
+                Some(())
+            }
+            _ => {
+                let start = self.i;
+                while self
+                    .b
+                    .get(self.i)
+                    .is_some_and(|c| !matches!(c, b',' | b'}' | b']') && !c.is_ascii_whitespace())
+                {
+                    self.i += 1;
+                }
+                if self.i == start {
+                    return None;
+                }
+                out(path.as_deref(), self.b.get(start..self.i)?);
+                Some(())
+            }
+        }
+    }
+
+    /// The whole payload (one value, then only whitespace).
+    fn all(
+        b: &'a [u8],
+        path: &mut Option<String>,
+        out: &mut dyn FnMut(Option<&str>, &'a [u8]),
+    ) -> Option<()> {
+        let mut s = Scan { b, i: 0 };
+        s.value(path, out)?;
+        s.ws();
+        (s.i == b.len()).then_some(())
+    }
+}
+
+/// A scalar's raw JSON text as a CSV cell, as the `serde_json` path writes it: numbers and
+/// booleans as recorded, `null` empty, strings without their quotes (unescaped when they have
+/// an escape).
+fn raw_cell(raw: &[u8], cell: &mut Vec<u8>) {
+    cell.clear();
+    match raw.first() {
+        Some(b'"') => {
+            let inner = raw.get(1..raw.len().saturating_sub(1)).unwrap_or(&[]);
+            if inner.contains(&b'\\') {
+                if let Ok(s) = serde_json::from_slice::<String>(raw) {
+                    cell.extend_from_slice(s.as_bytes());
+                }
+            } else {
+                cell.extend_from_slice(inner);
+            }
+        }
+        _ if raw == b"null" => {}
+        _ => cell.extend_from_slice(raw),
+    }
+}
+
 fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
     let topic = match &args.channel {
         Some(c) => c.clone(),
@@ -257,17 +428,18 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
         seen.insert(std::mem::take(&mut skel));
         Ok::<(), anyhow::Error>(())
     })?;
-    drop(seen);
-    // Pass 2, the rows.
+    // Pass 2, the rows. Fast path: per distinct skeleton, the column of each scalar in text
+    // order (found once by naming the scalars), then each payload is only scanned. A payload
+    // the scanner does not read goes through `serde_json`.
+    let mut plans: HashMap<Vec<u8>, Option<Vec<usize>>> = HashMap::new();
     write_out(args, |w| {
         let mut out = csv::Writer::from_writer(w);
         let mut header = vec!["log_time_s".to_string()];
         header.extend(columns.iter().cloned());
         out.write_record(&header)?;
-        let mut row: Vec<String> = vec![String::new(); columns.len() + 1];
+        let mut row: Vec<Vec<u8>> = vec![Vec::new(); columns.len() + 1];
         let mut n = 0usize;
         r.try_for_each_message_by_time(&[&topic], |m| {
-            let v = parse(&m)?;
             for cell in row.iter_mut() {
                 cell.clear();
             }
@@ -275,20 +447,56 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
             if let Some(first) = row.first_mut() {
                 let _ = write!(first, "{}.{:09}", t / 1_000_000_000, t % 1_000_000_000);
             }
-            flatten(&mut path, &v, &mut |k, x| {
-                if let Some(slot) = index.get(k).and_then(|&i| row.get_mut(i + 1)) {
-                    use serde_json::Value;
-                    let _ = match x {
-                        Value::Bool(b) => write!(slot, "{b}"),
-                        Value::Number(n) => write!(slot, "{n}"),
-                        Value::String(s) => {
-                            slot.push_str(s);
-                            Ok(())
+            skeleton(&m.data, &mut skel);
+            if !plans.contains_key(&skel) {
+                let mut cols = Vec::new();
+                let mut named = Some(String::new());
+                let ok = Scan::all(&m.data, &mut named, &mut |name, _| {
+                    cols.push(
+                        name.and_then(|k| index.get(k).copied())
+                            .unwrap_or(usize::MAX),
+                    );
+                });
+                let plan = ok
+                    .map(|()| cols)
+                    .filter(|c| c.iter().all(|&i| i != usize::MAX));
+                plans.insert(skel.clone(), plan);
+            }
+            let fast = match plans.get(&skel).and_then(Option::as_ref) {
+                Some(cols) => {
+                    let mut k = 0usize;
+                    let mut none = None;
+                    Scan::all(&m.data, &mut none, &mut |_, raw| {
+                        if let Some(cell) = cols.get(k).and_then(|&i| row.get_mut(i + 1)) {
+                            raw_cell(raw, cell);
                         }
-                        _ => Ok(()),
-                    };
+                        k += 1;
+                    })
+                    .is_some()
+                        && k == cols.len()
                 }
-            });
+                None => false,
+            };
+            if !fast {
+                let v = parse(&m)?;
+                for cell in row.iter_mut().skip(1) {
+                    cell.clear();
+                }
+                flatten(&mut path, &v, &mut |k, x| {
+                    if let Some(slot) = index.get(k).and_then(|&i| row.get_mut(i + 1)) {
+                        use serde_json::Value;
+                        let _ = match x {
+                            Value::Bool(b) => write!(slot, "{b}"),
+                            Value::Number(n) => write!(slot, "{n}"),
+                            Value::String(s) => {
+                                slot.extend_from_slice(s.as_bytes());
+                                Ok(())
+                            }
+                            _ => Ok(()),
+                        };
+                    }
+                });
+            }
             out.write_record(&row)?;
             n += 1;
             Ok::<(), anyhow::Error>(())
@@ -312,4 +520,59 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("wrote {n} records to {}", p.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The scanner's (name, cell) pairs against `serde_json`'s parse through [`flatten`]: the
+    /// same names, the same strings, the same numbers (compared as parsed numbers).
+    #[test]
+    fn the_csv_scanner_names_and_reads_scalars_as_serde_json_does() {
+        let payloads = [
+            r#"{"t_s":0.01,"depth_m":0.2512,"ok":true,"none":null,"n":-3}"#,
+            r#"{"b":{"y":[1,2,{"z":"a\"b\\c"}],"x":"plain"},"a":1e-7,"e":{},"f":[]}"#,
+            r#" { "s" : "x,y" , "u" : 18446744073709551615 , "v" : [ [ 1.5 ] , [ ] ] } "#,
+            r#"{"k":"caf\u00e9","arr":[true,false,null]}"#,
+        ];
+        for p in payloads {
+            let v: serde_json::Value = serde_json::from_str(p).unwrap();
+            let mut want = Vec::new();
+            flatten(&mut String::new(), &v, &mut |k, x| {
+                let cell = match x {
+                    serde_json::Value::Bool(b) => b.to_string(),
+                    serde_json::Value::Number(n) => n.to_string(),
+                    serde_json::Value::String(s) => s.clone(),
+                    _ => String::new(),
+                };
+                want.push((k.to_string(), cell));
+            });
+            let mut got = Vec::new();
+            let mut named = Some(String::new());
+            Scan::all(p.as_bytes(), &mut named, &mut |k, raw| {
+                let mut cell = Vec::new();
+                raw_cell(raw, &mut cell);
+                got.push((k.unwrap().to_string(), String::from_utf8(cell).unwrap()));
+            })
+            .unwrap_or_else(|| panic!("scanner refused {p}"));
+            want.sort();
+            got.sort();
+            assert_eq!(got.len(), want.len(), "{p}");
+            for ((gk, gc), (wk, wc)) in got.iter().zip(&want) {
+                assert_eq!(gk, wk, "{p}");
+                match (gc.parse::<f64>(), wc.parse::<f64>()) {
+                    (Ok(a), Ok(b)) => assert_eq!(a, b, "{p}: {gk}"),
+                    _ => assert_eq!(gc, wc, "{p}: {gk}"),
+                }
+            }
+        }
+        // Not plain JSON: refused, so the caller falls back to serde_json.
+        for bad in [r#"{"a":1"#, r#"{"a\u0041":1}"#, r#"{"a":1} x"#, r#"{"a":}"#] {
+            assert!(
+                Scan::all(bad.as_bytes(), &mut Some(String::new()), &mut |_, _| {}).is_none(),
+                "{bad}"
+            );
+        }
+    }
 }

@@ -265,20 +265,30 @@ fn interface_down_up_reported(env: &Env) -> Result<()> {
     rt.block_on(async {
         let bus = SocketCanBus::open(&env.iface, &SocketCanOptions::default())?;
         env.run_ok(env.command("ip").args(["link", "set", "down", &env.iface]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
-            .await
-            .context("no down event")??;
-        ensure!(matches!(ev, BusEvent::InterfaceDown { .. }), "got {ev:?}");
-        env.run_ok(env.command("ip").args(["link", "set", "up", &env.iface]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
-            .await
-            .context("no up event")??;
-        ensure!(ev == BusEvent::InterfaceUp, "got {ev:?}");
-        env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
-        let (f, _) = next_frame(&bus, Duration::from_secs(20)).await?;
-        ensure!(f.id() == 0x0CFE_48F0);
-        Ok(())
+        down_then_up_then_a_frame(env, &bus, "no down event").await
     })
+}
+
+/// With the interface just set down: `recv` reports the down; after `ip link set up` it
+/// reports the up, and the next event is the frame cansend puts on the bus (no second, stale
+/// down in between).
+async fn down_then_up_then_a_frame(env: &Env, bus: &SocketCanBus, no_down: &str) -> Result<()> {
+    let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+        .await
+        .with_context(|| no_down.to_string())??;
+    ensure!(matches!(ev, BusEvent::InterfaceDown { .. }), "got {ev:?}");
+    env.run_ok(env.command("ip").args(["link", "set", "up", &env.iface]))?;
+    let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
+        .await
+        .context("no up event")??;
+    ensure!(ev == BusEvent::InterfaceUp, "got {ev:?}");
+    env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
+    let (f, _) = next_frame(bus, Duration::from_secs(20)).await?;
+    ensure!(
+        f.id() == 0x0CFE_48F0,
+        "expected the cansend frame, got {f:?}"
+    );
+    Ok(())
 }
 
 /// The kernel keeps one socket error (ENETDOWN from raw.c `raw_notify`) and the first system
@@ -297,23 +307,12 @@ fn send_takes_the_socket_error(env: &Env) -> Result<()> {
                 other => bail!("send on a down interface gave {other:?}"),
             }
         }
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
-            .await
-            .context("no down event after the sends took the socket error")??;
-        ensure!(matches!(ev, BusEvent::InterfaceDown { .. }), "got {ev:?}");
-        env.run_ok(env.command("ip").args(["link", "set", "up", &env.iface]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
-            .await
-            .context("no up event")??;
-        ensure!(ev == BusEvent::InterfaceUp, "got {ev:?}");
-        env.run_ok(env.command("cansend").args([&env.iface, WBSD]))?;
-        let ev = tokio::time::timeout(Duration::from_secs(20), bus.recv())
-            .await
-            .context("no frame after up")??;
-        ensure!(
-            matches!(&ev, BusEvent::Frame { frame, .. } if frame.id() == 0x0CFE_48F0),
-            "expected the cansend frame right after up, got {ev:?}"
-        );
+        down_then_up_then_a_frame(
+            env,
+            &bus,
+            "no down event after the sends took the socket error",
+        )
+        .await?;
         ensure!(
             bus.stats().tx_failed == 3,
             "tx_failed {}",

@@ -60,8 +60,25 @@ fn invalid(msg: String) -> io::Error {
     io::Error::new(io::ErrorKind::InvalidInput, msg)
 }
 
-/// Opens `path` for reading if it is a regular file within the limit; returns it and its size.
-pub fn open_regular(path: &Path, limit: u64) -> io::Result<(File, u64)> {
+/// Why a path could not be opened as an input file.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The path names something that is not a regular file (`kind`: "a directory", "a FIFO
+    /// (named pipe)", "a character device", ...).
+    #[error("is {kind}, not a regular file: give the path of a file")]
+    NotRegular {
+        /// What it is instead.
+        kind: &'static str,
+    },
+    /// The open or the `fstat` failed.
+    #[error(transparent)]
+    Io(#[from] io::Error),
+}
+
+/// Opens `path` for reading if it is a regular file, of any size (recordings: their readers
+/// stream); returns it and its size. Opened with `O_NONBLOCK` so a FIFO does not block, then
+/// checked on the descriptor.
+pub fn open_regular_file(path: &Path) -> Result<(File, u64), OpenError> {
     let file = OpenOptions::new()
         .read(true)
         .custom_flags(libc::O_NONBLOCK)
@@ -69,19 +86,27 @@ pub fn open_regular(path: &Path, limit: u64) -> io::Result<(File, u64)> {
     let meta = file.metadata()?;
     let ft = meta.file_type();
     if !ft.is_file() {
-        return Err(invalid(format!(
-            "is {}, not a regular file: give the path of a file",
-            kind_name(ft)
-        )));
+        return Err(OpenError::NotRegular {
+            kind: kind_name(ft),
+        });
     }
-    if meta.len() > limit {
+    Ok((file, meta.len()))
+}
+
+/// Opens `path` for reading if it is a regular file within the limit; returns it and its size.
+pub fn open_regular(path: &Path, limit: u64) -> io::Result<(File, u64)> {
+    let (file, len) = match open_regular_file(path) {
+        Ok(f) => f,
+        Err(OpenError::Io(e)) => return Err(e),
+        Err(e @ OpenError::NotRegular { .. }) => return Err(invalid(e.to_string())),
+    };
+    if len > limit {
         return Err(invalid(format!(
-            "is {} bytes, over the input size limit of {} (raise it with --max-input-mib)",
-            meta.len(),
+            "is {len} bytes, over the input size limit of {} (raise it with --max-input-mib)",
             format_bytes(limit)
         )));
     }
-    Ok((file, meta.len()))
+    Ok((file, len))
 }
 
 /// Reads a regular file of at most [`max_input_bytes`].

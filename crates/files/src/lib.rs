@@ -16,7 +16,7 @@
 pub mod input;
 pub mod output;
 
-pub use input::{read, read_to_string};
+pub use input::{OpenError, open_regular_file, read, read_to_string};
 pub use output::{
     AtomicFile, LockedPartial, OutputError, check_output, check_outputs, check_recording_output,
     partial_path, same_file, unique_path,

@@ -10,7 +10,7 @@
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
 use std::fs::File;
-use std::os::unix::fs::{FileExt, FileTypeExt};
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -945,46 +945,21 @@ const RECORD_LENGTH_LIMIT: usize = 1 << 30;
 
 /// Opens `path` for reading after checking that it is a regular file: a FIFO would block the
 /// open (and then stream without end), a device such as `/dev/zero` never ends, a directory
-/// cannot be read. The check is repeated on the opened descriptor.
+/// cannot be read ([`hitchbench_files::open_regular_file`]: opened without blocking, checked on
+/// the opened descriptor).
 fn open_file(path: &Path) -> Result<Source, RecordError> {
-    let io = |action: &'static str| {
-        move |source: std::io::Error| RecordError::Io {
-            path: path.to_path_buf(),
-            action,
-            source,
-        }
-    };
-    let not_file = |ft: std::fs::FileType| {
-        let kind = if ft.is_dir() {
-            "a directory"
-        } else if ft.is_fifo() {
-            "a FIFO (named pipe)"
-        } else if ft.is_char_device() {
-            "a character device"
-        } else if ft.is_block_device() {
-            "a block device"
-        } else if ft.is_socket() {
-            "a socket"
-        } else {
-            "not a regular file"
-        };
-        RecordError::NotAFile {
+    match hitchbench_files::open_regular_file(path) {
+        Ok((file, _)) => Ok(Source::File(Arc::new(file))),
+        Err(hitchbench_files::OpenError::NotRegular { kind }) => Err(RecordError::NotAFile {
             path: path.to_path_buf(),
             kind,
-        }
-    };
-    let meta = std::fs::metadata(path).map_err(io("opening the recording"))?;
-    if !meta.is_file() {
-        return Err(not_file(meta.file_type()));
+        }),
+        Err(hitchbench_files::OpenError::Io(source)) => Err(RecordError::Io {
+            path: path.to_path_buf(),
+            action: "opening the recording",
+            source,
+        }),
     }
-    let file = File::open(path).map_err(io("opening the recording"))?;
-    let meta = file
-        .metadata()
-        .map_err(io("reading the recording's file type"))?;
-    if !meta.is_file() {
-        return Err(not_file(meta.file_type()));
-    }
-    Ok(Source::File(Arc::new(file)))
 }
 
 /// The summary section (via `mcap::sans_io::SummaryReader`, seeking in the file).

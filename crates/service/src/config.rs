@@ -387,6 +387,9 @@ impl RunConfig {
             Some(t) => {
                 let (text, label, dir) = section_text(&mut input_files, Some(t), &base, "field", "", &section("field"))?;
                 let is_csv = label.to_ascii_lowercase().ends_with(".csv");
+                if !is_csv {
+                    input_files.extend(field_csv_reference(&text, &dir));
+                }
                 let f = if is_csv {
                     FieldProfile::from_csv_str(&text, &label)
                 } else {
@@ -528,6 +531,11 @@ impl RunConfig {
                 source,
             })?;
             self.input_files.push(p.clone());
+            if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+                let text = String::from_utf8_lossy(&bytes);
+                let dir = p.parent().map(Path::to_path_buf).unwrap_or_default();
+                self.input_files.extend(field_csv_reference(&text, &dir));
+            }
             self.field = FieldProfile::from_path(p).map_err(|source| ConfigError::Field {
                 at: p.display().to_string(),
                 source: Box::new(source),
@@ -615,6 +623,17 @@ impl RunConfig {
 
 /// The text of a section: its `file` (read, relative to `base`) or its embedded keys
 /// (re-serialised), or `default` when the section is absent. Returns text, label, folder.
+/// The CSV table a TOML field names with `csv = "..."` (relative to the field's folder), so
+/// that an output path is checked against it too. `None` when the text is no TOML table or has
+/// no `csv` string: the field loader reports those.
+fn field_csv_reference(text: &str, dir: &Path) -> Option<PathBuf> {
+    let table: toml::Table = text.parse().ok()?;
+    match table.get("csv") {
+        Some(toml::Value::String(f)) => Some(dir.join(f)),
+        _ => None,
+    }
+}
+
 fn section_text(
     inputs: &mut Vec<PathBuf>,
     table: Option<&toml::Table>,

@@ -169,23 +169,51 @@ fn flatten(path: &mut String, v: &serde_json::Value, f: &mut dyn FnMut(&str, &se
 /// per distinct skeleton.
 fn skeleton(data: &[u8], out: &mut Vec<u8>) {
     out.clear();
-    let mut in_string = false;
-    let mut escaped = false;
-    for &b in data {
-        if in_string {
-            out.push(b);
-            if escaped {
-                escaped = false;
-            } else if b == b'\\' {
-                escaped = true;
-            } else if b == b'"' {
-                in_string = false;
-            }
-        } else if b == b'"' {
-            in_string = true;
-            out.push(b);
-        } else if matches!(b, b'{' | b'}' | b'[' | b']' | b':' | b',') {
-            out.push(b);
+    let mut i = 0;
+    while i < data.len() {
+        // Skip the bytes that are not kept (digits, signs, letters of literals, whitespace)
+        // in a tight loop; stop at a structural byte or a quote.
+        let Some(k) = data
+            .get(i..)
+            .and_then(|rest| rest.iter().position(|&c| KEPT[usize::from(c)]))
+        else {
+            break;
+        };
+        i += k;
+        if data.get(i) == Some(&b'"') {
+            let end = string_end(data, i).unwrap_or(data.len());
+            out.extend_from_slice(data.get(i..end).unwrap_or(&[]));
+            i = end;
+        } else {
+            out.extend_from_slice(data.get(i..=i).unwrap_or(&[]));
+            i += 1;
+        }
+    }
+}
+
+/// The bytes [`skeleton`] keeps outside strings, and the quote that opens one.
+const KEPT: [bool; 256] = {
+    let mut t = [false; 256];
+    let kept = *b"{}[]:,\"";
+    let mut i = 0;
+    while i < kept.len() {
+        t[kept[i] as usize] = true;
+        i += 1;
+    }
+    t
+};
+
+/// The index just past the string that opens with the quote at `start` (`None` when it is
+/// not closed): the next `"` not escaped by a `\`, found with `memchr`.
+fn string_end(data: &[u8], start: usize) -> Option<usize> {
+    let mut i = start + 1;
+    loop {
+        let k = memchr::memchr2(b'"', b'\\', data.get(i..)?)?;
+        i += k;
+        if data.get(i) == Some(&b'\\') {
+            i += 2;
+        } else {
+            return Some(i + 1);
         }
     }
 }
@@ -212,17 +240,9 @@ impl<'a> Scan<'a> {
         if self.b.get(self.i) != Some(&b'"') {
             return None;
         }
-        self.i += 1;
-        loop {
-            match *self.b.get(self.i)? {
-                b'\\' => self.i += 2,
-                b'"' => {
-                    self.i += 1;
-                    return self.b.get(start..self.i);
-                }
-                _ => self.i += 1,
-            }
-        }
+        let end = string_end(self.b, start)?;
+        self.i = end;
+        self.b.get(start..end)
     }
 
     /// One value; calls `out(name, raw)` per scalar. `path` is `None` when names are not
@@ -318,10 +338,11 @@ impl<'a> Scan<'a> {
                 {
                     self.i += 1;
                 }
-                if self.i == start {
+                let raw = self.b.get(start..self.i)?;
+                if !plain_scalar(raw) {
                     return None;
                 }
-                out(path.as_deref(), self.b.get(start..self.i)?);
+                out(path.as_deref(), raw);
                 Some(())
             }
         }
@@ -338,6 +359,43 @@ impl<'a> Scan<'a> {
         s.ws();
         (s.i == b.len()).then_some(())
     }
+}
+
+/// `true`, `false`, `null` or a JSON number (`-? int frac? exp?`, checked by its grammar), so
+/// that the fast path writes only what `serde_json` would have accepted.
+fn plain_scalar(raw: &[u8]) -> bool {
+    if matches!(raw, b"true" | b"false" | b"null") {
+        return true;
+    }
+    let mut i = usize::from(raw.first() == Some(&b'-'));
+    let digits = |i: &mut usize| {
+        let s = *i;
+        while raw.get(*i).is_some_and(u8::is_ascii_digit) {
+            *i += 1;
+        }
+        *i - s
+    };
+    let int_start = i;
+    let n = digits(&mut i);
+    if n == 0 || (n > 1 && raw.get(int_start) == Some(&b'0')) {
+        return false;
+    }
+    if raw.get(i) == Some(&b'.') {
+        i += 1;
+        if digits(&mut i) == 0 {
+            return false;
+        }
+    }
+    if matches!(raw.get(i), Some(b'e' | b'E')) {
+        i += 1;
+        if matches!(raw.get(i), Some(b'+' | b'-')) {
+            i += 1;
+        }
+        if digits(&mut i) == 0 {
+            return false;
+        }
+    }
+    i == raw.len()
 }
 
 /// A scalar's raw JSON text as a CSV cell, as the `serde_json` path writes it: numbers and
@@ -411,13 +469,15 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
     let mut columns: Vec<String> = Vec::new();
     let mut index: HashMap<String, usize> = HashMap::new();
     let mut seen: HashSet<Vec<u8>> = HashSet::new();
+    let mut last_seen: Vec<u8> = Vec::new();
     let mut skel = Vec::new();
     let mut path = String::new();
     r.try_for_each_message_by_time(&[&topic], |m| {
         skeleton(&m.data, &mut skel);
-        if seen.contains(&skel) {
+        if skel == last_seen || seen.contains(&skel) {
             return Ok(());
         }
+        last_seen.clone_from(&skel);
         let v = parse(&m)?;
         flatten(&mut path, &v, &mut |k, _| {
             if !index.contains_key(k) {
@@ -431,7 +491,9 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
     // Pass 2, the rows. Fast path: per distinct skeleton, the column of each scalar in text
     // order (found once by naming the scalars), then each payload is only scanned. A payload
     // the scanner does not read goes through `serde_json`.
-    let mut plans: HashMap<Vec<u8>, Option<Vec<usize>>> = HashMap::new();
+    let mut plans: Vec<Option<Vec<usize>>> = Vec::new();
+    let mut plan_of: HashMap<Vec<u8>, usize> = HashMap::new();
+    let mut last: Option<(Vec<u8>, usize)> = None;
     write_out(args, |w| {
         let mut out = csv::Writer::from_writer(w);
         let mut header = vec!["log_time_s".to_string()];
@@ -448,21 +510,35 @@ fn export_csv(r: &RecordingReader, args: &Args) -> Result<usize> {
                 let _ = write!(first, "{}.{:09}", t / 1_000_000_000, t % 1_000_000_000);
             }
             skeleton(&m.data, &mut skel);
-            if !plans.contains_key(&skel) {
-                let mut cols = Vec::new();
-                let mut named = Some(String::new());
-                let ok = Scan::all(&m.data, &mut named, &mut |name, _| {
-                    cols.push(
-                        name.and_then(|k| index.get(k).copied())
-                            .unwrap_or(usize::MAX),
-                    );
-                });
-                let plan = ok
-                    .map(|()| cols)
-                    .filter(|c| c.iter().all(|&i| i != usize::MAX));
-                plans.insert(skel.clone(), plan);
-            }
-            let fast = match plans.get(&skel).and_then(Option::as_ref) {
+            // Consecutive payloads mostly share a skeleton: compare with the last one before
+            // hashing.
+            let pi = match &last {
+                Some((k, i)) if *k == skel => *i,
+                _ => {
+                    let i = match plan_of.get(&skel) {
+                        Some(&i) => i,
+                        None => {
+                            let mut cols = Vec::new();
+                            let mut named = Some(String::new());
+                            let ok = Scan::all(&m.data, &mut named, &mut |name, _| {
+                                cols.push(
+                                    name.and_then(|k| index.get(k).copied())
+                                        .unwrap_or(usize::MAX),
+                                );
+                            });
+                            let plan = ok
+                                .map(|()| cols)
+                                .filter(|c| c.iter().all(|&i| i != usize::MAX));
+                            plans.push(plan);
+                            plan_of.insert(skel.clone(), plans.len() - 1);
+                            plans.len() - 1
+                        }
+                    };
+                    last = Some((skel.clone(), i));
+                    i
+                }
+            };
+            let fast = match plans.get(pi).and_then(Option::as_ref) {
                 Some(cols) => {
                     let mut k = 0usize;
                     let mut none = None;
@@ -568,7 +644,18 @@ mod tests {
             }
         }
         // Not plain JSON: refused, so the caller falls back to serde_json.
-        for bad in [r#"{"a":1"#, r#"{"a\u0041":1}"#, r#"{"a":1} x"#, r#"{"a":}"#] {
+        for bad in [
+            r#"{"a":1"#,
+            r#"{"a\u0041":1}"#,
+            r#"{"a":1} x"#,
+            r#"{"a":}"#,
+            r#"{"a":1.2.3}"#,
+            r#"{"a":tru}"#,
+            r#"{"a":01}"#,
+            r#"{"a":-}"#,
+            r#"{"a":1e}"#,
+            r#"{"a":"x\"}"#,
+        ] {
             assert!(
                 Scan::all(bad.as_bytes(), &mut Some(String::new()), &mut |_, _| {}).is_none(),
                 "{bad}"

@@ -153,7 +153,11 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
     std::thread::sleep(Duration::from_secs(1));
-    let lines = dump.stop()?;
+    let mut lines = dump.stop()?;
+    // candump's socket can get two frames of different senders in the other order than they
+    // went on the bus (per-CPU receive backlogs in the 2-vCPU VM); their kernel timestamps
+    // keep the bus order, so order by them (a stable sort: equal stamps keep candump's order).
+    lines.sort_by(|a, b| a.timestamp_s.total_cmp(&b.timestamp_s));
     let steps = s["steps"].as_u64().unwrap_or(0);
     // Steps at t = 0, 0.01, ..., 2.00 s.
     ensure!(steps == 201, "2 s at 10 ms: {steps} steps");

@@ -491,10 +491,12 @@ impl Bus for SocketCanBus {
                 source,
             })?;
             let got = guard.try_io(|_| self.recv_raw());
-            if let Ok(r) = &got {
-                let stale = self.stale_enetdown.swap(false, Ordering::Relaxed);
-                if stale
-                    && matches!(r, Err(e) if e.raw_os_error() == Some(libc::ENETDOWN))
+            // Only after a down reported from a send: a plain load per frame otherwise.
+            if let Ok(r) = &got
+                && self.stale_enetdown.load(Ordering::Relaxed)
+            {
+                self.stale_enetdown.store(false, Ordering::Relaxed);
+                if matches!(r, Err(e) if e.raw_os_error() == Some(libc::ENETDOWN))
                     && iface_is_up(&self.iface) == Some(true)
                 {
                     continue;

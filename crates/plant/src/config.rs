@@ -104,6 +104,10 @@ pub struct PlantConfig {
     /// Engine and driveline, or a prescribed wheel speed (see [`crate::driveline`]).
     #[serde(default)]
     pub driveline: crate::driveline::DrivelineConfig,
+    /// Longitudinal motion: quasi-static or with mass and tyre relaxation (see
+    /// [`crate::vehicle`]).
+    #[serde(default)]
+    pub vehicle: crate::vehicle::VehicleConfig,
 }
 
 impl PlantConfig {
@@ -132,7 +136,8 @@ impl PlantConfig {
         validate_actuator("actuator", &self.actuator)?;
         self.solver.validate("solver")?;
         self.dynamics.validate("dynamics")?;
-        self.driveline.validate("driveline")
+        self.driveline.validate("driveline")?;
+        self.vehicle.validate("vehicle")
     }
 
     /// Total mass of all six bodies [kg].

@@ -31,6 +31,7 @@
 //! output).
 
 use crate::config::{ConfigError, check_range};
+use crate::vehicle::WheelDrive;
 use serde::{Deserialize, Serialize};
 
 /// rad/s per rpm.
@@ -307,15 +308,44 @@ impl EngineState {
         if dt_s <= 0.0 || !load_torque_nm.is_finite() {
             return false;
         }
+        let WheelDrive::Engine {
+            wheel_rad_s,
+            torque_nm,
+            stiffness_nm_s,
+            inertia_kg_m2,
+        } = self.drive(cfg)
+        else {
+            return false;
+        };
+        let w = wheel_rad_s
+            + dt_s * (torque_nm - load_torque_nm) / (inertia_kg_m2 + dt_s * stiffness_nm_s);
+        self.set_wheel_speed(cfg, w)
+    }
+
+    /// The engine's drive at the wheel shaft at the present speed: `eta i T_e`, its stiffness
+    /// `k = -d(eta i T_e)/dw >= 0` and the reflected inertia `J = J_e i^2 + J_w`.
+    pub fn drive(&self, cfg: &DrivelineConfig) -> WheelDrive {
         let i = cfg.ratio();
         let eta = cfg.efficiency;
-        let j = cfg.engine_inertia_kg_m2 * i * i + cfg.wheel_inertia_kg_m2;
         let n_rpm = self.wheel_rad_s * i / RAD_S_PER_RPM;
         let (t_e, dt_dn) = cfg.engine_torque(n_rpm);
         // dT_wheel/dw = eta i dT_e/dn dn/dw, dn/dw = i / RAD_S_PER_RPM.
-        let k = (-eta * i * dt_dn * i / RAD_S_PER_RPM).max(0.0);
-        let w = self.wheel_rad_s + dt_s * (eta * i * t_e - load_torque_nm) / (j + dt_s * k);
-        self.wheel_rad_s = w.max(0.0);
+        WheelDrive::Engine {
+            wheel_rad_s: self.wheel_rad_s,
+            torque_nm: eta * i * t_e,
+            stiffness_nm_s: (-eta * i * dt_dn * i / RAD_S_PER_RPM).max(0.0),
+            inertia_kg_m2: cfg.engine_inertia_kg_m2 * i * i + cfg.wheel_inertia_kg_m2,
+        }
+    }
+
+    /// Takes the wheel speed `w_rad_s` at the end of a step: the engine speed follows, the
+    /// torque is the one the step used; below the stall speed the engine stalls (module docs).
+    /// Returns true when it stalled now.
+    pub fn set_wheel_speed(&mut self, cfg: &DrivelineConfig, w_rad_s: f64) -> bool {
+        let i = cfg.ratio();
+        let n_rpm = self.wheel_rad_s * i / RAD_S_PER_RPM;
+        let t_e = cfg.engine_torque(n_rpm).0;
+        self.wheel_rad_s = w_rad_s.max(0.0);
         self.engine_rad_s = self.wheel_rad_s * i;
         self.engine_torque_nm = t_e;
         if self.engine_rad_s < cfg.stall_speed_rpm * RAD_S_PER_RPM {

@@ -20,6 +20,7 @@ pub mod plough;
 pub mod slip;
 pub mod soil;
 pub mod tire;
+pub mod vehicle;
 
 /// Standard gravity [m/s^2].
 pub const G_MPS2: f64 = 9.806_65;

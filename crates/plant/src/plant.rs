@@ -52,6 +52,7 @@ use crate::plough::{
 };
 use crate::soil::Soil;
 use crate::tire::{BrixiusConstants, mobility_number, mrr, rolling_radius_m};
+use crate::vehicle::{DrivenTyres, Motion, MotionLoads, VehicleState, WheelDrive};
 use thiserror::Error;
 
 /// Errors building a plant or solving an operating point.
@@ -372,6 +373,10 @@ pub struct Plant {
     dyn_terms: Option<DynamicTerms>,
     /// The engine (`drive = "engine"`; None with a prescribed wheel speed).
     engine: Option<EngineState>,
+    /// Ground speed and slip as states (`[vehicle]` motion dynamic; None: quasi-static).
+    vehicle: Option<VehicleState>,
+    /// External drawbar load [N] ([`Plant::set_drawbar_load_n`]; dynamic motion only).
+    drawbar_n: f64,
     /// The field's soil-force fluctuation and each body's CV (see [`body_cv`]), when the field
     /// has one with a CV above 0.
     fluctuation: Option<(Fluctuation, f64)>,
@@ -464,6 +469,11 @@ type Samples = ([FieldSample; 2], ContactSurfaces);
 struct Solved {
     warm: Warm,
     outputs: PlantOutputs,
+    /// The pull demand the driven tyres must give (draught, non-driven rolling resistance)
+    /// [N].
+    pull_n: f64,
+    /// The axles' x positions [m] (front, rear).
+    axle_x_m: [f64; 2],
 }
 
 impl Plant {
@@ -550,6 +560,8 @@ impl Plant {
             dynamics: None,
             dyn_terms: None,
             engine: None,
+            vehicle: None,
+            drawbar_n: 0.0,
             fluctuation: None,
             stones: None,
         };
@@ -581,6 +593,15 @@ impl Plant {
             let e = EngineState::steady(&plant.config.driveline, 0.0);
             report_engine(&e, &mut plant.state.outputs);
             plant.engine = Some(e);
+        }
+        if plant
+            .config
+            .vehicle
+            .motion_for(plant.config.driveline.drive)
+            == Motion::Dynamic
+        {
+            // At rest, the tyres unstrained.
+            plant.vehicle = Some(VehicleState::default());
         }
         Ok(plant)
     }
@@ -714,6 +735,12 @@ impl Plant {
             }
             None => 0.0,
         };
+        // Dynamic motion: the pose is solved at the ground speed state; quasi-static: at the
+        // wheel speed, the slip solved with it.
+        let speed = match &self.vehicle {
+            Some(v) => SpeedSpec::Ground(v.ground_speed_mps),
+            None => SpeedSpec::Wheel(omega),
+        };
         let prev = self.state.outputs;
         let distance = prev.distance_m + prev.ground_speed_mps * dt;
         let mut warm = self.state.warm;
@@ -728,7 +755,7 @@ impl Plant {
             self.settled = !self.extrapolate(&mut warm, &q_prev, v_prev, dt / dt_prev);
         }
         let last = (self.state.warm.q, self.state.warm.ground_speed_mps);
-        let mut result = self.solve_steady(distance, position, SpeedSpec::Wheel(omega), warm);
+        let mut result = self.solve_steady(distance, position, speed, warm);
         if self.config.solver.coupling == Coupling::Newton
             && (position - prev.hitch_position_fraction).abs() < HITCH_STEP_FOR_JUMP_CHECK
             && let Ok(solved) = &result
@@ -739,7 +766,7 @@ impl Plant {
             // still a step moves the pose by millimetres; the fixed point from the same start
             // decides. (A jump of a measured hitch input may move it far: not checked.)
             self.mb.reset_factorisation();
-            result = self.solve_coupled(distance, position, SpeedSpec::Wheel(omega), warm, false);
+            result = self.solve_coupled(distance, position, speed, warm, false);
             self.stats.fell_back = true;
         }
         if let (HitchInput::Command(_) | HitchInput::Valve(_), Ok(solved)) = (inputs.hitch, &result)
@@ -750,12 +777,10 @@ impl Plant {
             // The lift cannot give the torque this position needs: the hitch does not rise
             // (the relief valve opens); it stays where it was, flagged.
             let held = first_order.set_measured(prev.hitch_position_fraction);
-            result = self
-                .solve_steady(distance, held, SpeedSpec::Wheel(omega), warm)
-                .map(|mut s| {
-                    s.outputs.flags.lift_capacity_exceeded = true;
-                    s
-                });
+            result = self.solve_steady(distance, held, speed, warm).map(|mut s| {
+                s.outputs.flags.lift_capacity_exceeded = true;
+                s
+            });
         }
         match result {
             Ok(mut solved) => {
@@ -777,7 +802,9 @@ impl Plant {
                         solved.outputs.cab_vertical_acceleration_mps2 = h.acceleration(CAB);
                     }
                 }
-                if let Some(e) = &mut self.engine {
+                if self.vehicle.is_some() {
+                    self.advance_vehicle(&mut solved, omega, dt);
+                } else if let Some(e) = &mut self.engine {
                     e.advance(&self.config.driveline, solved.outputs.wheel_torque_nm, dt);
                     report_engine(e, &mut solved.outputs);
                 }
@@ -801,6 +828,72 @@ impl Plant {
                 out
             }
         }
+    }
+
+    /// Dynamic motion (see [`crate::vehicle`]): advances ground speed, slip and (engine
+    /// drive) wheel speed over the step against the pull demand of `solved`, and reports
+    /// them in its outputs. `omega` is the prescribed wheel speed (without an engine).
+    fn advance_vehicle(&mut self, solved: &mut Solved, omega: f64, dt: f64) {
+        let Some(mut st) = self.vehicle else {
+            return;
+        };
+        let r = self.rolling_radius_m;
+        let o = &solved.outputs;
+        let tyres = DrivenTyres {
+            loads_n: o.axle_loads_n,
+            mobility_numbers: o.mobility_numbers,
+            driven: o.driven_axles,
+        };
+        let [xf, xr] = solved.axle_x_m;
+        let grade = if self.config.vehicle.grade && (xf - xr).abs() > 0.1 {
+            (self.sample(xf).surface_height_m - self.sample(xr).surface_height_m) / (xf - xr)
+        } else {
+            0.0
+        };
+        let loads = MotionLoads {
+            tyres,
+            pull_n: solved.pull_n,
+            drawbar_n: self.drawbar_n,
+            grade,
+            rolling_radius_m: r,
+            mass_kg: self.config.total_mass_kg(),
+            relaxation_length_m: self.config.vehicle.relaxation_length_m,
+        };
+        let wheel = match &self.engine {
+            Some(e) if !e.stalled => e.drive(&self.config.driveline),
+            // A stalled engine holds the wheels.
+            Some(_) => WheelDrive::Prescribed(0.0),
+            None => WheelDrive::Prescribed(omega),
+        };
+        let mut w = st.advance(&self.traction, &loads, wheel, dt);
+        if let Some(e) = &mut self.engine {
+            if !e.stalled {
+                e.set_wheel_speed(&self.config.driveline, w);
+            }
+            w = e.wheel_rad_s;
+            report_engine(e, &mut solved.outputs);
+        }
+        self.vehicle = Some(st);
+        let o = &mut solved.outputs;
+        o.ground_speed_mps = st.ground_speed_mps;
+        o.slip = st.slip;
+        o.wheel_speed_mps = crate::slip::wheel_speed_mps(w, r);
+        o.wheel_torque_nm = r * tyres.gross_n(&self.traction, st.slip).0;
+        solved.warm.ground_speed_mps = st.ground_speed_mps;
+    }
+
+    /// An external drawbar load (a load car, a trailed implement) [N], held until changed;
+    /// it loads the tractor with dynamic motion only ([`crate::vehicle`]).
+    pub fn set_drawbar_load_n(&mut self, drawbar_n: f64) -> Result<(), PlantError> {
+        if !(drawbar_n.is_finite() && drawbar_n.abs() <= 1e6) {
+            return Err(PlantError::BadInput {
+                what: "drawbar load [N]",
+                value: drawbar_n,
+                expected: "-1e6 ..= 1e6",
+            });
+        }
+        self.drawbar_n = drawbar_n;
+        Ok(())
     }
 
     /// Linear extrapolation of the warm start (pose with x relative to the tractor, ground
@@ -1579,6 +1672,8 @@ impl Plant {
                 ground_speed_mps: e.ground,
             },
             outputs,
+            pull_n: e.pull,
+            axle_x_m: e.axle_x_m,
         })
     }
 }

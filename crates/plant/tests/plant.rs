@@ -495,6 +495,22 @@ fn config_errors_name_the_key_and_the_range() {
         .expect_err("must fail")
         .to_string();
     assert!(msg.contains("plough.share_tips_m"), "{msg}");
+
+    for (from, to, key) in [
+        (
+            "relaxation_length_m = 0.5",
+            "relaxation_length_m = 0.0",
+            "vehicle.relaxation_length_m",
+        ),
+        ("# motion = \"dynamic\"", "motion = \"rolling\"", "motion"),
+    ] {
+        let bad = DEFAULT_TOML.replace(from, to);
+        assert_ne!(bad, DEFAULT_TOML, "{from} is in default.toml");
+        let msg = PlantConfig::from_toml_str(&bad, "x.toml")
+            .expect_err("must fail")
+            .to_string();
+        assert!(msg.contains(key) && msg.contains("expected"), "{msg}");
+    }
 }
 
 #[test]

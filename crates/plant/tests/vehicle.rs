@@ -1,0 +1,390 @@
+//! Vehicle motion (issue 15 item 3, `[vehicle] motion = "dynamic"`): ground speed and slip
+//! are states of the tractor's mass and the tyres' relaxation length (crates/plant/src/vehicle.rs).
+//!
+//! The numbers to compare against are computed here: the mass from the configured masses,
+//! the traction curve from the Brixius equations at the recorded axle loads and mobility
+//! numbers, the engine from its configured table and droop; the reference trajectories are
+//! fourth-order Runge-Kutta solutions at 0.1 ms of the equations of motion written out here:
+//!
+//!   m dv/dt = N(s) - P - F_db,   sigma ds/dt = w r (1 - s) - v,
+//!   J dw/dt = eta i T_e(i w) - r G(s)   (engine drive; else w is given).
+
+use hitchbench_plant::config::{DynamicsModel, PlantConfig};
+use hitchbench_plant::driveline::{Drive, RAD_S_PER_RPM};
+use hitchbench_plant::field::FieldProfile;
+use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
+use hitchbench_plant::tire::{BrixiusConstants, gtr, ntr};
+use hitchbench_plant::vehicle::Motion;
+use std::path::Path;
+
+const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
+
+fn config(drive: Drive, motion: Motion) -> PlantConfig {
+    let mut cfg =
+        PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config is valid");
+    cfg.dynamics.model = DynamicsModel::Static;
+    cfg.driveline.drive = drive;
+    cfg.vehicle.motion = Some(motion);
+    cfg
+}
+
+fn inputs(position: f64, wheel_rad_s: f64) -> PlantInputs {
+    PlantInputs {
+        hitch: HitchInput::Measured(position),
+        wheel_angular_speed_rad_s: wheel_rad_s,
+    }
+}
+
+/// The driven tyres' net (NTR) and gross (GTR) traction at slip `s` [N], Brixius at the
+/// recorded loads and mobility numbers.
+fn traction(c: &BrixiusConstants, o: &PlantOutputs, s: f64) -> (f64, f64) {
+    let (mut n, mut g) = (0.0, 0.0);
+    for j in 0..2 {
+        if o.driven_axles[j] && o.axle_loads_n[j] > 0.0 {
+            n += o.axle_loads_n[j] * ntr(c, o.mobility_numbers[j], s);
+            g += o.axle_loads_n[j] * gtr(c, o.mobility_numbers[j], s);
+        }
+    }
+    (n, g)
+}
+
+/// The full-load table, linear, flat outside (as configured).
+fn table_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
+    let t = &cfg.driveline.full_load_torque_nm;
+    if n_rpm <= t[0][0] {
+        return t[0][1];
+    }
+    for w in t.windows(2) {
+        if n_rpm <= w[1][0] {
+            return w[0][1] + (w[1][1] - w[0][1]) * (n_rpm - w[0][0]) / (w[1][0] - w[0][0]);
+        }
+    }
+    t[t.len() - 1][1]
+}
+
+/// The governed engine torque at `n_rpm`: the droop line from the full-load governed speed
+/// n_nl / (1 + droop) to zero at the no-load set point, capped by the full-load curve.
+fn governed_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
+    let d = &cfg.driveline;
+    let n_nl = d.engine_speed_setpoint_rpm;
+    let n_fl = n_nl / (1.0 + d.governor_droop);
+    let gov = table_torque(cfg, n_fl) * (n_nl - n_rpm) / (n_nl - n_fl);
+    gov.min(table_torque(cfg, n_rpm)).max(0.0)
+}
+
+/// RK4 of the equations of motion (module docs) over `t_s` at 0.1 ms; the speed every 10 ms.
+/// State [v, s, w]; `engine` false holds w.
+fn reference(
+    cfg: &PlantConfig,
+    o: &PlantOutputs,
+    r: f64,
+    resist_n: f64,
+    x0: [f64; 3],
+    engine: bool,
+    t_s: f64,
+) -> Vec<[f64; 3]> {
+    let c = cfg.traction;
+    let m = cfg.total_mass_kg();
+    let sigma = cfg.vehicle.relaxation_length_m;
+    let d = &cfg.driveline;
+    let i = d.ratio();
+    let j = d.engine_inertia_kg_m2 * i * i + d.wheel_inertia_kg_m2;
+    let f = |x: [f64; 3]| -> [f64; 3] {
+        let (n, g) = traction(&c, o, x[1]);
+        let dw = if engine {
+            (d.efficiency * i * governed_torque(cfg, x[2] * i / RAD_S_PER_RPM) - r * g) / j
+        } else {
+            0.0
+        };
+        [
+            (n - resist_n) / m,
+            (x[2] * r * (1.0 - x[1]) - x[0]) / sigma,
+            dw,
+        ]
+    };
+    let h = 1e-4;
+    let mut x = x0;
+    let mut out = vec![x];
+    let steps = (t_s / h).round() as usize;
+    for k in 1..=steps {
+        let k1 = f(x);
+        let a = |y: [f64; 3], k: [f64; 3], s: f64| std::array::from_fn(|q| y[q] + s * k[q]);
+        let k2 = f(a(x, k1, h / 2.0));
+        let k3 = f(a(x, k2, h / 2.0));
+        let k4 = f(a(x, k3, h));
+        x = std::array::from_fn(|q| x[q] + h / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]));
+        if k % 100 == 0 {
+            out.push(x);
+        }
+    }
+    out
+}
+
+/// A drawbar-pull step on the raised plough, ridden out at 10 ms steps: the plant's ground
+/// speed against the reference; returns (largest deviation over the speed change, the
+/// acceleration of the first step, the predicted one, the final slip's net traction, the
+/// pull).
+fn pull_step(drive: Drive) -> (f64, f64, f64, f64, f64) {
+    let cfg = config(drive, Motion::Dynamic);
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    let r = plant.rolling_radius_m();
+    let w = 2.5 / r;
+    let inp = inputs(1.0, w);
+    plant.set_drawbar_load_n(20e3).expect("valid load");
+    let mut o = *plant.last_outputs();
+    for _ in 0..3000 {
+        o = plant.step(&inp, 0.01);
+    }
+    assert!(o.flags.raised && !o.flags.engine_stalled);
+    let m = cfg.total_mass_kg();
+    let step_n = 5e3;
+    plant.set_drawbar_load_n(20e3 + step_n).expect("valid load");
+    let engine = drive == Drive::Engine;
+    let w0 = o.wheel_speed_mps / r;
+    let x0 = [o.ground_speed_mps, o.slip, w0];
+    // The steady state's resistance: what the tyres give at its slip (raised plough: the
+    // drawbar load and the non-driven rolling resistance; 0 with all axles driven).
+    let resist0 = traction(&cfg.traction, &o, o.slip).0;
+    let resist = resist0 + step_n;
+    let want = reference(&cfg, &o, r, resist, x0, engine, 8.0);
+    let (v_end, _, _) = (want[want.len() - 1][0], 0, 0);
+    let dv = (v_end - x0[0]).abs();
+    let mut worst: f64 = 0.0;
+    let mut first_acc = 0.0;
+    let mut speeds = vec![x0[0]];
+    for (k, ref_x) in want.iter().enumerate().skip(1) {
+        let p = plant.step(&inp, 0.01);
+        if k == 1 {
+            first_acc = (p.ground_speed_mps - x0[0]) / 0.01;
+        }
+        worst = worst.max((p.ground_speed_mps - ref_x[0]).abs() / dv);
+        speeds.push(p.ground_speed_mps);
+        o = p;
+    }
+    if !engine {
+        // The linearised mass on tyre: m dv' = N' ds', sigma ds' = -u ds' - dv', u = w r:
+        // lambda^2 + (u / sigma) lambda + N' / (m sigma) = 0, a = u / (2 sigma). The speed per
+        // force is -(sigma s + u) / (m sigma s^2 + m u s + N'): the zero at -2a makes the
+        // acceleration's impulse response e^(-a t) (cos w_d t + a / w_d sin w_d t), so the
+        // speed's first minimum (underdamped here) is at (pi - atan(w_d / a)) / w_d.
+        let c = cfg.traction;
+        let n_slope =
+            (traction(&c, &o, o.slip + 1e-6).0 - traction(&c, &o, o.slip - 1e-6).0) / 2e-6;
+        let sigma = cfg.vehicle.relaxation_length_m;
+        let u = w * r;
+        let wn2 = n_slope / (m * sigma);
+        let zeta_wn = u / (2.0 * sigma);
+        assert!(wn2 > zeta_wn * zeta_wn, "underdamped at these numbers");
+        let wd = (wn2 - zeta_wn * zeta_wn).sqrt();
+        let t_peak = (std::f64::consts::PI - (wd / zeta_wn).atan()) / wd;
+        let k_min = (1..speeds.len() - 1)
+            .find(|&k| speeds[k] < speeds[k - 1] && speeds[k] <= speeds[k + 1])
+            .expect("a first minimum");
+        eprintln!(
+            "f_n {:.2} Hz, zeta {:.3}, envelope time constant {:.3} s; first minimum at {:.2} s, predicted {t_peak:.3} s",
+            wn2.sqrt() / std::f64::consts::TAU,
+            zeta_wn / wn2.sqrt(),
+            1.0 / zeta_wn,
+            k_min as f64 * 0.01
+        );
+        assert!((k_min as f64 * 0.01 - t_peak).abs() <= 0.02 + 0.03 * t_peak);
+    }
+    let final_n = traction(&cfg.traction, &o, o.slip).0;
+    (worst, first_acc, -step_n / m, final_n, resist)
+}
+
+#[test]
+fn a_pull_step_decelerates_with_the_mass_and_settles_as_mass_and_relaxation_predict() {
+    let (worst, acc, acc_want, final_n, resist) = pull_step(Drive::PrescribedWheelSpeed);
+    eprintln!(
+        "prescribed: worst {worst:.4} of the speed change, a {acc:.4} vs {acc_want:.4} m/s^2, N {final_n:.0} vs {resist:.0} N"
+    );
+    // The first step: the slip has hardly moved yet, the whole step decelerates the mass.
+    assert!(
+        (acc - acc_want).abs() < 0.01 * acc_want.abs(),
+        "a {acc} vs {acc_want}"
+    );
+    assert!(
+        worst < 0.02,
+        "speed off the reference by {worst} of its change"
+    );
+    assert!(
+        (final_n - resist).abs() < 0.002 * resist,
+        "N {final_n} vs {resist}"
+    );
+}
+
+#[test]
+fn with_the_engine_a_pull_step_also_droops_the_wheel_speed_as_predicted() {
+    let (worst, acc, acc_want, final_n, resist) = pull_step(Drive::Engine);
+    eprintln!(
+        "engine: worst {worst:.4} of the speed change, a {acc:.4} vs {acc_want:.4} m/s^2, N {final_n:.0} vs {resist:.0} N"
+    );
+    assert!(
+        (acc - acc_want).abs() < 0.01 * acc_want.abs(),
+        "a {acc} vs {acc_want}"
+    );
+    assert!(
+        worst < 0.02,
+        "speed off the reference by {worst} of its change"
+    );
+    assert!(
+        (final_n - resist).abs() < 0.002 * resist,
+        "N {final_n} vs {resist}"
+    );
+}
+
+/// The mud ramp of the issue: firm loam, then the cone index falls to 150 kPa over 40 m with
+/// the plough at 25 cm; returns (slip, ground speed) every 10 ms.
+fn mud_ramp(motion: Motion) -> Vec<(f64, f64)> {
+    let cfg = config(Drive::PrescribedWheelSpeed, motion);
+    let text = r#"
+length_m = 400.0
+[base]
+bulk_unit_weight_n_m3 = 17000.0
+cohesion_pa = 20000.0
+friction_angle_deg = 30.0
+soil_metal_friction_deg = 22.0
+adhesion_pa = 3000.0
+cone_index_kpa = 1200.0
+surface_height_m = 0.0
+[[variation]]
+parameter = "cone_index_kpa"
+kind = "ramp"
+from_m = 20.0
+to_m = 60.0
+to_value = 150.0
+"#;
+    let field = FieldProfile::from_toml_str(text, "mud-ramp", Path::new(".")).expect("field");
+    let op = Plant::operating_point(
+        cfg.clone(),
+        hitchbench_plant::plant::OperatingHitch::MeanDepth(0.25),
+        2.2,
+        None,
+    )
+    .expect("operating point");
+    let mut plant = Plant::new(cfg, field).expect("plant builds");
+    let w = 2.4 / plant.rolling_radius_m();
+    let inp = inputs(op.hitch_position_fraction, w);
+    (0..6000)
+        .map(|_| {
+            let o = plant.step(&inp, 0.01);
+            (o.slip, o.ground_speed_mps)
+        })
+        .collect()
+}
+
+/// Sign changes of the slip's rate, changes below `dead_band` ignored.
+fn sign_changes(slip: &[f64], dead_band: f64) -> usize {
+    let mut last = 0.0_f64;
+    let mut n = 0;
+    for w in slip.windows(2) {
+        let d = w[1] - w[0];
+        if d.abs() <= dead_band {
+            continue;
+        }
+        if last != 0.0 && d.signum() != last.signum() {
+            n += 1;
+        }
+        last = d;
+    }
+    n
+}
+
+#[test]
+fn on_a_mud_ramp_slip_rises_to_the_traction_limit_over_seconds_without_chatter() {
+    let quasi = mud_ramp(Motion::QuasiStatic);
+    let dynamic = mud_ramp(Motion::Dynamic);
+    let biggest_jump = |run: &[(f64, f64)]| {
+        run.windows(2)
+            .map(|w| (w[1].0 - w[0].0).abs())
+            .fold(0.0, f64::max)
+    };
+    // The paper's quasi-static model jumps to full slip (and zero speed) in one step where
+    // the demand passes the curve's peak ...
+    let jump_qs = biggest_jump(&quasi);
+    let jump_dyn = biggest_jump(&dynamic);
+    let slip: Vec<f64> = dynamic.iter().map(|p| p.0).collect();
+    let speed: Vec<f64> = dynamic.iter().map(|p| p.1).collect();
+    eprintln!(
+        "largest slip change in a 10 ms step: quasi-static {jump_qs:.3}, dynamic {jump_dyn:.4}"
+    );
+    assert!(jump_qs > 0.3, "quasi-static jump {jump_qs}");
+    // ... the dynamic one rises to the limit once, over more than a second.
+    assert!(jump_dyn < 0.1, "dynamic jump {jump_dyn}");
+    let full = slip
+        .iter()
+        .position(|s| *s > 0.99)
+        .expect("reaches the traction limit");
+    eprintln!(
+        "slip 0.10 -> 0.99 from step {} to {full}; sign changes of d(slip)/dt after: {}",
+        slip[..full].iter().rposition(|s| *s < 0.10).unwrap_or(0),
+        sign_changes(&slip[full.saturating_sub(1000)..], 1e-6)
+    );
+    // From 10 % (the slip of the firm loam is below) to the limit: the rise.
+    let start = slip[..full]
+        .iter()
+        .rposition(|s| *s < 0.10)
+        .expect("starts below 10 %");
+    assert!(
+        (full - start) as f64 * 0.01 >= 1.0,
+        "slip rose from 0.10 to 0.99 in {} s",
+        (full - start) as f64 * 0.01
+    );
+    assert_eq!(sign_changes(&slip[start..], 1e-6), 0, "slip chatters");
+    assert!(
+        speed[full..].iter().all(|v| *v < 0.05),
+        "the tractor is stuck"
+    );
+}
+
+#[test]
+fn uphill_the_tyres_carry_the_grade_force_m_g_sin_alpha() {
+    // Raised plough, all axles driven (the default): no pull but the grade's, so at a steady
+    // speed the tyres' net traction is m g sin(alpha) on a 5 % slope and 0 on the flat.
+    let cfg = config(Drive::PrescribedWheelSpeed, Motion::Dynamic);
+    assert!(cfg.tractor.front_axle.driven && cfg.tractor.rear_axle.driven);
+    let text = r#"
+length_m = 1000.0
+[base]
+bulk_unit_weight_n_m3 = 17000.0
+cohesion_pa = 20000.0
+friction_angle_deg = 30.0
+soil_metal_friction_deg = 22.0
+adhesion_pa = 3000.0
+cone_index_kpa = 1200.0
+surface_height_m = 0.0
+[[variation]]
+parameter = "surface_height_m"
+kind = "ramp"
+from_m = 30.0
+to_m = 130.0
+to_value = 5.0
+"#;
+    let field = FieldProfile::from_toml_str(text, "slope", Path::new(".")).expect("field");
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    let inp = inputs(1.0, 2.0 / plant.rolling_radius_m());
+    let mut flat = None;
+    let mut o = *plant.last_outputs();
+    while o.distance_m < 110.0 {
+        o = plant.step(&inp, 0.01);
+        if flat.is_none() && o.distance_m > 20.0 {
+            flat = Some(o);
+        }
+    }
+    let flat = flat.expect("flat state");
+    let c = cfg.traction;
+    let alpha = (5.0_f64 / 100.0).atan();
+    let want = cfg.total_mass_kg() * hitchbench_plant::G_MPS2 * alpha.sin();
+    let got = traction(&c, &o, o.slip).0;
+    eprintln!(
+        "grade force {got:.0} N vs m g sin(alpha) {want:.0} N; flat {:.1} N; speed {:.4} vs {:.4} m/s",
+        traction(&c, &flat, flat.slip).0,
+        o.ground_speed_mps,
+        flat.ground_speed_mps
+    );
+    assert!(traction(&c, &flat, flat.slip).0.abs() < 1.0);
+    assert!((got - want).abs() < 0.005 * want, "{got} vs {want}");
+    assert!(o.ground_speed_mps < flat.ground_speed_mps);
+}

@@ -7,7 +7,7 @@
 
 mod replay_common;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result, bail, ensure};
 use replay_common::{hitchbench, json_output, python};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -52,7 +52,7 @@ with open(sys.argv[1], "rb") as f:
     for schema, channel, message in make_reader(f).iter_messages(topics=["/can/tx", "/plant/state", "/run/events"]):
         d = json.loads(message.data)
         if channel.topic == "/plant/state":
-            out["state"].append([d["t_s"], d["engine_speed_rad_s"], d["engine_power_w"], d["wheel_speed_mps"], d["flags"]["engine_stalled"]])
+            out["state"].append([d["t_s"], d["engine_speed_rad_s"], d["engine_power_w"], d["wheel_speed_mps"], d["flags"]["engine_stalled"], d["engine_torque_nm"]])
         elif channel.topic == "/run/events":
             out["events"].append([d["kind"], d["detail"]])
         elif (d["id"] & 0x3FFFF00) == (eec1.frame_id & 0x3FFFF00):
@@ -91,7 +91,7 @@ fn eec1_carries_the_engine_speed_and_the_operator_inputs_reach_the_plant() -> Re
     )?;
     let r = read(&out_file)?;
     let eec1: Vec<(u64, f64)> = serde_json::from_value(r["eec1"].clone())?;
-    let state: Vec<(f64, f64, f64, f64, bool)> = serde_json::from_value(r["state"].clone())?;
+    let state: Vec<(f64, f64, f64, f64, bool, f64)> = serde_json::from_value(r["state"].clone())?;
     ensure!(
         eec1.len() > 50,
         "{} EEC1 frames in {} steps: {summary}",
@@ -133,11 +133,24 @@ fn eec1_carries_the_engine_speed_and_the_operator_inputs_reach_the_plant() -> Re
         last.3,
         rpm_of(last.1)
     );
+    // The governor fuels up to the set point only: above it the engine gives no torque (the
+    // wheels may overrun it, after the launch, against its motoring friction).
     let max_rpm = state.iter().map(|s| rpm_of(s.1)).fold(0.0, f64::max);
     ensure!(
-        max_rpm <= setpoint_rpm + 1e-6 && max_rpm > 0.95 * setpoint_rpm,
+        max_rpm > 0.95 * setpoint_rpm,
         "engine speeds up to {max_rpm} rpm with the throttle at {setpoint_rpm} rpm"
     );
+    if let Some(s) = state
+        .iter()
+        .find(|s| rpm_of(s.1) > setpoint_rpm + 1e-6 && s.5 > 0.0)
+    {
+        bail!(
+            "{:.1} N m of engine torque at {:.1} rpm, above the set point {setpoint_rpm} rpm (t {} s)",
+            s.5,
+            rpm_of(s.1),
+            s.0
+        );
+    }
     ensure!(state.iter().all(|s| !s.4), "a stall in a normal run");
     println!(
         "engine run: {checked} EEC1 frames match, last {:.1} rpm, {:.1} kW, {:.2} m/s",
@@ -189,7 +202,7 @@ fn a_weak_engine_stalls_under_the_plough_and_the_run_ends_with_a_stall_event() -
     let events: Vec<(String, String)> = serde_json::from_value(r["events"].clone())?;
     let stalls: Vec<&(String, String)> = events.iter().filter(|e| e.0 == "stall").collect();
     ensure!(stalls.len() == 1, "stall events: {events:?}");
-    let state: Vec<(f64, f64, f64, f64, bool)> = serde_json::from_value(r["state"].clone())?;
+    let state: Vec<(f64, f64, f64, f64, bool, f64)> = serde_json::from_value(r["state"].clone())?;
     let last = state.last().context("no state")?;
     // The run ends with the step the engine stalled in (its solve still at the last speed).
     ensure!(last.4 && last.1 == 0.0, "last state {last:?}");

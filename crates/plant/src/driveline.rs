@@ -10,8 +10,9 @@
 //!   `n_fl = n_nl / (1 + droop)` (droop: the speed rise from full load to no load over the
 //!   full-load speed, dynamics.md s.5). Between them the torque the governor allows falls on a
 //!   straight line, `T_gov(n) = T_full(n_fl) (n_nl - n) / (n_nl - n_fl)`; the engine gives
-//!   `T_e(n) = clamp(min(T_full(n), T_gov(n)), 0, ..)` (no motoring: friction and pumping are
-//!   in the full-load curve's net values).
+//!   `T_e(n) = max(min(T_full(n), T_gov(n)), -T_m)`: above the no-load speed the fuel is cut
+//!   and the wheels motor the engine against its friction and pumping torque `T_m`
+//!   (`motoring_torque_nm`; below it the curve's values are net).
 //! * **Gearbox**: overall ratio `i` (engine speed over rear-wheel speed) of the selected gear
 //!   and a mechanical efficiency `eta`: wheel torque `eta i T_e`.
 //! * **Inertia**: the engine's `J_e`, reflected to the rear wheel shaft as `J_e i^2`, plus the
@@ -87,6 +88,8 @@ pub struct DrivelineConfig {
     pub gear: usize,
     /// Mechanical efficiency of the driveline, engine to wheels [-].
     pub efficiency: f64,
+    /// Friction and pumping torque of the engine when the wheels drive it (fuel cut) [N m].
+    pub motoring_torque_nm: f64,
 }
 
 impl Default for DrivelineConfig {
@@ -113,6 +116,7 @@ impl Default for DrivelineConfig {
             ],
             gear: 8,
             efficiency: 0.88,
+            motoring_torque_nm: 80.0,
         }
     }
 }
@@ -184,6 +188,13 @@ impl DrivelineConfig {
             "kg m^2",
         )?;
         check_range(&format!("{key}.efficiency"), self.efficiency, 0.3, 1.0, "")?;
+        check_range(
+            &format!("{key}.motoring_torque_nm"),
+            self.motoring_torque_nm,
+            0.0,
+            t[0][1].max(1.0),
+            "N m (0 .. the curve's first torque)",
+        )?;
         if self.gear_ratios.is_empty() {
             return Err(ConfigError::Invalid {
                 key: format!("{key}.gear_ratios"),
@@ -245,8 +256,8 @@ impl DrivelineConfig {
         let slope_gov = -t_fl / (n_nl - n_fl);
         let gov = t_fl + slope_gov * (n_rpm - n_fl);
         let full = self.full_load_torque_at(n_rpm);
-        if gov <= 0.0 {
-            (0.0, 0.0)
+        if gov <= -self.motoring_torque_nm {
+            (-self.motoring_torque_nm, 0.0)
         } else if gov < full {
             (gov, slope_gov)
         } else {
@@ -338,16 +349,14 @@ impl EngineState {
         }
     }
 
-    /// Takes the wheel speed `w_rad_s` at the end of a step: the engine speed follows, the
-    /// torque is the one the step used; below the stall speed the engine stalls (module docs).
-    /// Returns true when it stalled now.
+    /// Takes the wheel speed `w_rad_s` at the end of a step: the engine speed and its torque
+    /// at that speed follow; below the stall speed the engine stalls (module docs). Returns
+    /// true when it stalled now.
     pub fn set_wheel_speed(&mut self, cfg: &DrivelineConfig, w_rad_s: f64) -> bool {
         let i = cfg.ratio();
-        let n_rpm = self.wheel_rad_s * i / RAD_S_PER_RPM;
-        let t_e = cfg.engine_torque(n_rpm).0;
         self.wheel_rad_s = w_rad_s.max(0.0);
         self.engine_rad_s = self.wheel_rad_s * i;
-        self.engine_torque_nm = t_e;
+        self.engine_torque_nm = cfg.engine_torque(self.engine_rad_s / RAD_S_PER_RPM).0;
         if self.engine_rad_s < cfg.stall_speed_rpm * RAD_S_PER_RPM {
             self.stalled = true;
             self.wheel_rad_s = 0.0;
@@ -391,6 +400,18 @@ mod tests {
         assert!((c.engine_torque(n).0 - 0.75 * t_fl).abs() < 1e-6);
         // Below n_fl the full-load curve limits.
         assert!((c.engine_torque(1500.0).0 - c.full_load_torque_at(1500.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn above_high_idle_the_wheels_motor_the_engine_against_its_friction() {
+        let c = DrivelineConfig::default();
+        let n_nl = c.engine_speed_setpoint_rpm;
+        let n_fl = c.full_load_governed_speed_rpm();
+        let slope = -c.full_load_torque_at(n_fl) / (n_nl - n_fl);
+        // Just above n_nl: the droop line continued (negative); far above: -T_m, flat.
+        let (t, k) = c.engine_torque(n_nl + 10.0);
+        assert!((t - 10.0 * slope).abs() < 1e-9 && t < 0.0 && k == slope);
+        assert_eq!(c.engine_torque(n_nl + 500.0), (-c.motoring_torque_nm, 0.0));
     }
 
     #[test]

@@ -388,3 +388,36 @@ to_value = 5.0
     assert!((got - want).abs() < 0.005 * want, "{got} vs {want}");
     assert!(o.ground_speed_mps < flat.ground_speed_mps);
 }
+
+#[test]
+fn over_the_undulating_field_the_dynamic_motion_solves_every_step() {
+    // Issue 14's open case: the hitch commanded to 0.25 over the 10 m x 0.10 m undulation at
+    // 9 km/h with pitch and bounce, near the traction limit in the troughs (slip 0.3-0.4).
+    // With the ground speed a state the coupled solve no longer iterates on the speed.
+    let mut cfg = config(Drive::PrescribedWheelSpeed, Motion::Dynamic);
+    cfg.dynamics.model = DynamicsModel::RigidBody;
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/fields/undulating.toml");
+    let field = FieldProfile::from_toml_path(&path).expect("undulating field");
+    let mut plant = Plant::new(cfg, field).expect("plant builds");
+    let inp = PlantInputs {
+        hitch: HitchInput::Command(0.25),
+        wheel_angular_speed_rad_s: 2.5 / plant.rolling_radius_m(),
+    };
+    let (mut failed, mut steps, mut slip_max) = (0, 0, 0.0_f64);
+    while plant.last_outputs().distance_m < 200.0 && steps < 100_000 {
+        let o = plant.step(&inp, 0.01);
+        steps += 1;
+        failed += usize::from(o.flags.solver_not_converged);
+        if o.distance_m > 5.0 {
+            slip_max = slip_max.max(o.slip);
+        }
+    }
+    eprintln!("{failed} failed steps of {steps}, slip max {slip_max:.3}");
+    assert!(plant.last_outputs().distance_m >= 200.0);
+    assert!(
+        slip_max > 0.25,
+        "the case is near the traction limit: slip max {slip_max}"
+    );
+    assert_eq!(failed, 0);
+}

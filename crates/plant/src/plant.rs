@@ -858,6 +858,7 @@ impl Plant {
             rolling_radius_m: r,
             mass_kg: self.config.total_mass_kg(),
             relaxation_length_m: self.config.vehicle.relaxation_length_m,
+            front_lead_ratio: self.config.vehicle.front_lead_ratio,
         };
         let wheel = match &self.engine {
             Some(e) if !e.stalled => e.drive(&self.config.driveline),
@@ -878,7 +879,7 @@ impl Plant {
         o.ground_speed_mps = st.ground_speed_mps;
         o.slip = st.slip;
         o.wheel_speed_mps = crate::slip::wheel_speed_mps(w, r);
-        o.wheel_torque_nm = r * tyres.gross_n(&self.traction, st.slip).0;
+        o.wheel_torque_nm = st.wheel_torque_nm(&self.traction, &loads);
         solved.warm.ground_speed_mps = st.ground_speed_mps;
     }
 

@@ -5,23 +5,28 @@
 //!   give exactly the pull; the slip is the inverted traction curve at that demand and the
 //!   ground speed is `(1 - s) w r`. At the traction limit no equilibrium exists: slip 1,
 //!   ground speed 0, and back on the next step (the chatter of a mud ramp).
-//! * **Dynamic** (`motion = "dynamic"`): the states are the ground speed `v`, the tyres' slip
-//!   `s` and (with `drive = "engine"`) the rear-wheel speed `w`:
-//!   - Mass: `m dv/dt = N(s) - P - F_db - m g sin(alpha)`, `m` the whole mass of tractor,
-//!     linkage and implement ([`crate::config::PlantConfig::total_mass_kg`]), `N(s)` the
-//!     driven tyres' net traction (Brixius NTR times each driven axle's load, one common
-//!     slip), `P` the pull demand of the step's solve (implement draught and the non-driven
+//! * **Dynamic** (`motion = "dynamic"`): the states are the ground speed `v`, the slips
+//!   `s_f`, `s_r` of the front and rear tyres and (with `drive = "engine"`) the rear-wheel
+//!   speed `w`:
+//!   - Mass: `m dv/dt = N_f(s_f) + N_r(s_r) - P - F_db - m g sin(alpha)`, `m` the whole mass
+//!     of tractor, linkage and implement ([`crate::config::PlantConfig::total_mass_kg`]),
+//!     `N_j` a driven axle's net traction (Brixius NTR times its load; 0 when not driven),
+//!     `P` the pull demand of the step's solve (implement draught and the non-driven
 //!     axles' rolling resistance, at the step's pose and speed), `F_db` an external drawbar
 //!     load ([`crate::plant::Plant::set_drawbar_load_n`]), `alpha` the field surface's slope
 //!     between the axles (uphill positive; with `grade = true`).
 //!   - Tyre relaxation: the slip that makes the force lags the kinematic slip over the
-//!     relaxation length `sigma`: `sigma ds/dt = w r (1 - s) - v` (the longitudinal
+//!     relaxation length `sigma`: `sigma ds_j/dt = u_j (1 - s_j) - v` (the longitudinal
 //!     relaxation of Pacejka's tyre models, written on the wheel-speed basis of the tractor
-//!     slip `s = 1 - v / (w r)`, to which it relaxes with the time constant `sigma / (w r)`).
-//!     So slip at the traction limit grows over time instead of jumping to 1.
-//!   - Wheel (engine drive, [`crate::driveline`]): `J dw/dt = eta i T_e(i w) - r G(s)`, `G(s)`
-//!     the gross traction (Brixius GTR times the loads); with a prescribed wheel speed `w` is
-//!     the input.
+//!     slip `s = 1 - v / u`, to which it relaxes with the time constant `sigma / u`), with the
+//!     peripheral speeds `u_r = w r` and `u_f = (1 + lead) w r`: front-wheel assist drives
+//!     the front tyres with a lead (`front_lead_ratio`, so that they pull rather than push
+//!     when the rear slips). So slip at the traction limit grows over time instead of
+//!     jumping to 1.
+//!   - Wheel (engine drive, [`crate::driveline`]): `J dw/dt = eta i T_e(i w) - r (G_r(s_r) +
+//!     (1 + lead) G_f(s_f))`, `G_j` the gross traction (Brixius GTR times the load; the front
+//!     axle's torque reflected through its lead); with a prescribed wheel speed `w` is the
+//!     input.
 //!
 //!   Integration: the linearly implicit trapezoid (a Rosenbrock step with gamma = 1/2:
 //!   second order, A-stable) with the Jacobian in `v`, `s` and `w` (the demand `P` held over
@@ -32,9 +37,12 @@
 //!   after a stall) brakes on the point-symmetric extension of the Brixius curves
 //!   ([`crate::tire::ntr`], an estimate: Brixius fitted tractive slip only).
 //!
+//! The reported slip is the rear tyres' (rear wheel speed against radar speed, as a hitch
+//! ECU computes it). The quasi-static model has one common slip and no lead.
+//!
 //! Not modelled: the pitch moment of the acceleration's inertial forces (load transfer when
-//! speeding up or slowing down; the pose is solved with the tyres giving the pull), separate
-//! front and rear slips (front-wheel-assist lead), reverse driving.
+//! speeding up or slowing down; the pose is solved with the tyres giving the pull), reverse
+//! driving.
 
 use crate::config::{ConfigError, check_range};
 use crate::tire::{BrixiusConstants, gtr, ntr};
@@ -63,6 +71,9 @@ pub struct VehicleConfig {
     /// Whether the field surface's slope between the axles loads the tractor (dynamic
     /// motion only; the quasi-static model has no grade term).
     pub grade: bool,
+    /// Front-wheel-assist lead: the front tyres' peripheral speed over the rear's, minus 1
+    /// [-] (dynamic motion only).
+    pub front_lead_ratio: f64,
 }
 
 impl Default for VehicleConfig {
@@ -74,6 +85,9 @@ impl Default for VehicleConfig {
             // the default 710/70R42's rolling radius. Configurable.
             relaxation_length_m: 0.5,
             grade: true,
+            // [E] Mechanical front-wheel drives lead by about 1-5 % (a common design range,
+            // no source read here); 2 %.
+            front_lead_ratio: 0.02,
         }
     }
 }
@@ -86,6 +100,13 @@ impl VehicleConfig {
             0.01,
             5.0,
             "m",
+        )?;
+        check_range(
+            &format!("{key}.front_lead_ratio"),
+            self.front_lead_ratio,
+            -0.1,
+            0.2,
+            "",
         )
     }
 
@@ -108,38 +129,35 @@ pub struct DrivenTyres {
 }
 
 impl DrivenTyres {
-    fn each(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        (0..2)
-            .filter(|&j| {
-                self.driven[j]
-                    && self.loads_n[j] > 0.0
-                    && self.mobility_numbers[j].is_finite()
-                    && self.mobility_numbers[j] > 0.0
-            })
-            .map(|j| (self.loads_n[j], self.mobility_numbers[j]))
+    fn axle(&self, j: usize) -> Option<(f64, f64)> {
+        (self.driven[j]
+            && self.loads_n[j] > 0.0
+            && self.mobility_numbers[j].is_finite()
+            && self.mobility_numbers[j] > 0.0)
+            .then_some((self.loads_n[j], self.mobility_numbers[j]))
     }
 
-    /// Net traction `N(s)` [N] and its slope dN/ds [N].
-    pub fn net_n(&self, c: &BrixiusConstants, s: f64) -> (f64, f64) {
-        self.sum(|bn, s| ntr(c, bn, s), s)
+    /// Axle `j`'s net traction `N_j(s)` [N] and its slope dN_j/ds [N] (0 when not driven).
+    pub fn net_n(&self, c: &BrixiusConstants, j: usize, s: f64) -> (f64, f64) {
+        self.of(j, |bn, s| ntr(c, bn, s), s)
     }
 
-    /// Gross traction `G(s)` [N] and its slope dG/ds [N].
-    pub fn gross_n(&self, c: &BrixiusConstants, s: f64) -> (f64, f64) {
-        self.sum(|bn, s| gtr(c, bn, s), s)
+    /// Axle `j`'s gross traction `G_j(s)` [N] and its slope dG_j/ds [N].
+    pub fn gross_n(&self, c: &BrixiusConstants, j: usize, s: f64) -> (f64, f64) {
+        self.of(j, |bn, s| gtr(c, bn, s), s)
     }
 
-    fn sum(&self, ratio: impl Fn(f64, f64) -> f64, s: f64) -> (f64, f64) {
+    fn of(&self, j: usize, ratio: impl Fn(f64, f64) -> f64, s: f64) -> (f64, f64) {
         // The slope by a central difference (the curves are smooth; |s| has a kink at 0 in
         // MRR's slip term, which the difference rounds over 2e-6).
         const H: f64 = 1e-6;
-        let mut value = 0.0;
-        let mut slope = 0.0;
-        for (w, bn) in self.each() {
-            value += w * ratio(bn, s);
-            slope += w * (ratio(bn, s + H) - ratio(bn, s - H)) / (2.0 * H);
+        match self.axle(j) {
+            Some((w, bn)) => (
+                w * ratio(bn, s),
+                w * (ratio(bn, s + H) - ratio(bn, s - H)) / (2.0 * H),
+            ),
+            None => (0.0, 0.0),
         }
-        (value, slope)
     }
 }
 
@@ -175,6 +193,8 @@ pub struct MotionLoads {
     pub rolling_radius_m: f64,
     pub mass_kg: f64,
     pub relaxation_length_m: f64,
+    /// Front-wheel-assist lead (front peripheral speed over the rear's, minus 1).
+    pub front_lead_ratio: f64,
 }
 
 /// Ground speed and slip: the states of the dynamic motion.
@@ -182,8 +202,10 @@ pub struct MotionLoads {
 pub struct VehicleState {
     /// Ground speed [m/s].
     pub ground_speed_mps: f64,
-    /// The tyres' (relaxed) slip [-].
+    /// The rear tyres' (relaxed) slip [-].
     pub slip: f64,
+    /// The front tyres' (relaxed) slip [-].
+    pub front_slip: f64,
 }
 
 impl VehicleState {
@@ -206,63 +228,71 @@ impl VehicleState {
         let r = loads.rolling_radius_m;
         let m = loads.mass_kg;
         let sigma = loads.relaxation_length_m;
-        let (v, s) = (self.ground_speed_mps, self.slip);
-        let (n, dn) = loads.tyres.net_n(c, s);
+        let lead = 1.0 + loads.front_lead_ratio;
+        let t = &loads.tyres;
+        let (v, sf, sr) = (self.ground_speed_mps, self.front_slip, self.slip);
+        let (nf, dnf) = t.net_n(c, 0, sf);
+        let (nr, dnr) = t.net_n(c, 1, sr);
         let sin_alpha = loads.grade / (1.0 + loads.grade * loads.grade).sqrt();
         let resist = loads.pull_n + loads.drawbar_n + m * crate::G_MPS2 * sin_alpha;
-        let f_v = (n - resist) / m;
-        let f_s = (w0 * r * (1.0 - s) - v) / sigma;
-        // (I - g A) d = h f, A the Jacobian in (v, s, w), g = h / 2: the linearly implicit
-        // trapezoid (second order, A-stable).
+        let (uf, ur) = (lead * w0 * r, w0 * r);
+        // (I - g A) d = h f in (v, s_f, s_r, w), A the Jacobian, g = h / 2: the linearly
+        // implicit trapezoid (second order, A-stable). A prescribed wheel speed: w's row is
+        // the identity with no change.
         let h = dt_s;
         let g = 0.5 * h;
-        let (dv, ds, dw) = match wheel {
-            WheelDrive::Prescribed(_) => {
-                let a =
-                    nalgebra::Matrix2::new(1.0, -g * dn / m, g / sigma, 1.0 + g * w0 * r / sigma);
-                let rhs = nalgebra::Vector2::new(h * f_v, h * f_s);
-                match a.lu().solve(&rhs) {
-                    Some(d) => (d[0], d[1], 0.0),
-                    None => return w0,
-                }
-            }
-            WheelDrive::Engine {
-                torque_nm,
-                stiffness_nm_s,
-                inertia_kg_m2,
-                ..
-            } => {
-                let (gross, dgross) = loads.tyres.gross_n(c, s);
-                let j = inertia_kg_m2;
-                let f_w = (torque_nm - r * gross) / j;
-                let a = nalgebra::Matrix3::new(
-                    1.0,
-                    -g * dn / m,
-                    0.0,
-                    g / sigma,
-                    1.0 + g * w0 * r / sigma,
-                    -g * r * (1.0 - s) / sigma,
-                    0.0,
-                    g * r * dgross / j,
-                    1.0 + g * stiffness_nm_s / j,
-                );
-                let rhs = nalgebra::Vector3::new(h * f_v, h * f_s, h * f_w);
-                match a.lu().solve(&rhs) {
-                    Some(d) => (d[0], d[1], d[2]),
-                    None => return w0,
-                }
-            }
+        let mut a = nalgebra::Matrix4::<f64>::identity();
+        let mut f = nalgebra::Vector4::new(
+            (nf + nr - resist) / m,
+            (uf * (1.0 - sf) - v) / sigma,
+            (ur * (1.0 - sr) - v) / sigma,
+            0.0,
+        );
+        a[(0, 1)] = -g * dnf / m;
+        a[(0, 2)] = -g * dnr / m;
+        a[(1, 0)] = g / sigma;
+        a[(1, 1)] = 1.0 + g * uf / sigma;
+        a[(2, 0)] = g / sigma;
+        a[(2, 2)] = 1.0 + g * ur / sigma;
+        if let WheelDrive::Engine {
+            torque_nm,
+            stiffness_nm_s,
+            inertia_kg_m2: j,
+            ..
+        } = wheel
+        {
+            let (gf, dgf) = t.gross_n(c, 0, sf);
+            let (gr, dgr) = t.gross_n(c, 1, sr);
+            f[3] = (torque_nm - r * (gr + lead * gf)) / j;
+            a[(1, 3)] = -g * lead * r * (1.0 - sf) / sigma;
+            a[(2, 3)] = -g * r * (1.0 - sr) / sigma;
+            a[(3, 1)] = g * r * lead * dgf / j;
+            a[(3, 2)] = g * r * dgr / j;
+            a[(3, 3)] = 1.0 + g * stiffness_nm_s / j;
+        }
+        let Some(d) = a.lu().solve(&(f * h)) else {
+            return w0;
         };
-        let (v1, s1, w1) = (v + dv, s + ds, w0 + dw);
-        if !(v1.is_finite() && s1.is_finite() && w1.is_finite()) {
+        let (v1, sf1, sr1, w1) = (v + d[0], sf + d[1], sr + d[2], w0 + d[3]);
+        if !(v1.is_finite() && sf1.is_finite() && sr1.is_finite() && w1.is_finite()) {
             return w0;
         }
         self.ground_speed_mps = v1.max(0.0);
-        self.slip = s1.clamp(-1.0, 1.0);
+        self.front_slip = sf1.clamp(-1.0, 1.0);
+        self.slip = sr1.clamp(-1.0, 1.0);
         match wheel {
             WheelDrive::Prescribed(_) => w0,
             WheelDrive::Engine { .. } => w1.max(0.0),
         }
+    }
+
+    /// Gross traction of the driven tyres at the state, reflected to the rear wheel shaft
+    /// `r (G_r + (1 + lead) G_f)` [N m].
+    pub fn wheel_torque_nm(&self, c: &BrixiusConstants, loads: &MotionLoads) -> f64 {
+        let t = &loads.tyres;
+        loads.rolling_radius_m
+            * (t.gross_n(c, 1, self.slip).0
+                + (1.0 + loads.front_lead_ratio) * t.gross_n(c, 0, self.front_slip).0)
     }
 }
 
@@ -287,7 +317,13 @@ mod tests {
             rolling_radius_m: 0.9,
             mass_kg: 11_000.0,
             relaxation_length_m: 0.5,
+            front_lead_ratio: 0.0,
         }
+    }
+
+    /// Both axles' net traction at one slip (no lead: the slips agree).
+    fn net(c: &BrixiusConstants, s: f64) -> f64 {
+        tyres().net_n(c, 0, s).0 + tyres().net_n(c, 1, s).0
     }
 
     #[test]
@@ -299,14 +335,15 @@ mod tests {
             st.advance(&c, &loads(20e3), WheelDrive::Prescribed(w), 1e-3);
         }
         // N(s) = P and v = (1 - s) w r.
-        let (n, _) = tyres().net_n(&c, st.slip);
+        let n = net(&c, st.slip);
+        assert!((st.front_slip - st.slip).abs() < 1e-9);
         assert!((n - 20e3).abs() < 1.0, "N(s) = {n}");
         assert!((st.ground_speed_mps - (1.0 - st.slip) * w * 0.9).abs() < 1e-6);
         // The slip an independent bisection of the same curves gives.
         let (mut lo, mut hi) = (0.0, 1.0);
         for _ in 0..60 {
             let mid = 0.5 * (lo + hi);
-            if tyres().net_n(&c, mid).0 < 20e3 {
+            if net(&c, mid) < 20e3 {
                 lo = mid;
             } else {
                 hi = mid;
@@ -318,10 +355,11 @@ mod tests {
     #[test]
     fn above_the_traction_limit_the_tractor_slows_to_a_stop_at_full_slip() {
         let c = BrixiusConstants::default();
-        let (n_max, _) = tyres().net_n(&c, 1.0);
+        let n_max = net(&c, 1.0);
         let mut st = VehicleState {
             ground_speed_mps: 2.0,
             slip: 0.1,
+            front_slip: 0.1,
         };
         let w = 2.0 / (0.9 * 0.9);
         let mut last = st;

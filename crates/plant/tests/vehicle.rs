@@ -6,8 +6,9 @@
 //! numbers, the engine from its configured table and droop; the reference trajectories are
 //! fourth-order Runge-Kutta solutions at 0.1 ms of the equations of motion written out here:
 //!
-//!   m dv/dt = N(s) - P - F_db,   sigma ds/dt = w r (1 - s) - v,
-//!   J dw/dt = eta i T_e(i w) - r G(s)   (engine drive; else w is given).
+//!   m dv/dt = N_f(s_f) + N_r(s_r) - P - F_db,
+//!   sigma ds_f/dt = (1 + lead) w r (1 - s_f) - v,   sigma ds_r/dt = w r (1 - s_r) - v,
+//!   J dw/dt = eta i T_e(i w) - r (G_r(s_r) + (1 + lead) G_f(s_f))   (engine; else w given).
 
 use hitchbench_plant::config::{DynamicsModel, PlantConfig};
 use hitchbench_plant::driveline::{Drive, RAD_S_PER_RPM};
@@ -35,17 +36,28 @@ fn inputs(position: f64, wheel_rad_s: f64) -> PlantInputs {
     }
 }
 
-/// The driven tyres' net (NTR) and gross (GTR) traction at slip `s` [N], Brixius at the
-/// recorded loads and mobility numbers.
-fn traction(c: &BrixiusConstants, o: &PlantOutputs, s: f64) -> (f64, f64) {
-    let (mut n, mut g) = (0.0, 0.0);
-    for j in 0..2 {
-        if o.driven_axles[j] && o.axle_loads_n[j] > 0.0 {
-            n += o.axle_loads_n[j] * ntr(c, o.mobility_numbers[j], s);
-            g += o.axle_loads_n[j] * gtr(c, o.mobility_numbers[j], s);
-        }
+/// The driven tyres' net (NTR) and gross (GTR) traction of axle `j` at slip `s` [N], Brixius
+/// at the recorded load and mobility number.
+fn axle_traction(c: &BrixiusConstants, o: &PlantOutputs, j: usize, s: f64) -> (f64, f64) {
+    if o.driven_axles[j] && o.axle_loads_n[j] > 0.0 {
+        (
+            o.axle_loads_n[j] * ntr(c, o.mobility_numbers[j], s),
+            o.axle_loads_n[j] * gtr(c, o.mobility_numbers[j], s),
+        )
+    } else {
+        (0.0, 0.0)
     }
-    (n, g)
+}
+
+/// The front slip of a steady state: the relaxation's rest, 1 - v / ((1 + lead) w r).
+fn steady_front_slip(cfg: &PlantConfig, o: &PlantOutputs) -> f64 {
+    1.0 - o.ground_speed_mps / ((1.0 + cfg.vehicle.front_lead_ratio) * o.wheel_speed_mps)
+}
+
+/// Net traction of both axles at a steady state [N].
+fn steady_net(cfg: &PlantConfig, o: &PlantOutputs) -> f64 {
+    let c = cfg.traction;
+    axle_traction(&c, o, 0, steady_front_slip(cfg, o)).0 + axle_traction(&c, o, 1, o.slip).0
 }
 
 /// The full-load table, linear, flat outside (as configured).
@@ -72,33 +84,38 @@ fn governed_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
     gov.min(table_torque(cfg, n_rpm)).max(0.0)
 }
 
-/// RK4 of the equations of motion (module docs) over `t_s` at 0.1 ms; the speed every 10 ms.
-/// State [v, s, w]; `engine` false holds w.
+/// RK4 of the equations of motion (module docs) over `t_s` at 0.1 ms; the state every 10 ms.
+/// State [v, s_f, s_r, w]; `engine` false holds w.
 fn reference(
     cfg: &PlantConfig,
     o: &PlantOutputs,
     r: f64,
     resist_n: f64,
-    x0: [f64; 3],
+    x0: [f64; 4],
     engine: bool,
     t_s: f64,
-) -> Vec<[f64; 3]> {
+) -> Vec<[f64; 4]> {
     let c = cfg.traction;
     let m = cfg.total_mass_kg();
     let sigma = cfg.vehicle.relaxation_length_m;
+    let lead = 1.0 + cfg.vehicle.front_lead_ratio;
     let d = &cfg.driveline;
     let i = d.ratio();
     let j = d.engine_inertia_kg_m2 * i * i + d.wheel_inertia_kg_m2;
-    let f = |x: [f64; 3]| -> [f64; 3] {
-        let (n, g) = traction(&c, o, x[1]);
+    let f = |x: [f64; 4]| -> [f64; 4] {
+        let (nf, gf) = axle_traction(&c, o, 0, x[1]);
+        let (nr, gr) = axle_traction(&c, o, 1, x[2]);
         let dw = if engine {
-            (d.efficiency * i * governed_torque(cfg, x[2] * i / RAD_S_PER_RPM) - r * g) / j
+            (d.efficiency * i * governed_torque(cfg, x[3] * i / RAD_S_PER_RPM)
+                - r * (gr + lead * gf))
+                / j
         } else {
             0.0
         };
         [
-            (n - resist_n) / m,
-            (x[2] * r * (1.0 - x[1]) - x[0]) / sigma,
+            (nf + nr - resist_n) / m,
+            (lead * x[3] * r * (1.0 - x[1]) - x[0]) / sigma,
+            (x[3] * r * (1.0 - x[2]) - x[0]) / sigma,
             dw,
         ]
     };
@@ -108,7 +125,7 @@ fn reference(
     let steps = (t_s / h).round() as usize;
     for k in 1..=steps {
         let k1 = f(x);
-        let a = |y: [f64; 3], k: [f64; 3], s: f64| std::array::from_fn(|q| y[q] + s * k[q]);
+        let a = |y: [f64; 4], k: [f64; 4], s: f64| std::array::from_fn(|q| y[q] + s * k[q]);
         let k2 = f(a(x, k1, h / 2.0));
         let k3 = f(a(x, k2, h / 2.0));
         let k4 = f(a(x, k3, h));
@@ -142,10 +159,10 @@ fn pull_step(drive: Drive) -> (f64, f64, f64, f64, f64) {
     plant.set_drawbar_load_n(20e3 + step_n).expect("valid load");
     let engine = drive == Drive::Engine;
     let w0 = o.wheel_speed_mps / r;
-    let x0 = [o.ground_speed_mps, o.slip, w0];
-    // The steady state's resistance: what the tyres give at its slip (raised plough: the
+    let x0 = [o.ground_speed_mps, steady_front_slip(&cfg, &o), o.slip, w0];
+    // The steady state's resistance: what the tyres give at its slips (raised plough: the
     // drawbar load and the non-driven rolling resistance; 0 with all axles driven).
-    let resist0 = traction(&cfg.traction, &o, o.slip).0;
+    let resist0 = steady_net(&cfg, &o);
     let resist = resist0 + step_n;
     let want = reference(&cfg, &o, r, resist, x0, engine, 8.0);
     let (v_end, _, _) = (want[want.len() - 1][0], 0, 0);
@@ -163,14 +180,19 @@ fn pull_step(drive: Drive) -> (f64, f64, f64, f64, f64) {
         o = p;
     }
     if !engine {
-        // The linearised mass on tyre: m dv' = N' ds', sigma ds' = -u ds' - dv', u = w r:
+        // The linearised mass on tyres: m dv' = N_f' ds_f' + N_r' ds_r', sigma ds_j' = -u_j
+        // ds_j' - dv'. With equal peripheral speeds (u_f = (1 + lead) u_r, lead ~2 %) the
+        // two slips move as one, s' with N' = N_f' + N_r' and u = u_r:
         // lambda^2 + (u / sigma) lambda + N' / (m sigma) = 0, a = u / (2 sigma). The speed per
         // force is -(sigma s + u) / (m sigma s^2 + m u s + N'): the zero at -2a makes the
         // acceleration's impulse response e^(-a t) (cos w_d t + a / w_d sin w_d t), so the
         // speed's first minimum (underdamped here) is at (pi - atan(w_d / a)) / w_d.
         let c = cfg.traction;
-        let n_slope =
-            (traction(&c, &o, o.slip + 1e-6).0 - traction(&c, &o, o.slip - 1e-6).0) / 2e-6;
+        let sf = steady_front_slip(&cfg, &o);
+        let slope = |j: usize, s: f64| {
+            (axle_traction(&c, &o, j, s + 1e-6).0 - axle_traction(&c, &o, j, s - 1e-6).0) / 2e-6
+        };
+        let n_slope = slope(0, sf) + slope(1, o.slip);
         let sigma = cfg.vehicle.relaxation_length_m;
         let u = w * r;
         let wn2 = n_slope / (m * sigma);
@@ -190,7 +212,7 @@ fn pull_step(drive: Drive) -> (f64, f64, f64, f64, f64) {
         );
         assert!((k_min as f64 * 0.01 - t_peak).abs() <= 0.02 + 0.03 * t_peak);
     }
-    let final_n = traction(&cfg.traction, &o, o.slip).0;
+    let final_n = steady_net(&cfg, &o);
     (worst, first_acc, -step_n / m, final_n, resist)
 }
 
@@ -374,17 +396,16 @@ to_value = 5.0
         }
     }
     let flat = flat.expect("flat state");
-    let c = cfg.traction;
     let alpha = (5.0_f64 / 100.0).atan();
     let want = cfg.total_mass_kg() * hitchbench_plant::G_MPS2 * alpha.sin();
-    let got = traction(&c, &o, o.slip).0;
+    let got = steady_net(&cfg, &o);
     eprintln!(
         "grade force {got:.0} N vs m g sin(alpha) {want:.0} N; flat {:.1} N; speed {:.4} vs {:.4} m/s",
-        traction(&c, &flat, flat.slip).0,
+        steady_net(&cfg, &flat),
         o.ground_speed_mps,
         flat.ground_speed_mps
     );
-    assert!(traction(&c, &flat, flat.slip).0.abs() < 1.0);
+    assert!(steady_net(&cfg, &flat).abs() < 1.0);
     assert!((got - want).abs() < 0.005 * want, "{got} vs {want}");
     assert!(o.ground_speed_mps < flat.ground_speed_mps);
 }

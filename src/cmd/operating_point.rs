@@ -8,6 +8,7 @@
 use anyhow::{Context, Result, bail};
 use hitchbench_plant::config::PlantConfig;
 use hitchbench_plant::plant::{OperatingHitch, Plant, PlantOutputs};
+use hitchbench_plant::soil::{SoilClass, SoilState};
 use std::path::PathBuf;
 
 /// The default plant configuration, embedded at build time.
@@ -31,13 +32,60 @@ pub struct Args {
     /// Cone index of the (uniform) field [kPa], replacing the configured soil's.
     #[arg(long, value_name = "CI")]
     pub cone_index_kpa: Option<f64>,
+    /// Soil texture class of a soil state (`loam`, `clay`) replacing the configured soil: the
+    /// six soil parameters follow from texture, `--moisture` and `--dry-density-t-m3` by the
+    /// plant's soil relations (crates/plant/src/soil.rs), as in a field file's `[soil]`.
+    #[arg(long, value_name = "CLASS", requires_all = ["moisture", "dry_density_t_m3"])]
+    pub texture: Option<String>,
+    /// Gravimetric water content of the soil state [kg/kg] (0.02 ..= 0.60).
+    #[arg(long, value_name = "W", requires = "texture")]
+    pub moisture: Option<f64>,
+    /// Dry bulk density of the soil state [t/m^3] (0.8 ..= 2.2).
+    #[arg(long, value_name = "RHO", requires = "texture")]
+    pub dry_density_t_m3: Option<f64>,
+    /// Gear (1-based) for the engine torque the wheels' load asks (default: the config's).
+    #[arg(long, value_name = "N")]
+    pub gear: Option<usize>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let config = load_config(args.config.as_ref())?;
+    let mut config = load_config(args.config.as_ref())?;
+    if let (Some(t), Some(w), Some(rho)) = (&args.texture, args.moisture, args.dry_density_t_m3) {
+        let class = SoilClass::from_name(t).with_context(|| {
+            let names: Vec<&str> = SoilClass::ALL.iter().map(|c| c.name()).collect();
+            format!("--texture {t}: expected one of {}", names.join(", "))
+        })?;
+        if !(w.is_finite() && (0.02..=0.60).contains(&w)) {
+            bail!(
+                "--moisture {} is out of range: expected 0.02 ..= 0.6 kg/kg",
+                hitchbench_files::ShortF64(w)
+            );
+        }
+        if !(rho.is_finite() && (0.8..=2.2).contains(&rho)) {
+            bail!(
+                "--dry-density-t-m3 {} is out of range: expected 0.8 ..= 2.2 t/m^3",
+                hitchbench_files::ShortF64(rho)
+            );
+        }
+        config.soil = SoilState {
+            class,
+            moisture: w,
+            dry_density_t_m3: rho,
+        }
+        .soil();
+        hitchbench_plant::config::validate_soil("soil (from --texture)", &config.soil)
+            .context("the soil state's parameters")?;
+    }
+    if let Some(g) = args.gear {
+        let n = config.driveline.gear_ratios.len();
+        if !(1..=n).contains(&g) {
+            bail!("--gear {g} is out of range: expected 1 ..= {n} (driveline.gear_ratios)");
+        }
+        config.driveline.gear = g;
+    }
     let hitch = match (args.depth_m, args.hitch_position) {
         (Some(d), None) => OperatingHitch::MeanDepth(d),
         (None, Some(p)) => OperatingHitch::Position(p),
@@ -73,12 +121,55 @@ pub fn run(args: Args) -> Result<()> {
                     .to_string())
         )
     })?;
+    let engine = EngineNeed::of(&config, &out);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&to_json(&out))?);
+        let mut v = to_json(&out);
+        if let Some(m) = v.as_object_mut() {
+            m.insert("wheel_torque_nm".into(), out.wheel_torque_nm.into());
+            m.insert("soil".into(), serde_json::to_value(config.soil)?);
+            m.insert("gear".into(), engine.gear.into());
+            m.insert(
+                "engine_torque_needed_nm".into(),
+                engine.torque_needed_nm.into(),
+            );
+            m.insert("engine_peak_torque_nm".into(), engine.peak_torque_nm.into());
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", table(&out));
+        println!("{:<28} {:.0}", "wheel torque [N m]", out.wheel_torque_nm);
+        println!(
+            "{:<28} {:.0} of {:.0} peak (ratio {}, efficiency {})",
+            format!("engine torque, gear {} [N m]", engine.gear),
+            engine.torque_needed_nm,
+            engine.peak_torque_nm,
+            config.driveline.ratio(),
+            config.driveline.efficiency
+        );
     }
     Ok(())
+}
+
+/// The engine torque the wheels' load asks in a gear, against the full-load curve's peak.
+struct EngineNeed {
+    gear: usize,
+    torque_needed_nm: f64,
+    peak_torque_nm: f64,
+}
+
+impl EngineNeed {
+    fn of(config: &PlantConfig, out: &PlantOutputs) -> EngineNeed {
+        let d = &config.driveline;
+        EngineNeed {
+            gear: d.gear,
+            torque_needed_nm: out.wheel_torque_nm / (d.efficiency * d.ratio()),
+            peak_torque_nm: d
+                .full_load_torque_nm
+                .iter()
+                .map(|p| p[1])
+                .fold(0.0, f64::max),
+        }
+    }
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<PlantConfig> {

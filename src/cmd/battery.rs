@@ -270,10 +270,28 @@ const COLUMNS: &[Column] = &[
         2,
     ),
     ("cab_rms_m/s2", |s| s.cab_acceleration_rms_mps2, 2),
+    // Engine scores: `-` without an engine (prescribed wheel speed).
+    (
+        "droop_mean_%",
+        |s| s.engine_droop_mean.map_or(f64::NAN, |d| d * 100.0),
+        2,
+    ),
+    (
+        "droop_max_%",
+        |s| s.engine_droop_max.map_or(f64::NAN, |d| d * 100.0),
+        2,
+    ),
+    ("stalls", |s| s.engine_stalls as f64, 0),
+    ("lost_m", |s| s.stall_distance_lost_m, 1),
 ];
 
+/// A number with `digits` decimals; NaN (an absent score) as `-`.
 fn fmt(v: f64, digits: u8) -> String {
-    format!("{v:.*}", digits as usize)
+    if v.is_nan() {
+        "-".to_string()
+    } else {
+        format!("{v:.*}", digits as usize)
+    }
 }
 
 fn params_label(p: &std::collections::BTreeMap<String, f64>) -> String {
@@ -303,7 +321,10 @@ pub fn print_results(r: &BatteryResults, json: bool, csv: bool) -> Result<()> {
         let viol = j
             .violations
             .iter()
-            .map(|v| format!("{} {:.1}s>{:.1}s", v.rule, v.value_s, v.limit_s))
+            .map(|v| match v.at_m {
+                Some(at) => format!("{} at {at:.1} m", v.rule),
+                None => format!("{} {:.1}s>{:.1}s", v.rule, v.value_s, v.limit_s),
+            })
             .collect::<Vec<_>>()
             .join("; ");
         rows.push(row(

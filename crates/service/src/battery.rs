@@ -19,6 +19,7 @@ use crate::run::{ClockMode, RunOptions, ServiceError, run};
 use crate::scores::{ScoreSettings, ScoreWeights, Scores, Violation};
 use hitchbench_ecu::config::{ConfigError as EcuConfigError, OperatorToml};
 use hitchbench_ecu::{EcuConfig, EcuParams};
+use hitchbench_plant::driveline::Drive;
 use hitchbench_plant::field::Parameter;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -173,6 +174,11 @@ struct RawField {
     distance_m: Option<Spanned<f64>>,
     wheel_speed_mps: Option<Spanned<f64>>,
     target_depth_m: Option<Spanned<f64>>,
+    /// `"engine"` or `"prescribed_wheel_speed"` (default: the base run's plant).
+    drive: Option<Spanned<String>>,
+    /// Engine drive: the gear (1-based) and the hand throttle (no-load speed) [rpm].
+    gear: Option<Spanned<f64>>,
+    engine_speed_setpoint_rpm: Option<Spanned<f64>>,
     operator: Option<OperatorToml>,
 }
 
@@ -341,16 +347,86 @@ impl Battery {
             if let Some(v) = &f.distance_m {
                 cfg.run.distance_m = Some(range(v, "distance_m", 0.1, 100_000.0)?);
             }
+            if let Some(d) = &f.drive {
+                cfg.plant.driveline.drive = match d.get_ref().as_str() {
+                    "engine" => Drive::Engine,
+                    "prescribed_wheel_speed" => Drive::PrescribedWheelSpeed,
+                    other => {
+                        return Err(invalid(
+                            Some(d.span()),
+                            format!(
+                                "field `{name}`: `drive` = \"{other}\": expected \"engine\" or \"prescribed_wheel_speed\""
+                            ),
+                        ));
+                    }
+                };
+            }
+            let engine = cfg.plant.driveline.drive == Drive::Engine;
             if let Some(v) = &f.wheel_speed_mps {
+                if engine {
+                    return Err(invalid(
+                        Some(v.span()),
+                        format!(
+                            "field `{name}`: `wheel_speed_mps` is no input with drive = \"engine\" \
+                             (the engine's governed speed and the gear set it): remove it, or set \
+                             `gear` / `engine_speed_setpoint_rpm`"
+                        ),
+                    ));
+                }
                 cfg.run.wheel_speed_mps = range(v, "wheel_speed_mps", 0.0, 15.0)?;
+            }
+            for (key, v) in [
+                ("gear", &f.gear),
+                ("engine_speed_setpoint_rpm", &f.engine_speed_setpoint_rpm),
+            ] {
+                if let (Some(v), false) = (v, engine) {
+                    return Err(invalid(
+                        Some(v.span()),
+                        format!(
+                            "field `{name}`: `{key}` is an engine input: it needs drive = \"engine\" \
+                             (this field's wheel speed is prescribed)"
+                        ),
+                    ));
+                }
+            }
+            if let Some(v) = &f.gear {
+                let g = range(v, "gear", 1.0, 64.0)?;
+                if g.fract() != 0.0 {
+                    return Err(invalid(
+                        Some(v.span()),
+                        format!("field `{name}`: `gear` = {g}: expected a whole number (1-based)"),
+                    ));
+                }
+                cfg.plant.driveline.gear = g as usize;
+            }
+            if let Some(v) = &f.engine_speed_setpoint_rpm {
+                cfg.plant.driveline.engine_speed_setpoint_rpm =
+                    range(v, "engine_speed_setpoint_rpm", 100.0, 10_000.0)?;
+            }
+            if f.drive.is_some() || f.gear.is_some() || f.engine_speed_setpoint_rpm.is_some() {
+                // The plant was validated as read; check the driveline with this field's inputs
+                // (a gear beyond the gear table, a throttle below the stall speed).
+                let span = [
+                    f.gear.as_ref().map(|v| v.span()),
+                    f.engine_speed_setpoint_rpm.as_ref().map(|v| v.span()),
+                    f.drive.as_ref().map(|v| v.span()),
+                ]
+                .into_iter()
+                .flatten()
+                .next();
+                cfg.plant
+                    .validate()
+                    .map_err(|e| invalid(span, format!("field `{name}`: {e}")))?;
             }
             if let Some(v) = &f.target_depth_m {
                 cfg.run.target_depth_m = range(v, "target_depth_m", 0.01, 0.6)?;
             }
             // Every job ends: a simulated-time limit of 3 x the distance at the wheel speed (at
-            // least 0.1 m/s) plus 60 s, on top of the stall detection (issue 12, class 7).
+            // least 0.1 m/s; with the engine its no-load speed in the gear) plus 60 s, on top of
+            // the stall detection (issue 12, class 7).
             let distance_m = cfg.run.distance_m.unwrap_or_else(|| cfg.field.length_m());
-            cfg.run.time_limit_s = Some(3.0 * distance_m / cfg.run.wheel_speed_mps.max(0.1) + 60.0);
+            cfg.run.time_limit_s =
+                Some(3.0 * distance_m / nominal_wheel_speed_mps(&cfg).max(0.1) + 60.0);
             cfg.name = format!(
                 "{}-{name}",
                 raw.battery.name.as_deref().unwrap_or("battery")
@@ -478,7 +554,7 @@ impl Battery {
         };
         let run = &f.cfg.run;
         let distance_m = run.distance_m.unwrap_or_else(|| f.cfg.field.length_m());
-        let steps = distance_m / (run.wheel_speed_mps.max(0.1) * run.step_s);
+        let steps = distance_m / (nominal_wheel_speed_mps(&f.cfg).max(0.1) * run.step_s);
         if f.cfg.field.may_vary(Parameter::SurfaceHeightM) {
             steps * SURFACE_WORK_FACTOR
         } else {
@@ -493,6 +569,9 @@ impl Battery {
             s.target_depth_m = f.cfg.run.target_depth_m;
             s.working_width_m =
                 f.cfg.plant.plough.body_count as f64 * f.cfg.plant.plough.furrow_width_m;
+            let run = crate::run::default_score_settings(&f.cfg);
+            s.engine_reference_speed_rad_s = run.engine_reference_speed_rad_s;
+            s.planned_distance_m = run.planned_distance_m;
         }
         s
     }
@@ -528,6 +607,24 @@ impl BatteryField {
         e.apply_operator(self.operator.as_ref().unwrap_or(&none), text, origin, None)?;
         Ok(e)
     }
+}
+
+/// The wheel speed a run is expected at [m/s]: the prescribed one, or with `drive = "engine"`
+/// the no-load engine speed over the gear's ratio times the rear tyres' rolling radius (an
+/// upper bound: the governor droops under load).
+pub fn nominal_wheel_speed_mps(cfg: &RunConfig) -> f64 {
+    let d = &cfg.plant.driveline;
+    if d.drive != Drive::Engine {
+        return cfg.run.wheel_speed_mps;
+    }
+    let rear = &cfg.plant.tractor.rear_axle;
+    let r = rear.rolling_radius_m.unwrap_or_else(|| {
+        hitchbench_plant::tire::rolling_radius_m(
+            rear.overall_diameter_m,
+            rear.static_loaded_radius_m,
+        )
+    });
+    d.engine_speed_setpoint_rpm * hitchbench_plant::driveline::RAD_S_PER_RPM / d.ratio() * r
 }
 
 fn hex(bytes: &[u8]) -> String {
@@ -962,6 +1059,26 @@ pub fn aggregate(runs: &[Scores], widths_m: &[f64]) -> Scores {
         ride_scored_s: ride_s,
         pitch_rate_rms_rad_s: ride_rms(&|s| s.pitch_rate_rms_rad_s),
         cab_acceleration_rms_mps2: ride_rms(&|s| s.cab_acceleration_rms_mps2),
+        engine_droop_mean: {
+            // Time-weighted over the runs that have an engine.
+            let with: Vec<(f64, f64)> = runs
+                .iter()
+                .filter_map(|s| s.engine_droop_mean.map(|d| (d, s.scored_s)))
+                .collect();
+            let t: f64 = with.iter().map(|w| w.1).sum();
+            match with.first() {
+                None => None,
+                Some(&(d, _)) if t <= 0.0 => Some(d),
+                Some(_) => Some(with.iter().map(|(d, t)| d * t).sum::<f64>() / t),
+            }
+        },
+        engine_droop_max: runs
+            .iter()
+            .filter_map(|s| s.engine_droop_max)
+            .reduce(f64::max),
+        engine_stalls: runs.iter().map(|s| s.engine_stalls).sum(),
+        engine_stall_at_m: None,
+        stall_distance_lost_m: runs.iter().map(|s| s.stall_distance_lost_m).sum(),
     }
 }
 
@@ -1130,6 +1247,106 @@ mod tests {
             .unwrap();
         assert_eq!(longest, und_i);
         assert_eq!(b.work_estimate(b.fields.len()), 0.0);
+    }
+
+    /// A battery of one engine field, as if read from bench-configs/ (its paths resolve
+    /// there), with `extra` lines in the field.
+    fn engine_battery(extra: &str) -> (String, Result<Battery, BatteryError>) {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/test-engine.toml");
+        let text = format!(
+            "[battery]\nrun = \"runs/default.toml\"\n\n[[field]]\nname = \"heavy\"\n\
+             file = \"battery/heavy-patch.toml\"\ntests = \"t\"\ndistance_m = 50.0\n{extra}\n"
+        );
+        let b = Battery::from_toml_str(&text, &path);
+        (text, b)
+    }
+
+    /// The error of `extra`, which must name the file and the line of `key`'s first line.
+    fn engine_error(extra: &str, key: &str) -> String {
+        let (text, b) = engine_battery(extra);
+        let e = b
+            .err()
+            .unwrap_or_else(|| panic!("{extra}: accepted"))
+            .to_string();
+        let line = text
+            .lines()
+            .position(|l| l.starts_with(key))
+            .unwrap_or_else(|| panic!("no line {key}"))
+            + 1;
+        assert!(
+            e.contains(&format!("test-engine.toml:{line}:")),
+            "{extra}: error does not name line {line}: {e}"
+        );
+        e
+    }
+
+    #[test]
+    fn engine_fields_set_the_driveline_and_refuse_a_wheel_speed() {
+        let (_, b) =
+            engine_battery("drive = \"engine\"\ngear = 6\nengine_speed_setpoint_rpm = 2000.0");
+        let b = b.unwrap();
+        let d = &b.fields[0].cfg.plant.driveline;
+        assert_eq!(d.drive, Drive::Engine);
+        assert_eq!(d.gear, 6);
+        assert_eq!(d.engine_speed_setpoint_rpm, 2000.0);
+        // The judge's reference is the no-load speed; the planned distance the field's.
+        let s = b.score_settings(0);
+        let rpm = std::f64::consts::PI / 30.0;
+        assert!((s.engine_reference_speed_rad_s.unwrap() - 2000.0 * rpm).abs() < 1e-9);
+        assert_eq!(s.planned_distance_m, Some(50.0));
+        // The time limit uses the no-load wheel speed in gear 6 (ratio 101.8, rolling radius
+        // of the shipped rear tyres): 3 x 50 m / v + 60 s.
+        let v = nominal_wheel_speed_mps(&b.fields[0].cfg);
+        let r = v / (2000.0 * rpm / 101.8);
+        assert!((0.85..0.96).contains(&r), "rolling radius {r}");
+        let limit = b.fields[0].cfg.run.time_limit_s.unwrap();
+        assert!((limit - (150.0 / v + 60.0)).abs() < 1e-9, "{limit}");
+        // A prescribed field has no engine reference.
+        let (_, p) = engine_battery("wheel_speed_mps = 2.0");
+        assert_eq!(
+            p.unwrap().score_settings(0).engine_reference_speed_rad_s,
+            None
+        );
+
+        let e = engine_error(
+            "drive = \"engine\"\nwheel_speed_mps = 2.5",
+            "wheel_speed_mps",
+        );
+        assert!(
+            e.contains("`wheel_speed_mps` is no input with drive = \"engine\""),
+            "{e}"
+        );
+        let e = engine_error("gear = 6", "gear");
+        assert!(e.contains("`gear` is an engine input"), "{e}");
+        let e = engine_error(
+            "engine_speed_setpoint_rpm = 2000.0",
+            "engine_speed_setpoint_rpm",
+        );
+        assert!(e.contains("needs drive = \"engine\""), "{e}");
+        let e = engine_error("drive = \"diesel\"", "drive");
+        assert!(
+            e.contains("\"diesel\"") && e.contains("expected \"engine\""),
+            "{e}"
+        );
+        let e = engine_error("drive = \"engine\"\ngear = 2.5", "gear");
+        assert!(e.contains("whole number"), "{e}");
+        let e = engine_error("drive = \"engine\"\ngear = 0", "gear");
+        assert!(e.contains("`gear` = 0 is out of range"), "{e}");
+        // Past the gear table: the plant's check names the key.
+        let e = engine_error("drive = \"engine\"\ngear = 13", "gear");
+        assert!(
+            e.contains("driveline.gear") && e.contains("1 ..= 12"),
+            "{e}"
+        );
+        // Below low idle (800 rpm).
+        let e = engine_error(
+            "drive = \"engine\"\nengine_speed_setpoint_rpm = 600.0",
+            "engine_speed_setpoint_rpm",
+        );
+        assert!(e.contains("driveline.engine_speed_setpoint_rpm"), "{e}");
+        let e = engine_error("drive = \"engine\"\ngearbox = 3", "gearbox");
+        assert!(e.contains("unknown field `gearbox`"), "{e}");
     }
 
     #[test]

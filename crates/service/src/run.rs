@@ -391,9 +391,13 @@ impl Ctx<'_> {
 /// The score settings of a run without explicit ones: the run's target depth, the plough's
 /// working width (bodies x furrow width), the other settings at their defaults.
 pub fn default_score_settings(cfg: &RunConfig) -> ScoreSettings {
+    let d = &cfg.plant.driveline;
     ScoreSettings {
         target_depth_m: cfg.run.target_depth_m,
         working_width_m: cfg.plant.plough.body_count as f64 * cfg.plant.plough.furrow_width_m,
+        engine_reference_speed_rad_s: (d.drive == hitchbench_plant::driveline::Drive::Engine)
+            .then_some(d.engine_speed_setpoint_rpm * hitchbench_plant::driveline::RAD_S_PER_RPM),
+        planned_distance_m: Some(cfg.run.distance_m.unwrap_or_else(|| cfg.field.length_m())),
         ..ScoreSettings::default()
     }
 }

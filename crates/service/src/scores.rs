@@ -31,6 +31,19 @@
 //! * over the whole run: `traction_limited_s = sum dt` of traction-limited samples,
 //!   `ecu_faults` = number of ECU fault episodes (rising edges of `ecu_fault`: the plant had no
 //!   ECU command for its timeout).
+//! * engine (only with `[driveline] drive = "engine"`, i.e. when
+//!   [`ScoreSettings::engine_reference_speed_rad_s`] is set; with a prescribed wheel speed
+//!   they are absent, `None`, not a measured 0): the relative droop of the engine speed `n`
+//!   below the governed no-load speed `n_nl` (the hand throttle), `droop = max(0, (n_nl - n) /
+//!   n_nl)`, over the scored samples with the engine running: `engine_droop_mean = sum droop
+//!   dt / T_e` (`T_e` the scored time with the engine running), `engine_droop_max = max droop` (the governor's own droop at full load is
+//!   `1 - 1 / (1 + governor_droop)`, 9.1 % at the default 10 %);
+//! * stall, over the whole run: `engine_stalls` (0 or 1: a stall is latched and ends the run
+//!   with `on_stall = "end"`), `engine_stall_at_m` the distance it stalled at, and
+//!   `stall_distance_lost_m = max(0, planned - stall distance)`
+//!   ([`ScoreSettings::planned_distance_m`]): the field not ploughed. A stalled run ends
+//!   early, so its other scores cover only the part before the stall; the lost distance is
+//!   what makes it cost more than a good run, and the stall is a hard violation.
 //!
 //! Cost: `sum_i w_i * score_i` with the weights of [`ScoreWeights`] (a weight's unit is the
 //! inverse of its score's, so each term is dimensionless). Hard violations
@@ -68,6 +81,12 @@ pub struct ScoreSample {
     pub pitch_rate_rad_s: f64,
     /// Vertical acceleration at the cab [m/s^2].
     pub cab_acceleration_mps2: f64,
+    /// Engine speed [rad/s] (0 with a prescribed wheel speed).
+    pub engine_speed_rad_s: f64,
+    /// The engine has stalled (latched).
+    pub engine_stalled: bool,
+    /// Distance travelled [m].
+    pub distance_m: f64,
 }
 
 impl ScoreSample {
@@ -87,6 +106,9 @@ impl ScoreSample {
             ecu_fault: out.ecu_timeout,
             pitch_rate_rad_s: o.tractor_pitch_rate_rad_s,
             cab_acceleration_mps2: o.cab_vertical_acceleration_mps2,
+            engine_speed_rad_s: o.engine_speed_rad_s,
+            engine_stalled: o.flags.engine_stalled,
+            distance_m: o.distance_m,
         }
     }
 }
@@ -109,6 +131,13 @@ pub struct ScoreSettings {
     pub depth_outside_band_max_s: f64,
     /// Hard violation: traction-limited for longer than this in total [s].
     pub traction_limited_max_s: f64,
+    /// The engine's governed no-load speed, the reference of the droop [rad/s]: `Some` with
+    /// `drive = "engine"` (the hand throttle), `None` with a prescribed wheel speed (no engine
+    /// scores).
+    pub engine_reference_speed_rad_s: Option<f64>,
+    /// The distance the run is meant to plough [m] (the run's distance, else the field's
+    /// length): what a stall leaves unploughed is measured against it.
+    pub planned_distance_m: Option<f64>,
 }
 
 impl Default for ScoreSettings {
@@ -121,6 +150,8 @@ impl Default for ScoreSettings {
             depth_band: 0.10,
             depth_outside_band_max_s: 3.0,
             traction_limited_max_s: 0.0,
+            engine_reference_speed_rad_s: None,
+            planned_distance_m: None,
         }
     }
 }
@@ -167,6 +198,22 @@ pub struct Scores {
     /// RMS vertical acceleration at the cab [m/s^2].
     #[serde(default)]
     pub cab_acceleration_rms_mps2: f64,
+    /// Mean relative engine droop below the no-load speed (`None` without an engine or
+    /// without a scored sample with the engine running).
+    #[serde(default)]
+    pub engine_droop_mean: Option<f64>,
+    /// Largest relative engine droop (`None` as for the mean).
+    #[serde(default)]
+    pub engine_droop_max: Option<f64>,
+    /// Engine stalls, whole run.
+    #[serde(default)]
+    pub engine_stalls: u64,
+    /// Where the engine stalled [m] (`None`: no stall).
+    #[serde(default)]
+    pub engine_stall_at_m: Option<f64>,
+    /// Planned distance not ploughed because of a stall [m].
+    #[serde(default)]
+    pub stall_distance_lost_m: f64,
 }
 
 /// Weights of the cost, one per score (unit: the inverse of the score's).
@@ -197,6 +244,14 @@ pub struct ScoreWeights {
     pub pitch_rate_rms_rad_s: f64,
     /// Per m/s^2 of RMS cab acceleration.
     pub cab_acceleration_rms_mps2: f64,
+    /// Per unit of mean relative engine droop.
+    pub engine_droop_mean: f64,
+    /// Per unit of largest relative engine droop.
+    pub engine_droop_max: f64,
+    /// Per engine stall.
+    pub engine_stalls: f64,
+    /// Per m not ploughed after a stall.
+    pub stall_distance_lost_m: f64,
 }
 
 impl Default for ScoreWeights {
@@ -204,7 +259,9 @@ impl Default for ScoreWeights {
     /// depth error, 5 cm peak deviation, 10 % mean slip, 10 s above the slip limit, 5 kN draft
     /// standard deviation, 100 MJ/ha, 10 strokes of valve travel, 1 s traction-limited, one ECU
     /// fault; slip_max is left at 0 (slip time and mean already cover it), and so are the ride
-    /// scores (a ploughing score; a transport scenario weights them).
+    /// scores (a ploughing score; a transport scenario weights them). Engine: 10 % mean droop
+    /// (the governor's full-load droop held all along: lugging), 25 % largest droop (1730 of
+    /// 2310 rpm, below the constant-power range), one stall, 100 m not ploughed.
     fn default() -> Self {
         ScoreWeights {
             depth_rms_error_m: 100.0,
@@ -219,12 +276,16 @@ impl Default for ScoreWeights {
             ecu_faults: 1.0,
             pitch_rate_rms_rad_s: 0.0,
             cab_acceleration_rms_mps2: 0.0,
+            engine_droop_mean: 10.0,
+            engine_droop_max: 4.0,
+            engine_stalls: 1.0,
+            stall_distance_lost_m: 0.01,
         }
     }
 }
 
 impl ScoreWeights {
-    /// `sum w_i * score_i`.
+    /// `sum w_i * score_i` (an absent engine score adds nothing).
     pub fn cost(&self, s: &Scores) -> f64 {
         self.depth_rms_error_m * s.depth_rms_error_m
             + self.depth_max_deviation_m * s.depth_max_deviation_m
@@ -238,6 +299,10 @@ impl ScoreWeights {
             + self.ecu_faults * s.ecu_faults as f64
             + self.pitch_rate_rms_rad_s * s.pitch_rate_rms_rad_s
             + self.cab_acceleration_rms_mps2 * s.cab_acceleration_rms_mps2
+            + self.engine_droop_mean * s.engine_droop_mean.unwrap_or(0.0)
+            + self.engine_droop_max * s.engine_droop_max.unwrap_or(0.0)
+            + self.engine_stalls * s.engine_stalls as f64
+            + self.stall_distance_lost_m * s.stall_distance_lost_m
     }
 
     /// Checks every weight is finite and >= 0.
@@ -255,6 +320,10 @@ impl ScoreWeights {
             ("ecu_faults", self.ecu_faults),
             ("pitch_rate_rms_rad_s", self.pitch_rate_rms_rad_s),
             ("cab_acceleration_rms_mps2", self.cab_acceleration_rms_mps2),
+            ("engine_droop_mean", self.engine_droop_mean),
+            ("engine_droop_max", self.engine_droop_max),
+            ("engine_stalls", self.engine_stalls),
+            ("stall_distance_lost_m", self.stall_distance_lost_m),
         ];
         match all.iter().find(|(_, w)| !(w.is_finite() && *w >= 0.0)) {
             Some((k, w)) => Err(format!("weights.{k} = {w}: expected a finite value >= 0")),
@@ -266,12 +335,15 @@ impl ScoreWeights {
 /// A hard limit broken (reported apart from the cost).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Violation {
-    /// `depth_outside_band` or `traction_limited`.
+    /// `depth_outside_band`, `traction_limited` or `engine_stall`.
     pub rule: String,
-    /// The measured value [s].
+    /// The measured value [s] (`engine_stall`: 0, any stall breaks the rule).
     pub value_s: f64,
-    /// The limit [s].
+    /// The limit [s] (`engine_stall`: 0).
     pub limit_s: f64,
+    /// Where it happened [m] (`engine_stall`: the stall's distance; absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_m: Option<f64>,
 }
 
 impl ScoreSettings {
@@ -283,6 +355,7 @@ impl ScoreSettings {
                 rule: "depth_outside_band".into(),
                 value_s: s.depth_outside_band_longest_s,
                 limit_s: self.depth_outside_band_max_s,
+                at_m: None,
             });
         }
         if s.traction_limited_s > self.traction_limited_max_s {
@@ -290,6 +363,15 @@ impl ScoreSettings {
                 rule: "traction_limited".into(),
                 value_s: s.traction_limited_s,
                 limit_s: self.traction_limited_max_s,
+                at_m: None,
+            });
+        }
+        if s.engine_stalls > 0 {
+            v.push(Violation {
+                rule: "engine_stall".into(),
+                value_s: 0.0,
+                limit_s: 0.0,
+                at_m: s.engine_stall_at_m,
             });
         }
         v
@@ -325,6 +407,11 @@ pub struct ScoreAcc {
     ride_s: f64,
     pitch_rate_sq: f64,
     cab_acc_sq: f64,
+    droop_samples: u64,
+    droop_s: f64,
+    droop_sum: f64,
+    droop_max: f64,
+    stall_at_m: Option<f64>,
 }
 
 impl ScoreAcc {
@@ -357,6 +444,11 @@ impl ScoreAcc {
             ride_s: 0.0,
             pitch_rate_sq: 0.0,
             cab_acc_sq: 0.0,
+            droop_samples: 0,
+            droop_s: 0.0,
+            droop_sum: 0.0,
+            droop_max: 0.0,
+            stall_at_m: None,
         }
     }
 
@@ -371,6 +463,9 @@ impl ScoreAcc {
             self.ecu_faults += 1;
         }
         self.last_ecu_fault = x.ecu_fault;
+        if x.engine_stalled && self.stall_at_m.is_none() {
+            self.stall_at_m = Some(x.distance_m);
+        }
         let t_first = *self.first_t_s.get_or_insert(x.t_s);
         if x.t_s - t_first >= self.settings.settle_s {
             // The first sample of the ride window adds no time (like the scored window).
@@ -410,6 +505,16 @@ impl ScoreAcc {
             self.outside_run_s = 0.0;
         }
         self.slip_max = self.slip_max.max(x.slip);
+        if let Some(n_ref) = s.engine_reference_speed_rad_s
+            && n_ref > 0.0
+            && !x.engine_stalled
+        {
+            let droop = ((n_ref - x.engine_speed_rad_s) / n_ref).max(0.0);
+            self.droop_samples += 1;
+            self.droop_max = self.droop_max.max(droop);
+            self.droop_sum += droop * dt;
+            self.droop_s += dt;
+        }
         if x.slip > s.slip_limit {
             self.slip_above_s += dt;
         }
@@ -472,6 +577,14 @@ impl ScoreAcc {
             ride_scored_s: self.ride_s,
             pitch_rate_rms_rad_s: ride(self.pitch_rate_sq),
             cab_acceleration_rms_mps2: ride(self.cab_acc_sq),
+            engine_droop_mean: (self.droop_s > 0.0).then(|| self.droop_sum / self.droop_s),
+            engine_droop_max: (self.droop_samples > 0).then_some(self.droop_max),
+            engine_stalls: u64::from(self.stall_at_m.is_some()),
+            engine_stall_at_m: self.stall_at_m,
+            stall_distance_lost_m: match (self.stall_at_m, self.settings.planned_distance_m) {
+                (Some(at), Some(planned)) => (planned - at).max(0.0),
+                _ => 0.0,
+            },
         }
     }
 }
@@ -491,6 +604,8 @@ mod tests {
             depth_band: 0.10,
             depth_outside_band_max_s: 3.0,
             traction_limited_max_s: 0.0,
+            engine_reference_speed_rad_s: None,
+            planned_distance_m: None,
         }
     }
 
@@ -666,6 +781,105 @@ mod tests {
         close(s.scored_s, 5.0, 1e-9);
         close(s.depth_rms_error_m, 0.01, 1e-12);
         close(s.depth_max_deviation_m, 0.01, 1e-12);
+    }
+
+    #[test]
+    fn engine_droop_mean_and_max_from_a_hand_built_series() {
+        // No-load 2310 rpm = 241.90 rad/s; 4 s at 2100 rpm (droop 210/2310 = 0.0909), 1 s at
+        // 1617 rpm (0.3), then 5 s at 2310 (0): mean (4 x 0.0909 + 0.3) / 10 = 0.06636.
+        let rpm = std::f64::consts::PI / 30.0;
+        let st = ScoreSettings {
+            engine_reference_speed_rad_s: Some(2310.0 * rpm),
+            ..settings()
+        };
+        let s = run(st, 1001, |k| {
+            let mut x = steady(0.25);
+            x.engine_speed_rad_s = rpm
+                * if k <= 400 {
+                    2100.0
+                } else if k <= 500 {
+                    1617.0
+                } else {
+                    2310.0
+                };
+            x
+        });
+        let mean = (4.0 * 210.0 / 2310.0 + 0.3) / 10.0;
+        close(s.engine_droop_mean.unwrap(), mean, 1e-9);
+        close(s.engine_droop_max.unwrap(), 0.3, 1e-12);
+        assert_eq!(s.engine_stalls, 0);
+        assert!(settings().violations(&s).is_empty());
+        // Weights 10 and 4: cost terms 10 x mean + 4 x 0.3.
+        let w = ScoreWeights::default();
+        let base = ScoreWeights {
+            engine_droop_mean: 0.0,
+            engine_droop_max: 0.0,
+            ..w
+        };
+        close(w.cost(&s) - base.cost(&s), 10.0 * mean + 1.2, 1e-9);
+        // An engine above its no-load speed (overrun) is no negative droop.
+        let fast = run(st, 101, |_| {
+            let mut x = steady(0.25);
+            x.engine_speed_rad_s = 2400.0 * rpm;
+            x
+        });
+        close(fast.engine_droop_max.unwrap(), 0.0, 0.0);
+    }
+
+    #[test]
+    fn without_an_engine_the_engine_scores_are_absent() {
+        // A prescribed wheel speed: engine speed 0 in every sample, no reference.
+        let s = run(settings(), 1001, |_| steady(0.25));
+        assert_eq!(s.engine_droop_mean, None);
+        assert_eq!(s.engine_droop_max, None);
+        assert_eq!(s.engine_stalls, 0);
+        let w = ScoreWeights::default();
+        let no_engine = ScoreWeights {
+            engine_droop_mean: 0.0,
+            engine_droop_max: 0.0,
+            engine_stalls: 0.0,
+            stall_distance_lost_m: 0.0,
+            ..w
+        };
+        assert_eq!(w.cost(&s), no_engine.cost(&s));
+    }
+
+    #[test]
+    fn a_stall_is_a_violation_and_costs_the_distance_not_ploughed() {
+        // 2 m/s, stalls at k = 600 (t = 6 s, 12 m) of a planned 100 m: 88 m lost; the stalled
+        // sample (engine speed 0) is no droop.
+        let rpm = std::f64::consts::PI / 30.0;
+        let st = ScoreSettings {
+            engine_reference_speed_rad_s: Some(2310.0 * rpm),
+            planned_distance_m: Some(100.0),
+            ..settings()
+        };
+        let mut acc = ScoreAcc::new(st);
+        for k in 0..=600 {
+            let mut x = steady(0.25);
+            x.t_s = k as f64 * DT;
+            x.distance_m = 2.0 * x.t_s;
+            x.engine_stalled = k == 600;
+            x.engine_speed_rad_s = if k == 600 { 0.0 } else { 1155.0 * rpm };
+            acc.step(&x);
+        }
+        let s = acc.finish();
+        assert_eq!(s.engine_stalls, 1);
+        close(s.engine_stall_at_m.unwrap(), 12.0, 1e-9);
+        close(s.stall_distance_lost_m, 88.0, 1e-9);
+        close(s.engine_droop_max.unwrap(), 0.5, 1e-12);
+        let v = st.violations(&s);
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert_eq!(v[0].rule, "engine_stall");
+        close(v[0].at_m.unwrap(), 12.0, 1e-9);
+        // One stall (1) plus 88 m x 0.01 in the cost.
+        let w = ScoreWeights::default();
+        let no_stall = ScoreWeights {
+            engine_stalls: 0.0,
+            stall_distance_lost_m: 0.0,
+            ..w
+        };
+        close(w.cost(&s) - no_stall.cost(&s), 1.0 + 0.88, 1e-9);
     }
 
     #[test]

@@ -496,7 +496,7 @@ fn battery_file_errors_name_file_line_and_key() {
 
 /// The standard battery's heavy fields once broke the plant's Newton coupling (a spurious
 /// root with the plough 2 m deep and the tractor stopped): every field must reach its
-/// distance with a plausible depth.
+/// distance with a plausible depth (but heavy-patch, whose engine stalls by design).
 #[test]
 fn the_standard_battery_fields_run_to_their_distance() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -509,8 +509,20 @@ fn the_standard_battery_fields_run_to_their_distance() {
         "--json",
     ]));
     let results = r["results"].as_array().unwrap();
-    assert_eq!(results.len(), 6);
+    assert_eq!(results.len(), 7);
     for res in results {
+        if res["field"] == "heavy-patch" {
+            // Made to stall the default preset (tests/battery_engine.rs checks where).
+            assert!(
+                res["end_reason"]
+                    .as_str()
+                    .unwrap()
+                    .starts_with("engine stalled"),
+                "heavy-patch: {}",
+                res["end_reason"]
+            );
+            continue;
+        }
         assert!(
             res["end_reason"]
                 .as_str()

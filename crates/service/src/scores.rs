@@ -261,7 +261,10 @@ impl Default for ScoreWeights {
     /// fault; slip_max is left at 0 (slip time and mean already cover it), and so are the ride
     /// scores (a ploughing score; a transport scenario weights them). Engine: 10 % mean droop
     /// (the governor's full-load droop held all along: lugging), 25 % largest droop (1730 of
-    /// 2310 rpm, below the constant-power range), one stall, 100 m not ploughed.
+    /// 2310 rpm, below the constant-power range), 50 m not ploughed; a stall counts 10: it
+    /// stops the work (restart, back out of the furrow), and a run that stalls early must not
+    /// score better than one that lifts through the patch (whose depth error it never meets:
+    /// heavy-patch costs ~10 more in depth and draft terms when the hitch lifts through it).
     fn default() -> Self {
         ScoreWeights {
             depth_rms_error_m: 100.0,
@@ -278,8 +281,8 @@ impl Default for ScoreWeights {
             cab_acceleration_rms_mps2: 0.0,
             engine_droop_mean: 10.0,
             engine_droop_max: 4.0,
-            engine_stalls: 1.0,
-            stall_distance_lost_m: 0.01,
+            engine_stalls: 10.0,
+            stall_distance_lost_m: 0.02,
         }
     }
 }
@@ -872,14 +875,14 @@ mod tests {
         assert_eq!(v.len(), 1, "{v:?}");
         assert_eq!(v[0].rule, "engine_stall");
         close(v[0].at_m.unwrap(), 12.0, 1e-9);
-        // One stall (1) plus 88 m x 0.01 in the cost.
+        // One stall (10) plus 88 m x 0.02 in the cost.
         let w = ScoreWeights::default();
         let no_stall = ScoreWeights {
             engine_stalls: 0.0,
             stall_distance_lost_m: 0.0,
             ..w
         };
-        close(w.cost(&s) - no_stall.cost(&s), 1.0 + 0.88, 1e-9);
+        close(w.cost(&s) - no_stall.cost(&s), 10.0 + 1.76, 1e-9);
     }
 
     #[test]

@@ -156,3 +156,123 @@ fn operating_point_table_and_errors() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml"), "{err}");
 }
+
+#[test]
+fn a_soil_state_gives_the_soil_relations_values_and_the_engine_torque_asked() {
+    let v = json_of(&[
+        "operating-point",
+        "--depth-m",
+        "0.25",
+        "--speed-kmh",
+        "8.5",
+        "--texture",
+        "clay",
+        "--moisture",
+        "0.20",
+        "--dry-density-t-m3",
+        "1.50",
+        "--json",
+    ]);
+    // The clay relations by hand (crates/plant/src/soil.rs docs): c = 50 kPa x
+    // (1.50 / 1.45)^5.8 at the reference water content, c_a = 0.18 c, phi = 28 + 24 x 0.05,
+    // gamma = 1.50 x 1.20 x g, CI = 17 552 x 1.50^5 / (50 + 5^2).
+    let soil = &v["soil"];
+    let c = 50_000.0 * (1.50f64 / 1.45).powf(5.8);
+    assert!((num(soil, "cohesion_pa") - c).abs() < 1e-6 * c, "{soil}");
+    assert!(
+        (num(soil, "adhesion_pa") - 0.18 * c).abs() < 1e-6 * c,
+        "{soil}"
+    );
+    assert!(
+        (num(soil, "friction_angle_deg") - 29.2).abs() < 1e-9,
+        "{soil}"
+    );
+    assert!((num(soil, "bulk_unit_weight_n_m3") - 1500.0 * 1.2 * 9.80665).abs() < 1e-6);
+    let ci = 17_552.0 * 1.5f64.powi(5) / 75.0;
+    assert!(
+        (num(soil, "cone_index_kpa") - ci).abs() < 1e-6 * ci,
+        "{soil}"
+    );
+    // The engine torque the wheels ask in the shipped gear 8 (ratio 81.9, efficiency 0.88).
+    assert_eq!(v["gear"], 8);
+    let asked = num(&v, "wheel_torque_nm") / (0.88 * 81.9);
+    assert!((num(&v, "engine_torque_needed_nm") - asked).abs() < 1e-6);
+    assert_eq!(num(&v, "engine_peak_torque_nm"), 921.0);
+    // This patch asks more than the engine has; the loam outside it less.
+    assert!(asked > 921.0, "{asked}");
+    let loam = json_of(&[
+        "operating-point",
+        "--depth-m",
+        "0.25",
+        "--speed-kmh",
+        "8.5",
+        "--texture",
+        "loam",
+        "--moisture",
+        "0.20",
+        "--dry-density-t-m3",
+        "1.45",
+        "--gear",
+        "10",
+        "--json",
+    ]);
+    assert_eq!(loam["gear"], 10);
+    let t = num(&loam, "engine_torque_needed_nm");
+    assert!(
+        (t - num(&loam, "wheel_torque_nm") / (0.88 * 66.0)).abs() < 1e-6,
+        "{t}"
+    );
+    assert!(t < 921.0, "{t}");
+    // The reference loam state is the default soil (to the unit weight's 0.4 %).
+    let default = json_of(&[
+        "operating-point",
+        "--depth-m",
+        "0.25",
+        "--speed-kmh",
+        "8.5",
+        "--json",
+    ]);
+    let (a, b) = (
+        num(&loam, "implement_draught_n"),
+        num(&default, "implement_draught_n"),
+    );
+    assert!((a - b).abs() < 0.005 * b, "{a} vs {b}");
+    for (args, expect) in [
+        (
+            &[
+                "--texture",
+                "sand",
+                "--moisture",
+                "0.2",
+                "--dry-density-t-m3",
+                "1.4",
+            ][..],
+            "loam, clay",
+        ),
+        (
+            &[
+                "--texture",
+                "clay",
+                "--moisture",
+                "0.9",
+                "--dry-density-t-m3",
+                "1.4",
+            ][..],
+            "--moisture 0.9",
+        ),
+        (
+            &["--texture", "clay", "--moisture", "0.2"][..],
+            "--dry-density-t-m3",
+        ),
+        (&["--gear", "13"][..], "--gear 13"),
+    ] {
+        let out = hitchbench()
+            .args(["operating-point", "--depth-m", "0.25", "--speed-kmh", "8"])
+            .args(args)
+            .output()
+            .expect("runs");
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && e.contains(expect), "{args:?}: {e}");
+        assert!(!e.contains("panicked"), "{e}");
+    }
+}

@@ -4,6 +4,10 @@
 //! at a hitch position (`--hitch-position`, fraction 0 lowered .. 1 raised); `--speed-kmh` is
 //! the ground speed, the wheel speed giving it is solved for. Without `--config` the embedded
 //! `bench-configs/default.toml` is used, so the command works from any directory.
+//! `--texture`, `--moisture` and `--dry-density-t-m3` replace the configured soil by a soil
+//! state's six parameters (the plant's soil relations, as a field file's `[soil]`); the output
+//! adds the wheel torque the tyres take and the engine torque it asks in the config's gear
+//! (`--gear`), against the full-load curve's peak: whether that gear can pull it.
 
 use anyhow::{Context, Result, bail};
 use hitchbench_plant::config::PlantConfig;

@@ -8,7 +8,8 @@
 //! position command through the lift (the tractor's servo and the electro-hydraulic lift's
 //! substeps) instead of a measured position; `--first-order`: the first-order actuator instead
 //! of the electro-hydraulic lift; `--dynamic`: pitch and bounce, `[dynamics] model =
-//! "rigid_body"`, instead of the static solve). Also prints the mean coupling passes and Newton iterations
+//! "rigid_body"`, instead of the static solve; `--engine`: `drive = "engine"` with its dynamic
+//! vehicle motion, the wheel speed an outcome, starting from rest). Also prints the mean coupling passes and Newton iterations
 //! per step, and the per-step wall time's median, 99th percentile and maximum.
 
 use hitchbench_plant::config::{Coupling, PlantConfig};
@@ -30,6 +31,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dynamic = std::env::args().any(|a| a == "--dynamic");
     if dynamic {
         cfg.dynamics.model = hitchbench_plant::config::DynamicsModel::RigidBody;
+    }
+    if std::env::args().any(|a| a == "--engine") {
+        cfg.driveline.drive = hitchbench_plant::driveline::Drive::Engine;
     }
     let command = std::env::args().any(|a| a == "--command");
     let undulating = std::env::args().any(|a| a == "--undulating");

@@ -27,8 +27,19 @@
 //!   or with `on_stall = "idle"` the operator declutches and it idles at `idle_speed_rpm`; the
 //!   wheels get no torque either way and stop with the tractor (the wheel speed is set to 0).
 //!
-//! Not modelled (yet): a CVT with engine load control, the front-wheel-assist lead ratio
-//! (one common slip), gear shifts during a run, fuel consumption (the engine power is the
+//! * **CVT** (`transmission = "cvt"`, `[driveline.cvt]`): the overall ratio `i` is a state.
+//!   It holds the operator's wheel speed `u*` (`target_wheel_speed_mps`): the ratio that
+//!   gives it at the present engine speed, `i_v = w_e r / u*`. Engine load control: when the
+//!   engine would run below `w_lim = w_nl (1 - engine_load_control)` (how far the revs may
+//!   fall before the ratio drops, dynamics.md s.5) the target is `i w_lim / w_e` (the ratio
+//!   that puts the engine on `w_lim` at the present wheel speed) when that is more: the
+//!   target is `max(i_v, i w_lim / w_e)`, so the wheels slow and the engine keeps its revs.
+//!   The ratio follows the target in first order (`ratio_time_constant_s`), at most
+//!   `ratio_rate_per_s` of itself per second, within `[ratio_min, ratio_max]`. A changing
+//!   ratio spins the engine up or down through the wheels: `J dw/dt` gains `-J_e i w di/dt`
+//!   (rigid coupling, momentum kept). With a powershift the ratio is the gear's.
+//!
+//! Not modelled (yet): gear shifts during a run, fuel consumption (the engine power is the
 //! output).
 
 use crate::config::{ConfigError, check_range};
@@ -61,6 +72,53 @@ pub enum OnStall {
     Idle,
 }
 
+/// The gearbox.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transmission {
+    /// The selected gear of `gear_ratios`.
+    #[default]
+    Powershift,
+    /// A continuously variable ratio with engine load control (module docs).
+    Cvt,
+}
+
+/// CVT settings (`[driveline.cvt]`, with `transmission = "cvt"`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CvtConfig {
+    /// The wheel speed the operator sets [m/s] (peripheral, rear wheels).
+    pub target_wheel_speed_mps: f64,
+    /// How far the engine speed may fall below the no-load set point before the ratio drops
+    /// (engine load control) [-].
+    pub engine_load_control: f64,
+    /// Overall ratio range (engine speed / rear-wheel speed) [-].
+    pub ratio_min: f64,
+    pub ratio_max: f64,
+    /// Fastest ratio change, relative to the ratio [1/s].
+    pub ratio_rate_per_s: f64,
+    /// Time constant of the ratio control towards its target [s].
+    pub ratio_time_constant_s: f64,
+}
+
+impl Default for CvtConfig {
+    fn default() -> Self {
+        Self {
+            target_wheel_speed_mps: 2.5,
+            // [E] The load-control setting is the operator's (dynamics.md s.5: how far revs
+            // may fall); 10 %.
+            engine_load_control: 0.10,
+            // [E] 0 .. 50 km/h at 2100 rpm on the 0.90 m radius: the lowest field gear's
+            // ratio of the powershift table down to a road ratio.
+            ratio_min: 14.0,
+            ratio_max: 500.0,
+            // [E] A ratio change of at most 50 % per second, towards the target with 1 s.
+            ratio_rate_per_s: 0.5,
+            ratio_time_constant_s: 1.0,
+        }
+    }
+}
+
 /// Engine and driveline settings (`[driveline]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -90,6 +148,8 @@ pub struct DrivelineConfig {
     pub efficiency: f64,
     /// Friction and pumping torque of the engine when the wheels drive it (fuel cut) [N m].
     pub motoring_torque_nm: f64,
+    pub transmission: Transmission,
+    pub cvt: CvtConfig,
 }
 
 impl Default for DrivelineConfig {
@@ -117,6 +177,8 @@ impl Default for DrivelineConfig {
             gear: 8,
             efficiency: 0.88,
             motoring_torque_nm: 80.0,
+            transmission: Transmission::Powershift,
+            cvt: CvtConfig::default(),
         }
     }
 }
@@ -188,6 +250,44 @@ impl DrivelineConfig {
             "kg m^2",
         )?;
         check_range(&format!("{key}.efficiency"), self.efficiency, 0.3, 1.0, "")?;
+        let c = &self.cvt;
+        let k = format!("{key}.cvt");
+        check_range(
+            &format!("{k}.target_wheel_speed_mps"),
+            c.target_wheel_speed_mps,
+            0.1,
+            15.0,
+            "m/s",
+        )?;
+        check_range(
+            &format!("{k}.engine_load_control"),
+            c.engine_load_control,
+            0.0,
+            0.5,
+            "",
+        )?;
+        check_range(&format!("{k}.ratio_min"), c.ratio_min, 1.0, 2000.0, "")?;
+        check_range(
+            &format!("{k}.ratio_max"),
+            c.ratio_max,
+            c.ratio_min,
+            2000.0,
+            "(ratio_min ..)",
+        )?;
+        check_range(
+            &format!("{k}.ratio_rate_per_s"),
+            c.ratio_rate_per_s,
+            0.001,
+            10.0,
+            "1/s",
+        )?;
+        check_range(
+            &format!("{k}.ratio_time_constant_s"),
+            c.ratio_time_constant_s,
+            0.01,
+            60.0,
+            "s",
+        )?;
         check_range(
             &format!("{key}.motoring_torque_nm"),
             self.motoring_torque_nm,
@@ -281,13 +381,21 @@ pub struct EngineState {
     pub engine_torque_nm: f64,
     /// Latched once the engine speed fell below the stall speed.
     pub stalled: bool,
+    /// The overall ratio in use (the gear's, or the CVT's state) [-].
+    pub ratio: f64,
+    /// Its rate of change over the last step [1/s].
+    pub ratio_rate_per_s: f64,
 }
 
 impl EngineState {
     /// The engine at the governed speed for `load_torque_nm` at the wheels (steady state:
     /// `eta i T_e(n) = T_load` on the droop line or the full-load curve; no load: high idle).
     pub fn steady(cfg: &DrivelineConfig, load_torque_nm: f64) -> EngineState {
-        let i = cfg.ratio();
+        Self::steady_at(cfg, cfg.ratio(), load_torque_nm)
+    }
+
+    /// [`EngineState::steady`] at the overall ratio `i`.
+    pub fn steady_at(cfg: &DrivelineConfig, i: f64, load_torque_nm: f64) -> EngineState {
         let target = load_torque_nm.max(0.0) / (cfg.efficiency * i);
         // T_e(n) falls with n from the governed range up; bisect on [stall, high idle].
         let (mut lo, mut hi) = (cfg.stall_speed_rpm, cfg.engine_speed_setpoint_rpm);
@@ -305,7 +413,51 @@ impl EngineState {
             engine_rad_s: n * RAD_S_PER_RPM,
             engine_torque_nm: cfg.engine_torque(n).0,
             stalled: false,
+            ratio: i,
+            ratio_rate_per_s: 0.0,
         }
+    }
+
+    /// The engine at rest load for a start: high idle, at the gear's ratio or, with a CVT,
+    /// at the ratio giving its target wheel speed (`rolling_radius_m`).
+    pub fn start(cfg: &DrivelineConfig, rolling_radius_m: f64) -> EngineState {
+        let i = match cfg.transmission {
+            Transmission::Powershift => cfg.ratio(),
+            Transmission::Cvt => (cfg.engine_speed_setpoint_rpm * RAD_S_PER_RPM * rolling_radius_m
+                / cfg.cvt.target_wheel_speed_mps)
+                .clamp(cfg.cvt.ratio_min, cfg.cvt.ratio_max),
+        };
+        Self::steady_at(cfg, i, 0.0)
+    }
+
+    /// The CVT's ratio control over a step of `dt_s` (module docs; nothing with a
+    /// powershift). Call before [`EngineState::drive`].
+    pub fn control_ratio(&mut self, cfg: &DrivelineConfig, rolling_radius_m: f64, dt_s: f64) {
+        self.ratio_rate_per_s = 0.0;
+        if cfg.transmission != Transmission::Cvt || self.stalled || dt_s <= 0.0 {
+            return;
+        }
+        let c = &cfg.cvt;
+        let i = self.ratio;
+        let w_e = self.wheel_rad_s * i;
+        let w_lim = cfg.engine_speed_setpoint_rpm * RAD_S_PER_RPM * (1.0 - c.engine_load_control);
+        // The speed's ratio, unless the engine would fall below the limit: the larger one
+        // (continuous across the limit: above it, the ratio may only fall as far as the one
+        // that takes the engine down to it).
+        let mut target = w_e * rolling_radius_m / c.target_wheel_speed_mps;
+        if w_e > 0.0 {
+            target = target.max(i * w_lim / w_e);
+        }
+        if !target.is_finite() {
+            return;
+        }
+        // First order towards it (exact over the step), at most the rate limit.
+        let max_step = c.ratio_rate_per_s * i * dt_s;
+        let approach = (target - i) * (1.0 - (-dt_s / c.ratio_time_constant_s).exp());
+        let next = (i + approach.clamp(-max_step, max_step)).clamp(c.ratio_min, c.ratio_max);
+        self.ratio_rate_per_s = (next - i) / dt_s;
+        self.ratio = next;
+        self.engine_rad_s = self.wheel_rad_s * next;
     }
 
     /// Advances by `dt_s` against the wheel load torque `load_torque_nm` (module docs).
@@ -336,14 +488,16 @@ impl EngineState {
     /// The engine's drive at the wheel shaft at the present speed: `eta i T_e`, its stiffness
     /// `k = -d(eta i T_e)/dw >= 0` and the reflected inertia `J = J_e i^2 + J_w`.
     pub fn drive(&self, cfg: &DrivelineConfig) -> WheelDrive {
-        let i = cfg.ratio();
+        let i = self.ratio;
         let eta = cfg.efficiency;
         let n_rpm = self.wheel_rad_s * i / RAD_S_PER_RPM;
         let (t_e, dt_dn) = cfg.engine_torque(n_rpm);
+        // A changing ratio accelerates the engine through the wheels: -J_e i w di/dt.
+        let ratio_change = cfg.engine_inertia_kg_m2 * i * self.wheel_rad_s * self.ratio_rate_per_s;
         // dT_wheel/dw = eta i dT_e/dn dn/dw, dn/dw = i / RAD_S_PER_RPM.
         WheelDrive::Engine {
             wheel_rad_s: self.wheel_rad_s,
-            torque_nm: eta * i * t_e,
+            torque_nm: eta * i * t_e - ratio_change,
             stiffness_nm_s: (-eta * i * dt_dn * i / RAD_S_PER_RPM).max(0.0),
             inertia_kg_m2: cfg.engine_inertia_kg_m2 * i * i + cfg.wheel_inertia_kg_m2,
         }
@@ -353,7 +507,7 @@ impl EngineState {
     /// at that speed follow; below the stall speed the engine stalls (module docs). Returns
     /// true when it stalled now.
     pub fn set_wheel_speed(&mut self, cfg: &DrivelineConfig, w_rad_s: f64) -> bool {
-        let i = cfg.ratio();
+        let i = self.ratio;
         self.wheel_rad_s = w_rad_s.max(0.0);
         self.engine_rad_s = self.wheel_rad_s * i;
         self.engine_torque_nm = cfg.engine_torque(self.engine_rad_s / RAD_S_PER_RPM).0;

@@ -590,7 +590,7 @@ impl Plant {
         plant.rest_dynamics();
         if plant.config.driveline.drive == Drive::Engine {
             // The engine runs at high idle, the clutch engaged: the first step loads it.
-            let e = EngineState::steady(&plant.config.driveline, 0.0);
+            let e = EngineState::start(&plant.config.driveline, plant.rolling_radius_m);
             report_engine(&e, &mut plant.state.outputs);
             plant.engine = Some(e);
         }
@@ -805,6 +805,7 @@ impl Plant {
                 if self.vehicle.is_some() {
                     self.advance_vehicle(&mut solved, omega, dt);
                 } else if let Some(e) = &mut self.engine {
+                    e.control_ratio(&self.config.driveline, self.rolling_radius_m, dt);
                     e.advance(&self.config.driveline, solved.outputs.wheel_torque_nm, dt);
                     report_engine(e, &mut solved.outputs);
                 }
@@ -860,6 +861,9 @@ impl Plant {
             relaxation_length_m: self.config.vehicle.relaxation_length_m,
             front_lead_ratio: self.config.vehicle.front_lead_ratio,
         };
+        if let Some(e) = &mut self.engine {
+            e.control_ratio(&self.config.driveline, r, dt);
+        }
         let wheel = match &self.engine {
             Some(e) if !e.stalled => e.drive(&self.config.driveline),
             // A stalled engine holds the wheels.

@@ -213,6 +213,21 @@ fn driveline_config_errors_name_the_key() {
             "drive = \"diesel\"",
             ["x.toml", "diesel"],
         ),
+        (
+            "ratio_max = 500.0",
+            "ratio_max = 10.0",
+            ["driveline.cvt.ratio_max", "ratio_min"],
+        ),
+        (
+            "transmission = \"powershift\"",
+            "transmission = \"hydrostatic\"",
+            ["x.toml", "hydrostatic"],
+        ),
+        (
+            "motoring_torque_nm = 80.0",
+            "motoring_torque_nm = -1.0",
+            ["driveline.motoring_torque_nm", "N m"],
+        ),
     ] {
         assert!(DEFAULT_TOML.contains(from), "default.toml has {from}");
         let e = PlantConfig::from_toml_str(&DEFAULT_TOML.replace(from, to), "x.toml")

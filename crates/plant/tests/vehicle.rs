@@ -442,3 +442,58 @@ fn over_the_undulating_field_the_dynamic_motion_solves_every_step() {
     );
     assert_eq!(failed, 0);
 }
+
+/// A CVT tractor with the plough raised pulling `drawbar_n` for 60 s: the last outputs.
+fn cvt_run(drawbar_n: f64) -> (PlantConfig, PlantOutputs, f64) {
+    let mut cfg = config(Drive::Engine, Motion::Dynamic);
+    cfg.driveline.transmission = hitchbench_plant::driveline::Transmission::Cvt;
+    cfg.driveline.cvt.target_wheel_speed_mps = 3.0;
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    plant.set_drawbar_load_n(drawbar_n).expect("valid load");
+    let inp = inputs(1.0, 0.0);
+    let mut o = *plant.last_outputs();
+    for _ in 0..6000 {
+        o = plant.step(&inp, 0.01);
+    }
+    assert!(o.flags.raised && !o.flags.engine_stalled);
+    (cfg, o, plant.rolling_radius_m())
+}
+
+#[test]
+fn a_cvt_holds_the_set_wheel_speed_until_its_engine_load_control_drops_the_ratio() {
+    let rpm = |o: &PlantOutputs| o.engine_speed_rad_s / RAD_S_PER_RPM;
+    // Light load: the set wheel speed, the engine on its droop line above the limit.
+    let (cfg, light, _) = cvt_run(10e3);
+    let d = &cfg.driveline;
+    let n_lim = d.engine_speed_setpoint_rpm * (1.0 - d.cvt.engine_load_control);
+    eprintln!(
+        "light: wheel {:.4} m/s, engine {:.1} rpm (limit {n_lim:.1})",
+        light.wheel_speed_mps,
+        rpm(&light)
+    );
+    assert!(
+        (light.wheel_speed_mps - 3.0).abs() < 0.003,
+        "{}",
+        light.wheel_speed_mps
+    );
+    assert!(rpm(&light) > n_lim);
+    // Heavy load: the engine held at the limit on its full-load curve, the wheels slower.
+    let (cfg, heavy, r) = cvt_run(45e3);
+    let n = rpm(&heavy);
+    let t_want = governed_torque(&cfg, n);
+    // At rest in the ratio, the wheel torque is the engine's through it: eta i T_e.
+    let i = heavy.engine_speed_rad_s / (heavy.wheel_speed_mps / r);
+    let wheel_want = cfg.driveline.efficiency * i * heavy.engine_torque_nm;
+    eprintln!(
+        "heavy: wheel {:.4} m/s, engine {n:.1} rpm (limit {n_lim:.1}), torque {:.1} vs table {t_want:.1} N m, ratio {i:.2}, wheel torque {:.0} vs eta i T_e {wheel_want:.0} N m",
+        heavy.wheel_speed_mps, heavy.engine_torque_nm, heavy.wheel_torque_nm
+    );
+    assert!((heavy.wheel_torque_nm - wheel_want).abs() < 0.005 * wheel_want);
+    assert!(
+        (n - n_lim).abs() < 0.01 * n_lim,
+        "engine {n} rpm vs {n_lim}"
+    );
+    assert!((heavy.engine_torque_nm - t_want).abs() < 0.01 * t_want);
+    assert!(heavy.wheel_speed_mps < 0.97 * 3.0);
+}

@@ -300,3 +300,56 @@ fn the_ecu_engine_droop_term_keeps_a_weak_engine_from_stalling() -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn with_a_cvt_the_runs_wheel_speed_is_the_set_speed_it_holds_in_work() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let set_mps = 2.2;
+    let config = write_config(
+        dir.path(),
+        "transmission = \"cvt\"",
+        &format!("wheel_speed_mps = {set_mps}\ntarget_depth_m = 0.25"),
+    )?;
+    let out_file = dir.path().join("cvt.mcap");
+    json_output(
+        hitchbench()
+            .args(["run", "--config"])
+            .arg(&config)
+            .args(["--distance-m", "80", "--json", "--out"])
+            .arg(&out_file),
+        "hitchbench run",
+    )?;
+    let r = read(&out_file)?;
+    let state: Vec<(f64, f64, f64, f64, bool, f64)> = serde_json::from_value(r["state"].clone())?;
+    // The second half of the run (in work at 25 cm in firm loam, ~40 kN at 8 km/h: below
+    // the engine's power at the load-control limit): the wheel speed is the set one.
+    let half = &state[state.len() / 2..];
+    let worst = half
+        .iter()
+        .map(|s| (s.3 - set_mps).abs())
+        .fold(0.0, f64::max);
+    let plant: toml::Table = toml::from_str(&std::fs::read_to_string(
+        root().join("bench-configs/default.toml"),
+    )?)?;
+    let d = &plant["driveline"];
+    let n_nl = d["engine_speed_setpoint_rpm"]
+        .as_float()
+        .context("set point")?;
+    let control = d["cvt"]["engine_load_control"]
+        .as_float()
+        .context("load control")?;
+    let n_min = half
+        .iter()
+        .map(|s| s.1 * 30.0 / std::f64::consts::PI)
+        .fold(f64::INFINITY, f64::min);
+    println!("cvt: wheel speed within {worst:.4} m/s of {set_mps}, engine at least {n_min:.1} rpm");
+    ensure!(
+        worst < 0.01 * set_mps,
+        "wheel speed off the set speed by {worst} m/s"
+    );
+    ensure!(
+        n_min > n_nl * (1.0 - control),
+        "engine at {n_min} rpm, below the load-control limit"
+    );
+    Ok(())
+}

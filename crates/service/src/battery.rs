@@ -362,8 +362,11 @@ impl Battery {
                 };
             }
             let engine = cfg.plant.driveline.drive == Drive::Engine;
+            let cvt = engine
+                && cfg.plant.driveline.transmission
+                    == hitchbench_plant::driveline::Transmission::Cvt;
             if let Some(v) = &f.wheel_speed_mps {
-                if engine {
+                if engine && !cvt {
                     return Err(invalid(
                         Some(v.span()),
                         format!(
@@ -374,6 +377,10 @@ impl Battery {
                     ));
                 }
                 cfg.run.wheel_speed_mps = range(v, "wheel_speed_mps", 0.0, 15.0)?;
+                if cvt {
+                    // The CVT's set speed (the plant re-validates it below or at build).
+                    cfg.plant.driveline.cvt.target_wheel_speed_mps = cfg.run.wheel_speed_mps;
+                }
             }
             for (key, v) in [
                 ("gear", &f.gear),
@@ -609,13 +616,16 @@ impl BatteryField {
     }
 }
 
-/// The wheel speed a run is expected at [m/s]: the prescribed one, or with `drive = "engine"`
-/// the no-load engine speed over the gear's ratio times the rear tyres' rolling radius (an
-/// upper bound: the governor droops under load).
+/// The wheel speed a run is expected at [m/s]: the prescribed one, with `drive = "engine"`
+/// and a CVT its set speed, with a powershift the no-load engine speed over the gear's ratio
+/// times the rear tyres' rolling radius (an upper bound: the governor droops under load).
 pub fn nominal_wheel_speed_mps(cfg: &RunConfig) -> f64 {
     let d = &cfg.plant.driveline;
     if d.drive != Drive::Engine {
         return cfg.run.wheel_speed_mps;
+    }
+    if d.transmission == hitchbench_plant::driveline::Transmission::Cvt {
+        return d.cvt.target_wheel_speed_mps;
     }
     let rear = &cfg.plant.tractor.rear_axle;
     let r = rear.rolling_radius_m.unwrap_or_else(|| {
@@ -1279,6 +1289,33 @@ mod tests {
             "{extra}: error does not name line {line}: {e}"
         );
         e
+    }
+
+    #[test]
+    fn with_a_cvt_an_engine_field_takes_the_wheel_speed_as_the_set_speed() {
+        let dir = tempfile::tempdir().unwrap();
+        let b = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs");
+        let run = dir.path().join("cvt-run.toml");
+        std::fs::write(
+            &run,
+            format!(
+                "[run]\nstep_s = 0.01\n[plant]\nfile = {:?}\n[plant.driveline]\ndrive = \"engine\"\n\
+                 transmission = \"cvt\"\n[ecu]\nemulated = true\nfile = {:?}\n",
+                b.join("default.toml"),
+                b.join("ecu/default.toml")
+            ),
+        )
+        .unwrap();
+        let text = format!(
+            "[battery]\nrun = {:?}\n\n[[field]]\nname = \"cvt\"\nfile = {:?}\ntests = \"t\"\n\
+             distance_m = 50.0\nwheel_speed_mps = 2.2\n",
+            run,
+            b.join("battery/uniform-loam.toml")
+        );
+        let battery = Battery::from_toml_str(&text, &dir.path().join("b.toml")).unwrap();
+        let cfg = &battery.fields[0].cfg;
+        assert_eq!(cfg.plant.driveline.cvt.target_wheel_speed_mps, 2.2);
+        assert_eq!(nominal_wheel_speed_mps(cfg), 2.2);
     }
 
     #[test]

@@ -395,7 +395,13 @@ impl RunConfig {
             }
             plant.driveline.gear = g as usize;
         }
-        if r.engine_speed_setpoint_rpm.is_some() || r.gear.is_some() {
+        let cvt = plant.driveline.drive == hitchbench_plant::driveline::Drive::Engine
+            && plant.driveline.transmission == hitchbench_plant::driveline::Transmission::Cvt;
+        if cvt && r.wheel_speed_mps.is_some() {
+            // With a CVT the run's wheel speed is the operator's set speed.
+            plant.driveline.cvt.target_wheel_speed_mps = run.wheel_speed_mps;
+        }
+        if r.engine_speed_setpoint_rpm.is_some() || r.gear.is_some() || cvt {
             // The plant file was validated as read; check it again with the operator inputs.
             plant.validate().map_err(|source| ConfigError::Plant {
                 at: format!(

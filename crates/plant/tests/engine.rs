@@ -9,6 +9,9 @@ use hitchbench_plant::driveline::{Drive, OnStall, RAD_S_PER_RPM};
 use hitchbench_plant::field::FieldProfile;
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
 
+mod common;
+use common::table_torque;
+
 const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
 
 fn engine_config() -> PlantConfig {
@@ -42,20 +45,6 @@ fn run(cfg: &PlantConfig, position: f64, seconds: f64) -> (Plant, PlantOutputs) 
 /// Engine torque the tyres' load asks for: T_w / (eta i) [N m].
 fn engine_load_nm(cfg: &PlantConfig, o: &PlantOutputs) -> f64 {
     o.wheel_torque_nm / (cfg.driveline.efficiency * cfg.driveline.ratio())
-}
-
-/// Linear interpolation in the configured full-load table (flat outside).
-fn table_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
-    let t = &cfg.driveline.full_load_torque_nm;
-    if n_rpm <= t[0][0] {
-        return t[0][1];
-    }
-    for w in t.windows(2) {
-        if n_rpm <= w[1][0] {
-            return w[0][1] + (w[1][1] - w[0][1]) * (n_rpm - w[0][0]) / (w[1][0] - w[0][0]);
-        }
-    }
-    t[t.len() - 1][1]
 }
 
 /// The largest torque of the configured table [N m].

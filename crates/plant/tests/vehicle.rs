@@ -18,6 +18,9 @@ use hitchbench_plant::tire::{BrixiusConstants, gtr, ntr};
 use hitchbench_plant::vehicle::Motion;
 use std::path::Path;
 
+mod common;
+use common::table_torque;
+
 const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
 
 fn config(drive: Drive, motion: Motion) -> PlantConfig {
@@ -58,20 +61,6 @@ fn steady_front_slip(cfg: &PlantConfig, o: &PlantOutputs) -> f64 {
 fn steady_net(cfg: &PlantConfig, o: &PlantOutputs) -> f64 {
     let c = cfg.traction;
     axle_traction(&c, o, 0, steady_front_slip(cfg, o)).0 + axle_traction(&c, o, 1, o.slip).0
-}
-
-/// The full-load table, linear, flat outside (as configured).
-fn table_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
-    let t = &cfg.driveline.full_load_torque_nm;
-    if n_rpm <= t[0][0] {
-        return t[0][1];
-    }
-    for w in t.windows(2) {
-        if n_rpm <= w[1][0] {
-            return w[0][1] + (w[1][1] - w[0][1]) * (n_rpm - w[0][0]) / (w[1][0] - w[0][0]);
-        }
-    }
-    t[t.len() - 1][1]
 }
 
 /// The governed engine torque at `n_rpm`: the droop line from the full-load governed speed
@@ -216,11 +205,11 @@ fn pull_step(drive: Drive) -> (f64, f64, f64, f64, f64) {
     (worst, first_acc, -step_n / m, final_n, resist)
 }
 
-#[test]
-fn a_pull_step_decelerates_with_the_mass_and_settles_as_mass_and_relaxation_predict() {
-    let (worst, acc, acc_want, final_n, resist) = pull_step(Drive::PrescribedWheelSpeed);
+/// The pull step's checks (see [`pull_step`]).
+fn check_pull_step(drive: Drive) {
+    let (worst, acc, acc_want, final_n, resist) = pull_step(drive);
     eprintln!(
-        "prescribed: worst {worst:.4} of the speed change, a {acc:.4} vs {acc_want:.4} m/s^2, N {final_n:.0} vs {resist:.0} N"
+        "{drive:?}: worst {worst:.4} of the speed change, a {acc:.4} vs {acc_want:.4} m/s^2, N {final_n:.0} vs {resist:.0} N"
     );
     // The first step: the slip has hardly moved yet, the whole step decelerates the mass.
     assert!(
@@ -238,23 +227,13 @@ fn a_pull_step_decelerates_with_the_mass_and_settles_as_mass_and_relaxation_pred
 }
 
 #[test]
+fn a_pull_step_decelerates_with_the_mass_and_settles_as_mass_and_relaxation_predict() {
+    check_pull_step(Drive::PrescribedWheelSpeed);
+}
+
+#[test]
 fn with_the_engine_a_pull_step_also_droops_the_wheel_speed_as_predicted() {
-    let (worst, acc, acc_want, final_n, resist) = pull_step(Drive::Engine);
-    eprintln!(
-        "engine: worst {worst:.4} of the speed change, a {acc:.4} vs {acc_want:.4} m/s^2, N {final_n:.0} vs {resist:.0} N"
-    );
-    assert!(
-        (acc - acc_want).abs() < 0.01 * acc_want.abs(),
-        "a {acc} vs {acc_want}"
-    );
-    assert!(
-        worst < 0.02,
-        "speed off the reference by {worst} of its change"
-    );
-    assert!(
-        (final_n - resist).abs() < 0.002 * resist,
-        "N {final_n} vs {resist}"
-    );
+    check_pull_step(Drive::Engine);
 }
 
 /// The mud ramp of the issue: firm loam, then the cone index falls to 150 kPa over 40 m with

@@ -21,6 +21,17 @@ use std::path::Path;
 mod common;
 use common::table_torque;
 
+/// The base of the test fields: firm loam (Soil::loam, bench-configs/fields/uniform-loam.toml).
+const FIRM_LOAM: &str = "[base]
+bulk_unit_weight_n_m3 = 17000.0
+cohesion_pa = 20000.0
+friction_angle_deg = 30.0
+soil_metal_friction_deg = 22.0
+adhesion_pa = 3000.0
+cone_index_kpa = 1200.0
+surface_height_m = 0.0
+";
+
 const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
 
 fn config(drive: Drive, motion: Motion) -> PlantConfig {
@@ -240,16 +251,8 @@ fn with_the_engine_a_pull_step_also_droops_the_wheel_speed_as_predicted() {
 /// the plough at 25 cm; returns (slip, ground speed) every 10 ms.
 fn mud_ramp(motion: Motion) -> Vec<(f64, f64)> {
     let cfg = config(Drive::PrescribedWheelSpeed, motion);
-    let text = r#"
-length_m = 400.0
-[base]
-bulk_unit_weight_n_m3 = 17000.0
-cohesion_pa = 20000.0
-friction_angle_deg = 30.0
-soil_metal_friction_deg = 22.0
-adhesion_pa = 3000.0
-cone_index_kpa = 1200.0
-surface_height_m = 0.0
+    let text = format!("length_m = 400.0\n{FIRM_LOAM}")
+        + r#"
 [[variation]]
 parameter = "cone_index_kpa"
 kind = "ramp"
@@ -257,7 +260,7 @@ from_m = 20.0
 to_m = 60.0
 to_value = 150.0
 "#;
-    let field = FieldProfile::from_toml_str(text, "mud-ramp", Path::new(".")).expect("field");
+    let field = FieldProfile::from_toml_str(&text, "mud-ramp", Path::new(".")).expect("field");
     let op = Plant::operating_point(
         cfg.clone(),
         hitchbench_plant::plant::OperatingHitch::MeanDepth(0.25),
@@ -346,16 +349,8 @@ fn uphill_the_tyres_carry_the_grade_force_m_g_sin_alpha() {
     // speed the tyres' net traction is m g sin(alpha) on a 5 % slope and 0 on the flat.
     let cfg = config(Drive::PrescribedWheelSpeed, Motion::Dynamic);
     assert!(cfg.tractor.front_axle.driven && cfg.tractor.rear_axle.driven);
-    let text = r#"
-length_m = 1000.0
-[base]
-bulk_unit_weight_n_m3 = 17000.0
-cohesion_pa = 20000.0
-friction_angle_deg = 30.0
-soil_metal_friction_deg = 22.0
-adhesion_pa = 3000.0
-cone_index_kpa = 1200.0
-surface_height_m = 0.0
+    let text = format!("length_m = 1000.0\n{FIRM_LOAM}")
+        + r#"
 [[variation]]
 parameter = "surface_height_m"
 kind = "ramp"
@@ -363,7 +358,7 @@ from_m = 30.0
 to_m = 130.0
 to_value = 5.0
 "#;
-    let field = FieldProfile::from_toml_str(text, "slope", Path::new(".")).expect("field");
+    let field = FieldProfile::from_toml_str(&text, "slope", Path::new(".")).expect("field");
     let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
     let inp = inputs(1.0, 2.0 / plant.rolling_radius_m());
     let mut flat = None;

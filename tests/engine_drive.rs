@@ -315,7 +315,7 @@ fn with_a_cvt_the_runs_wheel_speed_is_the_set_speed_it_holds_in_work() -> Result
         hitchbench()
             .args(["run", "--config"])
             .arg(&config)
-            .args(["--distance-m", "80", "--json", "--out"])
+            .args(["--distance-m", "150", "--json", "--out"])
             .arg(&out_file),
         "hitchbench run",
     )?;
@@ -342,9 +342,18 @@ fn with_a_cvt_the_runs_wheel_speed_is_the_set_speed_it_holds_in_work() -> Result
         .iter()
         .map(|s| s.1 * 30.0 / std::f64::consts::PI)
         .fold(f64::INFINITY, f64::min);
-    println!("cvt: wheel speed within {worst:.4} m/s of {set_mps}, engine at least {n_min:.1} rpm");
+    let mean = half.iter().map(|s| s.3).sum::<f64>() / half.len() as f64;
+    println!(
+        "cvt: wheel speed mean {mean:.4} m/s, within {worst:.4} m/s of {set_mps}, engine at least {n_min:.1} rpm"
+    );
+    // The ratio follows the draft control's load changes in first order (1 s): the mean is
+    // the set speed, excursions stay within a few per cent.
     ensure!(
-        worst < 0.01 * set_mps,
+        (mean - set_mps).abs() < 0.002 * set_mps,
+        "mean wheel speed {mean} m/s"
+    );
+    ensure!(
+        worst < 0.03 * set_mps,
         "wheel speed off the set speed by {worst} m/s"
     );
     ensure!(

@@ -37,7 +37,9 @@
 //!   The ratio follows the target in first order (`ratio_time_constant_s`), at most
 //!   `ratio_rate_per_s` of itself per second, within `[ratio_min, ratio_max]`. A changing
 //!   ratio spins the engine up or down through the wheels: `J dw/dt` gains `-J_e i w di/dt`
-//!   (rigid coupling, momentum kept). With a powershift the ratio is the gear's.
+//!   (rigid coupling, momentum kept). A run starts at `ratio_max` (standstill without a
+//!   clutch: the control takes the tractor up to the set speed). With a powershift the ratio
+//!   is the gear's, and the run starts with the clutch engaged in gear.
 //!
 //! Not modelled (yet): gear shifts during a run, fuel consumption (the engine power is the
 //! output).
@@ -418,14 +420,13 @@ impl EngineState {
         }
     }
 
-    /// The engine at rest load for a start: high idle, at the gear's ratio or, with a CVT,
-    /// at the ratio giving its target wheel speed (`rolling_radius_m`).
-    pub fn start(cfg: &DrivelineConfig, rolling_radius_m: f64) -> EngineState {
+    /// The engine for a start, unloaded at high idle: in the gear, or with a CVT at its
+    /// slowest ratio (`ratio_max`), from which its control takes the tractor up to the set
+    /// speed at its rate limit (a CVT starts from standstill without a clutch).
+    pub fn start(cfg: &DrivelineConfig) -> EngineState {
         let i = match cfg.transmission {
             Transmission::Powershift => cfg.ratio(),
-            Transmission::Cvt => (cfg.engine_speed_setpoint_rpm * RAD_S_PER_RPM * rolling_radius_m
-                / cfg.cvt.target_wheel_speed_mps)
-                .clamp(cfg.cvt.ratio_min, cfg.cvt.ratio_max),
+            Transmission::Cvt => cfg.cvt.ratio_max,
         };
         Self::steady_at(cfg, i, 0.0)
     }

@@ -590,7 +590,7 @@ impl Plant {
         plant.rest_dynamics();
         if plant.config.driveline.drive == Drive::Engine {
             // The engine runs at high idle, the clutch engaged: the first step loads it.
-            let e = EngineState::start(&plant.config.driveline, plant.rolling_radius_m);
+            let e = EngineState::start(&plant.config.driveline);
             report_engine(&e, &mut plant.state.outputs);
             plant.engine = Some(e);
         }

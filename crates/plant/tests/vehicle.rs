@@ -418,27 +418,39 @@ fn over_the_undulating_field_the_dynamic_motion_solves_every_step() {
 }
 
 /// A CVT tractor with the plough raised pulling `drawbar_n` for 60 s: the last outputs.
-fn cvt_run(drawbar_n: f64) -> (PlantConfig, PlantOutputs, f64) {
+fn cvt_run(drawbar_n: f64) -> (PlantConfig, PlantOutputs, f64, f64) {
+    transmission_run(drawbar_n, hitchbench_plant::driveline::Transmission::Cvt)
+}
+
+/// [`cvt_run`] with either gearbox; also the largest slip of the first 10 s (the launch).
+fn transmission_run(
+    drawbar_n: f64,
+    transmission: hitchbench_plant::driveline::Transmission,
+) -> (PlantConfig, PlantOutputs, f64, f64) {
     let mut cfg = config(Drive::Engine, Motion::Dynamic);
-    cfg.driveline.transmission = hitchbench_plant::driveline::Transmission::Cvt;
+    cfg.driveline.transmission = transmission;
     cfg.driveline.cvt.target_wheel_speed_mps = 3.0;
     let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
     let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
     plant.set_drawbar_load_n(drawbar_n).expect("valid load");
     let inp = inputs(1.0, 0.0);
     let mut o = *plant.last_outputs();
-    for _ in 0..6000 {
+    let mut launch_slip: f64 = 0.0;
+    for k in 0..6000 {
         o = plant.step(&inp, 0.01);
+        if k < 1000 {
+            launch_slip = launch_slip.max(o.slip);
+        }
     }
     assert!(o.flags.raised && !o.flags.engine_stalled);
-    (cfg, o, plant.rolling_radius_m())
+    (cfg, o, plant.rolling_radius_m(), launch_slip)
 }
 
 #[test]
 fn a_cvt_holds_the_set_wheel_speed_until_its_engine_load_control_drops_the_ratio() {
     let rpm = |o: &PlantOutputs| o.engine_speed_rad_s / RAD_S_PER_RPM;
     // Light load: the set wheel speed, the engine on its droop line above the limit.
-    let (cfg, light, _) = cvt_run(10e3);
+    let (cfg, light, _, launch_slip) = cvt_run(10e3);
     let d = &cfg.driveline;
     let n_lim = d.engine_speed_setpoint_rpm * (1.0 - d.cvt.engine_load_control);
     eprintln!(
@@ -452,8 +464,20 @@ fn a_cvt_holds_the_set_wheel_speed_until_its_engine_load_control_drops_the_ratio
         light.wheel_speed_mps
     );
     assert!(rpm(&light) > n_lim);
+    // From standstill at its slowest ratio the CVT launches with less than half the slip of
+    // a clutch engaged in gear.
+    let (_, _, _, gear_slip) =
+        transmission_run(10e3, hitchbench_plant::driveline::Transmission::Powershift);
+    eprintln!(
+        "light: launch slip max {launch_slip:.3} (in gear {gear_slip:.3}), steady {:.3}",
+        light.slip
+    );
+    assert!(
+        launch_slip < 0.5 * gear_slip,
+        "launch slip {launch_slip} vs {gear_slip}"
+    );
     // Heavy load: the engine held at the limit on its full-load curve, the wheels slower.
-    let (cfg, heavy, r) = cvt_run(45e3);
+    let (cfg, heavy, r, _) = cvt_run(45e3);
     let n = rpm(&heavy);
     let t_want = governed_torque(&cfg, n);
     // At rest in the ratio, the wheel torque is the engine's through it: eta i T_e.

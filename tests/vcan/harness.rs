@@ -103,6 +103,15 @@ impl Env {
     /// Starts `candump -L <iface>[,filter...]` writing to `<work_dir>/<file_name>` and waits
     /// until its socket is bound, so frames sent afterwards are captured.
     pub fn candump(&self, filters: &[&str], file_name: &str) -> anyhow::Result<Candump> {
+        self.candump_with(&["-L"], filters, file_name)
+    }
+
+    fn candump_with(
+        &self,
+        args: &[&str],
+        filters: &[&str],
+        file_name: &str,
+    ) -> anyhow::Result<Candump> {
         let path = self.work_dir.join(file_name);
         let out = File::create(&path).with_context(|| format!("create {}", path.display()))?;
         let mut spec = self.iface.clone();
@@ -113,7 +122,7 @@ impl Env {
         let before = can_receivers(&self.iface);
         let child = self
             .command("candump")
-            .arg("-L")
+            .args(args)
             .arg(&spec)
             .stdout(out)
             .stderr(Stdio::piped())
@@ -122,6 +131,16 @@ impl Env {
         let mut bg = Background::new("candump", child);
         wait_for_receivers(&self.iface, before + 1, Duration::from_secs(60), &mut bg)?;
         Ok(Candump { bg, path })
+    }
+
+    /// [`Env::candump`] with candump's drop monitor (`-d`: a `DROPCOUNT` line when its socket
+    /// queue overflowed) and a 4 MiB receive buffer (`-r`), for captures in a starved VM.
+    pub fn candump_counting_drops(
+        &self,
+        filters: &[&str],
+        file_name: &str,
+    ) -> anyhow::Result<Candump> {
+        self.candump_with(&["-L", "-d", "-r", "4194304"], filters, file_name)
     }
 
     /// Runs `cmd` to completion, failing with its stderr when it exits unsuccessfully.
@@ -352,6 +371,29 @@ impl Candump {
     pub fn stop(mut self) -> anyhow::Result<Vec<LogLine>> {
         self.bg.interrupt_and_wait(Duration::from_secs(5))?;
         self.lines()
+    }
+
+    /// [`Candump::stop`] for [`Env::candump_counting_drops`]: the frames and the frames it
+    /// dropped (the largest "total drops" of its `DROPCOUNT` lines, which are not frames).
+    pub fn stop_counting_drops(mut self) -> anyhow::Result<(Vec<LogLine>, u64)> {
+        self.bg.interrupt_and_wait(Duration::from_secs(5))?;
+        let text = std::fs::read_to_string(&self.path)
+            .with_context(|| format!("read {}", self.path.display()))?;
+        let mut drops = 0;
+        let mut lines = Vec::new();
+        for l in text.lines() {
+            if let Some(rest) = l.strip_prefix("DROPCOUNT:") {
+                // "DROPCOUNT: dropped N CAN frames on 'vcan0' socket (total drops M)"
+                let total = rest
+                    .rsplit_once("total drops ")
+                    .and_then(|(_, t)| t.trim_end_matches(')').trim().parse::<u64>().ok())
+                    .with_context(|| format!("candump drop line {l:?}"))?;
+                drops = drops.max(total);
+            } else {
+                lines.push(parse_log_line(l)?);
+            }
+        }
+        Ok((lines, drops))
     }
 
     /// The capture file in the work dir.

@@ -163,7 +163,7 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let mut ecu = spawn_ecu(env, "auto", "ecu.log")?;
     // Only the tick (PGN 0xFF11 from 0xF0), the ECU's command (PGN 65090 from 0x80) and its
     // acknowledgement (PGN 0xFF13 from 0x80), so candump keeps up in the VM.
-    let dump = env.candump(
+    let dump = env.candump_counting_drops(
         &[
             "0CFF11F0:1FFFFFFF",
             "0CFE4280:1FFFFFFF",
@@ -185,7 +185,7 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let s = summary_of(&plant.wait_with_output(Duration::from_secs(50))?)?;
     ecu.check_running()?;
     std::thread::sleep(Duration::from_secs(1));
-    let lines = dump.stop()?;
+    let (lines, drops) = dump.stop_counting_drops()?;
     let steps = s["steps"].as_u64().unwrap_or(0);
     // Steps at t = 0, 0.01, ..., 2.00 s.
     ensure!(steps == 201, "2 s at 10 ms: {steps} steps");
@@ -204,9 +204,16 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
     let mut by_stamp = by_listing.clone();
     // A stable sort: equal stamps keep candump's order.
     by_stamp.sort_by(|a, b| a.timestamp_s.total_cmp(&b.timestamp_s));
+    let gaps = drops > 0;
+    if gaps {
+        eprintln!(
+            "candump dropped {drops} frames (kept {} of the exchange's 603): the kept ones are checked in order",
+            lines.len()
+        );
+    }
     match (
-        check_lockstep_order(&by_stamp, 201),
-        check_lockstep_order(&by_listing, 201),
+        check_lockstep_order(&by_stamp, 201, gaps),
+        check_lockstep_order(&by_listing, 201, gaps),
     ) {
         (Ok(()), Ok(())) => {}
         (Err(e), Ok(())) => eprintln!("timestamp order only (listing order clean): {e}"),
@@ -230,7 +237,13 @@ fn plant_and_ecu_processes_in_lockstep(env: &Env) -> Result<()> {
 /// waited for it). The auto-clock ECU runs in real time until it reads the first tick, so one
 /// real-time command may come between the first tick and the first acknowledgement. The
 /// error names the entry and shows the order around it (with each line's stamp).
-fn check_lockstep_order(lines: &[&LogLine], n: u32) -> std::result::Result<(), String> {
+///
+/// `gaps`: candump reported frames it dropped (its socket queue overflowed while the VM was
+/// starved; the plant and the ECU still saw them, the plant's summary says every step was
+/// answered). Then the frames it kept must still be in the exchange's order (tick t at
+/// position 2t, its acknowledgement at 2t + 1, strictly increasing), with no more commands
+/// between two of them than the exchange puts there.
+fn check_lockstep_order(lines: &[&LogLine], n: u32, gaps: bool) -> std::result::Result<(), String> {
     let seq_of = |frame: &str| {
         let data = frame.split_once('#').map(|(_, d)| d).unwrap_or("");
         u32::from_str_radix(data.get(0..8).unwrap_or(""), 16)
@@ -256,48 +269,67 @@ fn check_lockstep_order(lines: &[&LogLine], n: u32) -> std::result::Result<(), S
             .join("\n")
     };
     let (mut ticks, mut acks) = (Vec::new(), Vec::new());
-    let mut commands_since_ack = None::<u32>;
-    let mut last_ack = None::<u32>;
+    // Position in the exchange of the last tick or acknowledgement kept, the last
+    // acknowledgement's sequence and the commands since it.
+    let mut last = None::<u64>;
+    let mut last_ack = None::<u64>;
+    let mut commands = 0u64;
     for (i, l) in lines.iter().enumerate() {
-        match message_of(&l.frame) {
-            Some("HbLockstepTick") => {
-                let t = seq_of(&l.frame);
-                if t > 0 && last_ack != Some(t - 1) {
-                    return Err(format!(
-                        "tick {t} before the acknowledgement of tick {}:\n{}",
-                        t - 1,
-                        window(i)
-                    ));
-                }
-                ticks.push(t);
-            }
-            Some("HbLockstepAck") => {
-                let seq = seq_of(&l.frame);
-                if let Some(c) = commands_since_ack
-                    && c != 1
-                {
-                    return Err(format!(
-                        "{c} ECU command frames before the acknowledgement of tick {seq}:\n{}",
-                        window(i)
-                    ));
-                }
-                commands_since_ack = Some(0);
-                last_ack = Some(seq);
-                acks.push(seq);
-            }
+        let (pos, is_ack) = match message_of(&l.frame) {
+            Some("HbLockstepTick") => (2 * u64::from(seq_of(&l.frame)), false),
+            Some("HbLockstepAck") => (2 * u64::from(seq_of(&l.frame)) + 1, true),
             Some("HitchPtoCommands") => {
-                if let Some(c) = commands_since_ack.as_mut() {
-                    *c += 1;
-                }
+                commands += 1;
+                continue;
             }
-            _ => {}
+            _ => continue,
+        };
+        let name = |p: u64| {
+            if p.is_multiple_of(2) {
+                format!("tick {}", p / 2)
+            } else {
+                format!("the acknowledgement of tick {}", p / 2)
+            }
+        };
+        let next = last.map_or(0, |q| q + 1);
+        if pos < next || (!gaps && pos != next) {
+            let want = if gaps {
+                format!("after {}", name(next.saturating_sub(1)))
+            } else {
+                name(next)
+            };
+            return Err(format!(
+                "{} where the exchange has {want}:\n{}",
+                name(pos),
+                window(i)
+            ));
         }
+        last = Some(pos);
+        if !is_ack {
+            ticks.push(pos / 2);
+            continue;
+        }
+        let seq = pos / 2;
+        // One command per tick between two acknowledgements (from the first one on: before
+        // it the auto-clock ECU may still send in real time).
+        if let Some(prev) = last_ack {
+            let want = seq - prev;
+            if commands > want || (!gaps && commands != want) {
+                return Err(format!(
+                    "{commands} ECU command frames before the acknowledgement of tick {seq} (the exchange has {want} since tick {prev}'s):\n{}",
+                    window(i)
+                ));
+            }
+        }
+        last_ack = Some(seq);
+        commands = 0;
+        acks.push(seq);
     }
-    let expected: Vec<u32> = (0..n).collect();
-    if ticks != expected {
+    let expected: Vec<u64> = (0..u64::from(n)).collect();
+    if !gaps && ticks != expected {
         return Err(format!("tick sequence on the bus: {ticks:?}"));
     }
-    if acks != expected {
+    if !gaps && acks != expected {
         return Err(format!("acknowledgements on the bus: {acks:?}"));
     }
     Ok(())

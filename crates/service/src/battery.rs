@@ -19,7 +19,7 @@ use crate::run::{ClockMode, RunOptions, ServiceError, run};
 use crate::scores::{ScoreSettings, ScoreWeights, Scores, Violation};
 use hitchbench_ecu::config::{ConfigError as EcuConfigError, OperatorToml};
 use hitchbench_ecu::{EcuConfig, EcuParams};
-use hitchbench_plant::driveline::Drive;
+use hitchbench_plant::driveline::{Drive, Transmission};
 use hitchbench_plant::field::Parameter;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -176,6 +176,8 @@ struct RawField {
     target_depth_m: Option<Spanned<f64>>,
     /// `"engine"` or `"prescribed_wheel_speed"` (default: the base run's plant).
     drive: Option<Spanned<String>>,
+    /// Engine drive: `"powershift"` or `"cvt"` (default: the base run's plant).
+    transmission: Option<Spanned<String>>,
     /// Engine drive: the gear (1-based) and the hand throttle (no-load speed) [rpm].
     gear: Option<Spanned<f64>>,
     engine_speed_setpoint_rpm: Option<Spanned<f64>>,
@@ -362,9 +364,30 @@ impl Battery {
                 };
             }
             let engine = cfg.plant.driveline.drive == Drive::Engine;
-            let cvt = engine
-                && cfg.plant.driveline.transmission
-                    == hitchbench_plant::driveline::Transmission::Cvt;
+            if let Some(t) = &f.transmission {
+                if !engine {
+                    return Err(invalid(
+                        Some(t.span()),
+                        format!(
+                            "field `{name}`: `transmission` is an engine input: it needs drive = \"engine\" \
+                             (this field's wheel speed is prescribed)"
+                        ),
+                    ));
+                }
+                cfg.plant.driveline.transmission = match t.get_ref().as_str() {
+                    "powershift" => Transmission::Powershift,
+                    "cvt" => Transmission::Cvt,
+                    other => {
+                        return Err(invalid(
+                            Some(t.span()),
+                            format!(
+                                "field `{name}`: `transmission` = \"{other}\": expected \"powershift\" or \"cvt\""
+                            ),
+                        ));
+                    }
+                };
+            }
+            let cvt = engine && cfg.plant.driveline.transmission == Transmission::Cvt;
             if let Some(v) = &f.wheel_speed_mps {
                 if engine && !cvt {
                     return Err(invalid(
@@ -410,12 +433,19 @@ impl Battery {
                 cfg.plant.driveline.engine_speed_setpoint_rpm =
                     range(v, "engine_speed_setpoint_rpm", 100.0, 10_000.0)?;
             }
-            if f.drive.is_some() || f.gear.is_some() || f.engine_speed_setpoint_rpm.is_some() {
+            if f.drive.is_some()
+                || f.transmission.is_some()
+                || f.gear.is_some()
+                || f.engine_speed_setpoint_rpm.is_some()
+                || (cvt && f.wheel_speed_mps.is_some())
+            {
                 // The plant was validated as read; check the driveline with this field's inputs
                 // (a gear beyond the gear table, a throttle below the stall speed).
                 let span = [
                     f.gear.as_ref().map(|v| v.span()),
                     f.engine_speed_setpoint_rpm.as_ref().map(|v| v.span()),
+                    f.wheel_speed_mps.as_ref().map(|v| v.span()),
+                    f.transmission.as_ref().map(|v| v.span()),
                     f.drive.as_ref().map(|v| v.span()),
                 ]
                 .into_iter()
@@ -624,7 +654,7 @@ pub fn nominal_wheel_speed_mps(cfg: &RunConfig) -> f64 {
     if d.drive != Drive::Engine {
         return cfg.run.wheel_speed_mps;
     }
-    if d.transmission == hitchbench_plant::driveline::Transmission::Cvt {
+    if d.transmission == Transmission::Cvt {
         return d.cvt.target_wheel_speed_mps;
     }
     let rear = &cfg.plant.tractor.rear_axle;
@@ -1316,6 +1346,30 @@ mod tests {
         let cfg = &battery.fields[0].cfg;
         assert_eq!(cfg.plant.driveline.cvt.target_wheel_speed_mps, 2.2);
         assert_eq!(nominal_wheel_speed_mps(cfg), 2.2);
+    }
+
+    #[test]
+    fn a_field_may_choose_the_cvt_and_then_gives_its_set_speed() {
+        let (_, b) =
+            engine_battery("drive = \"engine\"\ntransmission = \"cvt\"\nwheel_speed_mps = 2.0");
+        let b = b.unwrap();
+        let d = &b.fields[0].cfg.plant.driveline;
+        assert_eq!(d.transmission, Transmission::Cvt);
+        assert_eq!(d.cvt.target_wheel_speed_mps, 2.0);
+        assert_eq!(nominal_wheel_speed_mps(&b.fields[0].cfg), 2.0);
+        let e = engine_error("transmission = \"cvt\"", "transmission");
+        assert!(e.contains("`transmission` is an engine input"), "{e}");
+        let e = engine_error(
+            "drive = \"engine\"\ntransmission = \"manual\"",
+            "transmission",
+        );
+        assert!(e.contains("expected \"powershift\" or \"cvt\""), "{e}");
+        // A standing CVT is no set speed: the plant's range, on the field's line.
+        let e = engine_error(
+            "drive = \"engine\"\ntransmission = \"cvt\"\nwheel_speed_mps = 0.0",
+            "wheel_speed_mps",
+        );
+        assert!(e.contains("driveline.cvt.target_wheel_speed_mps"), "{e}");
     }
 
     #[test]

@@ -377,6 +377,12 @@ pub struct Plant {
     vehicle: Option<VehicleState>,
     /// External drawbar load [N] ([`Plant::set_drawbar_load_n`]; dynamic motion only).
     drawbar_n: f64,
+    /// The ground speed's rate of change over the last step [m/s^2] (dynamic motion).
+    vehicle_acceleration_mps2: f64,
+    /// What the tyres give beyond the pull while the whole mass accelerates, m a [N]: with
+    /// pitch and bounce the inertial forces -m_b a act at every CG (so the links and the pins
+    /// carry the implement's), the tyres' horizontal forces balance them.
+    inertial_pull_n: f64,
     /// The field's soil-force fluctuation and each body's CV (see [`body_cv`]), when the field
     /// has one with a CV above 0.
     fluctuation: Option<(Fluctuation, f64)>,
@@ -562,6 +568,8 @@ impl Plant {
             engine: None,
             vehicle: None,
             drawbar_n: 0.0,
+            vehicle_acceleration_mps2: 0.0,
+            inertial_pull_n: 0.0,
             fluctuation: None,
             stones: None,
         };
@@ -728,6 +736,17 @@ impl Plant {
         let load_nm = LIFTING_TORQUE_SIGN * self.state.outputs.lift_arm_torque_quasi_static_nm;
         let position = self.actuator.step(inputs.hitch, dt, load_nm);
         self.dyn_terms = self.dynamic_terms(dt, position);
+        // The history advances on the relative motion; the solve's loads also carry the
+        // vehicle's acceleration (the last step's, explicit) at every body.
+        let history_terms = self.dyn_terms;
+        self.inertial_pull_n = 0.0;
+        if let (Some(_), Some(t)) = (&self.vehicle, &mut self.dyn_terms) {
+            let a = self.vehicle_acceleration_mps2;
+            for b in 0..6 {
+                t.ba[3 * b] += a;
+            }
+            self.inertial_pull_n = self.config.total_mass_kg() * a;
+        }
         let omega = match &self.engine {
             Some(e) => e.wheel_rad_s,
             None if inputs.wheel_angular_speed_rad_s.is_finite() => {
@@ -794,7 +813,7 @@ impl Plant {
                     );
                 }
                 self.actuator.report(&mut solved.outputs);
-                if let (Some(terms), Some(_)) = (self.dyn_terms, &self.dynamics) {
+                if let (Some(terms), Some(_)) = (history_terms, &self.dynamics) {
                     let z = self.tracked_now(&solved.warm.q);
                     if let Some(h) = &mut self.dynamics {
                         h.advance(&terms, dt, z);
@@ -877,6 +896,10 @@ impl Plant {
             }
             w = e.wheel_rad_s;
             report_engine(e, &mut solved.outputs);
+        }
+        if dt > 0.0 {
+            self.vehicle_acceleration_mps2 =
+                (st.ground_speed_mps - self.vehicle.map_or(0.0, |v| v.ground_speed_mps)) / dt;
         }
         self.vehicle = Some(st);
         let o = &mut solved.outputs;
@@ -1382,7 +1405,7 @@ impl Plant {
         if self.config.solver.horizontal_forces_in_moment && driven_sum > 0.0 {
             for j in [FRONT, REAR] {
                 e.traction_share[j] = driven_loads[j] / driven_sum;
-                e.traction[j] = pull * driven_loads[j] / driven_sum;
+                e.traction[j] = (pull + self.inertial_pull_n) * driven_loads[j] / driven_sum;
             }
         }
         e
@@ -1511,7 +1534,7 @@ impl Plant {
                 loads.speed_per_pull_mps_per_n = e.speed_per_pull_mps_per_n;
                 if solver.horizontal_forces_in_moment && e.traction_share.iter().any(|s| *s > 0.0) {
                     loads.traction_split = Some(TractionSplit {
-                        pull_n: e.pull,
+                        pull_n: e.pull + self.inertial_pull_n,
                         draught_ref_n: e.draught,
                         driven: [self.tires[FRONT].driven, self.tires[REAR].driven],
                     });

@@ -40,9 +40,13 @@
 //! The reported slip is the rear tyres' (rear wheel speed against radar speed, as a hitch
 //! ECU computes it). The quasi-static model has one common slip and no lead.
 //!
-//! Not modelled: the pitch moment of the acceleration's inertial forces (load transfer when
-//! speeding up or slowing down; the pose is solved with the tyres giving the pull), reverse
-//! driving.
+//! With pitch and bounce (`[dynamics] model = "rigid_body"`) the solve also carries the
+//! acceleration: the inertial force `-m_b a` at every body's CG (the last step's `a`,
+//! explicit), balanced by the tyres' horizontal forces `P + m a`. So speeding up or slowing
+//! down pitches the tractor (load transfer) and the links carry the implement's inertia to the
+//! load pins. With the static solve the pose has no inertial forces.
+//!
+//! Not modelled: reverse driving.
 
 use crate::config::{ConfigError, check_range};
 use crate::tire::{BrixiusConstants, gtr, ntr};

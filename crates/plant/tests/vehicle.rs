@@ -495,3 +495,47 @@ fn a_cvt_holds_the_set_wheel_speed_until_its_engine_load_control_drops_the_ratio
     assert!((heavy.engine_torque_nm - t_want).abs() < 0.01 * t_want);
     assert!(heavy.wheel_speed_mps < 0.97 * 3.0);
 }
+
+#[test]
+fn with_pitch_and_bounce_the_links_accelerate_the_implement_with_the_tractor() {
+    // The plough raised (no soil force), pitch and bounce on: while the tractor slows after a
+    // drawbar step the links pull the plough along, F_x = m_plough a (d'Alembert: the
+    // inertial force -m a at the plough's CG); before the step they hold it in x with 0.
+    let mut cfg = config(Drive::PrescribedWheelSpeed, Motion::Dynamic);
+    cfg.dynamics.model = DynamicsModel::RigidBody;
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    let inp = inputs(1.0, 2.5 / plant.rolling_radius_m());
+    plant.set_drawbar_load_n(10e3).expect("valid load");
+    let fx = |o: &PlantOutputs| o.lower_link_on_plough_n[0] + o.top_link_on_plough_n[0];
+    let mut o = *plant.last_outputs();
+    for _ in 0..3000 {
+        o = plant.step(&inp, 0.01);
+    }
+    let still = fx(&o);
+    plant.set_drawbar_load_n(40e3).expect("valid load");
+    let mut v = vec![o.ground_speed_mps];
+    let mut f = vec![fx(&o)];
+    for _ in 0..100 {
+        o = plant.step(&inp, 0.01);
+        v.push(o.ground_speed_mps);
+        f.push(fx(&o));
+    }
+    // The load of step k uses the acceleration of step k - 1.
+    let m = cfg.plough.mass_kg;
+    let (mut want, mut got) = (0.0, 0.0);
+    for k in 2..=30 {
+        want += m * (v[k - 1] - v[k - 2]) / 0.01;
+        got += f[k];
+    }
+    let (want, got) = (want / 29.0, got / 29.0);
+    eprintln!(
+        "links on the plough in x: at rest {still:.1} N; mean over 0.3 s of slowing {got:.0} N against m a {want:.0} N"
+    );
+    assert!(still.abs() < 0.001 * m * 9.81, "{still}");
+    assert!(
+        want < -0.1 * m,
+        "the step slows the tractor by more than 0.1 m/s^2: {want}"
+    );
+    assert!((got - want).abs() < 0.1 * want.abs(), "{got} vs {want}");
+}

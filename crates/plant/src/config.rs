@@ -284,6 +284,14 @@ pub struct AxleConfig {
 }
 
 impl AxleConfig {
+    /// The rolling radius [m]: the configured one, else derived from the overall diameter and
+    /// the static loaded radius ([`crate::tire::rolling_radius_m`]).
+    pub fn effective_rolling_radius_m(&self) -> f64 {
+        self.rolling_radius_m.unwrap_or_else(|| {
+            crate::tire::rolling_radius_m(self.overall_diameter_m, self.static_loaded_radius_m)
+        })
+    }
+
     fn validate(&self, key: &str) -> Result<(), ConfigError> {
         check_range(
             &format!("{key}.tire_count"),

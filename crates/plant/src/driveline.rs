@@ -319,6 +319,11 @@ impl DrivelineConfig {
         Ok(())
     }
 
+    /// Whether the engine drives through the CVT (then a run's wheel speed is its set speed).
+    pub fn cvt_in_use(&self) -> bool {
+        self.drive == Drive::Engine && self.transmission == Transmission::Cvt
+    }
+
     /// The overall ratio of the selected gear.
     pub fn ratio(&self) -> f64 {
         self.gear_ratios

@@ -51,7 +51,7 @@ use crate::plough::{
     mckyes_body_force_warm_with_slopes,
 };
 use crate::soil::Soil;
-use crate::tire::{BrixiusConstants, mobility_number, mrr, rolling_radius_m};
+use crate::tire::{BrixiusConstants, mobility_number, mrr};
 use crate::vehicle::{DrivenTyres, Motion, MotionLoads, VehicleState, WheelDrive};
 use thiserror::Error;
 
@@ -478,8 +478,8 @@ struct Solved {
     /// The pull demand the driven tyres must give (draught, non-driven rolling resistance)
     /// [N].
     pull_n: f64,
-    /// The axles' x positions [m] (front, rear).
-    axle_x_m: [f64; 2],
+    /// The field surface's slope between the axles (rise over run, uphill positive) [-].
+    axle_grade: f64,
 }
 
 impl Plant {
@@ -513,9 +513,7 @@ impl Plant {
             driven: a.driven,
         };
         let rear = &config.tractor.rear_axle;
-        let rolling = rear.rolling_radius_m.unwrap_or_else(|| {
-            rolling_radius_m(rear.overall_diameter_m, rear.static_loaded_radius_m)
-        });
+        let rolling = rear.effective_rolling_radius_m();
         let tires = [axle(&config.tractor.front_axle), axle(rear)];
         let fluctuation = field.fluctuation().filter(|f| f.cv() > 0.0).map(|f| {
             let kin = mb.kinematics(&q);
@@ -864,9 +862,8 @@ impl Plant {
             mobility_numbers: o.mobility_numbers,
             driven: o.driven_axles,
         };
-        let [xf, xr] = solved.axle_x_m;
-        let grade = if self.config.vehicle.grade && (xf - xr).abs() > 0.1 {
-            (self.sample(xf).surface_height_m - self.sample(xr).surface_height_m) / (xf - xr)
+        let grade = if self.config.vehicle.grade {
+            solved.axle_grade
         } else {
             0.0
         };
@@ -1269,6 +1266,10 @@ impl Plant {
             traction_share: [0.0; 2],
             pull: 0.0,
             axle_x_m: [kin.axles[FRONT].x, kin.axles[REAR].x],
+            axle_surface_m: [
+                axle_samples[FRONT].surface_height_m,
+                axle_samples[REAR].surface_height_m,
+            ],
             speed_per_pull_mps_per_n: 0.0,
             rear_sample: axle_samples[REAR],
         };
@@ -1701,7 +1702,14 @@ impl Plant {
             },
             outputs,
             pull_n: e.pull,
-            axle_x_m: e.axle_x_m,
+            axle_grade: {
+                let [xf, xr] = e.axle_x_m;
+                if (xf - xr).abs() > 0.1 {
+                    (e.axle_surface_m[FRONT] - e.axle_surface_m[REAR]) / (xf - xr)
+                } else {
+                    0.0
+                }
+            },
         })
     }
 }
@@ -1740,6 +1748,8 @@ struct Eval {
     pull: f64,
     /// Axle-centre x, front and rear [m].
     axle_x_m: [f64; 2],
+    /// The field surface under them, as the pass sampled it [m].
+    axle_surface_m: [f64; 2],
     /// d(plough speed)/d(pull) through the slip [m/s per N] (0 when the speed is held).
     speed_per_pull_mps_per_n: f64,
     rear_sample: FieldSample,

@@ -387,7 +387,7 @@ impl Battery {
                     }
                 };
             }
-            let cvt = engine && cfg.plant.driveline.transmission == Transmission::Cvt;
+            let cvt = cfg.plant.driveline.cvt_in_use();
             if let Some(v) = &f.wheel_speed_mps {
                 if engine && !cvt {
                     return Err(invalid(
@@ -654,16 +654,10 @@ pub fn nominal_wheel_speed_mps(cfg: &RunConfig) -> f64 {
     if d.drive != Drive::Engine {
         return cfg.run.wheel_speed_mps;
     }
-    if d.transmission == Transmission::Cvt {
+    if d.cvt_in_use() {
         return d.cvt.target_wheel_speed_mps;
     }
-    let rear = &cfg.plant.tractor.rear_axle;
-    let r = rear.rolling_radius_m.unwrap_or_else(|| {
-        hitchbench_plant::tire::rolling_radius_m(
-            rear.overall_diameter_m,
-            rear.static_loaded_radius_m,
-        )
-    });
+    let r = cfg.plant.tractor.rear_axle.effective_rolling_radius_m();
     d.engine_speed_setpoint_rpm * hitchbench_plant::driveline::RAD_S_PER_RPM / d.ratio() * r
 }
 

@@ -395,8 +395,7 @@ impl RunConfig {
             }
             plant.driveline.gear = g as usize;
         }
-        let cvt = plant.driveline.drive == hitchbench_plant::driveline::Drive::Engine
-            && plant.driveline.transmission == hitchbench_plant::driveline::Transmission::Cvt;
+        let cvt = plant.driveline.cvt_in_use();
         if cvt && r.wheel_speed_mps.is_some() {
             // With a CVT the run's wheel speed is the operator's set speed.
             plant.driveline.cvt.target_wheel_speed_mps = run.wheel_speed_mps;

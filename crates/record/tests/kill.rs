@@ -168,10 +168,16 @@ fn kill_and_check(test_name: &str, inline: bool) {
     let rec_md = fixed
         .metadata_named(hitchbench_record::METADATA_RECOVER)
         .expect("recover reports what it skipped");
-    assert_eq!(
-        rec_md["skipped.0.bytes"],
-        format!("{}..{}", damage.offset, r.file_len())
-    );
+    if damage.offset < r.file_len() {
+        assert_eq!(
+            rec_md["skipped.0.bytes"],
+            format!("{}..{}", damage.offset, r.file_len())
+        );
+    } else {
+        // Killed between two records: the file just ends, nothing to skip.
+        assert_eq!(rec_md["skipped_ranges"], "0");
+        assert!(!rec_md.contains_key("skipped.0.bytes"));
+    }
     let pyf = py_check("full", &out);
     assert_eq!(
         pyf["messages_per_topic"],

@@ -16,8 +16,9 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A run file in `dir`: the shipped plant with `drive = "engine"` and `driveline` extra lines,
-/// the uniform loam field, the emulated ECU, and `run` lines in `[run]`.
+/// A run file in `dir`: the shipped plant with `drive = "engine"` and `driveline` extra lines
+/// (in the powershift unless they choose a transmission), the uniform loam field, the emulated
+/// ECU, and `run` lines in `[run]`.
 fn write_config(dir: &Path, driveline: &str, run: &str) -> Result<PathBuf> {
     write_config_with_ecu(
         dir,
@@ -29,8 +30,13 @@ fn write_config(dir: &Path, driveline: &str, run: &str) -> Result<PathBuf> {
 
 fn write_config_with_ecu(dir: &Path, driveline: &str, run: &str, ecu: &Path) -> Result<PathBuf> {
     let b = root().join("bench-configs");
+    let gearbox = if driveline.contains("transmission") {
+        ""
+    } else {
+        "transmission = \"powershift\"\n"
+    };
     let text = format!(
-        "[run]\n{run}\n[plant]\nfile = {:?}\n[plant.driveline]\ndrive = \"engine\"\n{driveline}\n\
+        "[run]\n{run}\n[plant]\nfile = {:?}\n[plant.driveline]\ndrive = \"engine\"\n{gearbox}{driveline}\n\
          [field]\nfile = {:?}\n[ecu]\nemulated = true\nfile = {:?}\n",
         b.join("default.toml"),
         b.join("fields/uniform-loam.toml"),
@@ -220,15 +226,22 @@ fn a_weak_engine_stalls_under_the_plough_and_the_run_ends_with_a_stall_event() -
 #[test]
 fn bad_operator_inputs_are_refused_naming_the_file_and_key() -> Result<()> {
     let dir = tempfile::tempdir()?;
-    for (run, expect) in [
-        ("gear = 2.5", "whole number"),
-        ("gear = 40", "driveline.gear"),
+    for (driveline, run, expect) in [
+        ("", "gear = 2.5", "whole number"),
+        ("", "gear = 40", "driveline.gear"),
         (
+            "",
             "engine_speed_setpoint_rpm = 50.0",
             "engine_speed_setpoint_rpm",
         ),
+        // A CVT has no gears.
+        (
+            "transmission = \"cvt\"",
+            "gear = 6",
+            "`gear` = 6 is a powershift input",
+        ),
     ] {
-        let config = write_config(dir.path(), "", run)?;
+        let config = write_config(dir.path(), driveline, run)?;
         let out = hitchbench()
             .args(["run", "--config"])
             .arg(&config)

@@ -51,7 +51,12 @@ fn repo_path(rel: &str) -> PathBuf {
 fn plant_config() -> PlantConfig {
     let path = repo_path("bench-configs/default.toml");
     let text = std::fs::read_to_string(&path).expect("bench-configs/default.toml readable");
-    PlantConfig::from_toml_str(&text, "bench-configs/default.toml").expect("default plant config")
+    let mut cfg = PlantConfig::from_toml_str(&text, "bench-configs/default.toml")
+        .expect("default plant config");
+    // The paper's setup: the wheels turn at the harness's constant speed (the engine's own
+    // closed loop is tested in tests/engine_drive.rs and tests/battery_engine.rs).
+    cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
+    cfg
 }
 
 fn ecu_params() -> EcuParams {

@@ -37,7 +37,11 @@ fn field() -> FieldProfile {
 
 fn plant_config() -> PlantConfig {
     let text = std::fs::read_to_string(repo_path("bench-configs/default.toml")).expect("config");
-    PlantConfig::from_toml_str(&text, "default.toml").expect("config")
+    let mut cfg = PlantConfig::from_toml_str(&text, "default.toml").expect("config");
+    // The paper's setup: the wheels turn at the harness's constant speed (the engine's own
+    // closed loop is tested in tests/engine_drive.rs and tests/battery_engine.rs).
+    cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
+    cfg
 }
 
 /// The position set-point (the depth cap) and the draft set-point: 90 % of the static

@@ -29,17 +29,26 @@
 //!
 //! * **CVT** (`transmission = "cvt"`, `[driveline.cvt]`): the overall ratio `i` is a state.
 //!   It holds the operator's wheel speed `u*` (`target_wheel_speed_mps`): the ratio that
-//!   gives it at the present engine speed, `i_v = w_e r / u*`. Engine load control: when the
-//!   engine would run below `w_lim = w_nl (1 - engine_load_control)` (how far the revs may
-//!   fall before the ratio drops, dynamics.md s.5) the target is `i w_lim / w_e` (the ratio
-//!   that puts the engine on `w_lim` at the present wheel speed) when that is more: the
-//!   target is `max(i_v, i w_lim / w_e)`, so the wheels slow and the engine keeps its revs.
+//!   gives it at the present engine speed, `i_v = w_e r / u*`. Engine load control keeps the
+//!   engine at or above `w_lim = w_nl (1 - engine_load_control)` (how far the revs may fall
+//!   before the ratio drops, dynamics.md s.5):
+//!   - below the limit the target is `max(i_v, i w_lim / w_e)` (the ratio that puts the
+//!     engine back on `w_lim` at the present wheel speed): the wheels slow, the engine keeps
+//!     its revs;
+//!   - speeding up (`i_v < i`) the target is `i + lambda (i_v - i)`, `lambda = min(1,
+//!     (w_e - w_lim) / (b w_nl))` with the band `b` (`load_control_band`): the full way with
+//!     the engine a band above the limit, holding at the limit (continuous at `w_lim`; in a
+//!     load-limited steady state the engine sits on `w_lim`);
+//!   - otherwise (slowing down) `i_v`.
+//!
 //!   The ratio follows the target in first order (`ratio_time_constant_s`), at most
 //!   `ratio_rate_per_s` of itself per second, within `[ratio_min, ratio_max]`. A changing
 //!   ratio spins the engine up or down through the wheels: `J dw/dt` gains `-J_e i w di/dt`
-//!   (rigid coupling, momentum kept). A run starts at `ratio_max` (standstill without a
-//!   clutch: the control takes the tractor up to the set speed). With a powershift the ratio
-//!   is the gear's, and the run starts with the clutch engaged in gear.
+//!   (rigid coupling, momentum kept). A set speed of 0 is the CVT's active standstill: the
+//!   wheels are held at rest and the engine runs unloaded at its set speed. A run starts at
+//!   `ratio_max` (standstill without a clutch: the control takes the tractor up to the set
+//!   speed). With a powershift the ratio is the gear's, and the run starts with the clutch
+//!   engaged in gear.
 //!
 //! Not modelled (yet): gear shifts during a run, fuel consumption (the engine power is the
 //! output).
@@ -56,9 +65,9 @@ pub const RAD_S_PER_RPM: f64 = std::f64::consts::PI / 30.0;
 #[serde(rename_all = "snake_case")]
 pub enum Drive {
     /// The run prescribes the wheel speed (the paper's mode): an input of every step.
-    #[default]
     PrescribedWheelSpeed,
     /// The engine through the gearbox: the wheel speed is a state (module docs).
+    #[default]
     Engine,
 }
 
@@ -79,9 +88,9 @@ pub enum OnStall {
 #[serde(rename_all = "snake_case")]
 pub enum Transmission {
     /// The selected gear of `gear_ratios`.
-    #[default]
     Powershift,
     /// A continuously variable ratio with engine load control (module docs).
+    #[default]
     Cvt,
 }
 
@@ -89,7 +98,8 @@ pub enum Transmission {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CvtConfig {
-    /// The wheel speed the operator sets [m/s] (peripheral, rear wheels).
+    /// The wheel speed the operator sets [m/s] (peripheral, rear wheels); 0 is the CVT's
+    /// active standstill (the wheels held, the engine unloaded at its set speed).
     pub target_wheel_speed_mps: f64,
     /// How far the engine speed may fall below the no-load set point before the ratio drops
     /// (engine load control) [-].
@@ -97,6 +107,10 @@ pub struct CvtConfig {
     /// Overall ratio range (engine speed / rear-wheel speed) [-].
     pub ratio_min: f64,
     pub ratio_max: f64,
+    /// Engine load control's band above the limit, over the no-load set speed [-]: with the
+    /// engine this far above the limit the ratio goes the full way towards the set speed,
+    /// at the limit it holds (module docs).
+    pub load_control_band: f64,
     /// Fastest ratio change, relative to the ratio [1/s].
     pub ratio_rate_per_s: f64,
     /// Time constant of the ratio control towards its target [s].
@@ -110,6 +124,8 @@ impl Default for CvtConfig {
             // [E] The load-control setting is the operator's (dynamics.md s.5: how far revs
             // may fall); 10 %.
             engine_load_control: 0.10,
+            // [E] 2 % of the set speed (~46 rpm at full throttle): a proportional band.
+            load_control_band: 0.02,
             // [E] 0 .. 50 km/h at 2100 rpm on the 0.90 m radius: the lowest field gear's
             // ratio of the powershift table down to a road ratio.
             ratio_min: 14.0,
@@ -158,7 +174,7 @@ impl Default for DrivelineConfig {
     /// A 150 kW class tractor (bench-configs/default.toml documents the sources).
     fn default() -> Self {
         Self {
-            drive: Drive::PrescribedWheelSpeed,
+            drive: Drive::Engine,
             full_load_torque_nm: vec![
                 [800.0, 650.0],
                 [1000.0, 800.0],
@@ -179,7 +195,7 @@ impl Default for DrivelineConfig {
             gear: 8,
             efficiency: 0.88,
             motoring_torque_nm: 80.0,
-            transmission: Transmission::Powershift,
+            transmission: Transmission::Cvt,
             cvt: CvtConfig::default(),
         }
     }
@@ -257,7 +273,7 @@ impl DrivelineConfig {
         check_range(
             &format!("{k}.target_wheel_speed_mps"),
             c.target_wheel_speed_mps,
-            0.1,
+            0.0,
             15.0,
             "m/s",
         )?;
@@ -265,6 +281,13 @@ impl DrivelineConfig {
             &format!("{k}.engine_load_control"),
             c.engine_load_control,
             0.0,
+            0.5,
+            "",
+        )?;
+        check_range(
+            &format!("{k}.load_control_band"),
+            c.load_control_band,
+            0.001,
             0.5,
             "",
         )?;
@@ -433,27 +456,65 @@ impl EngineState {
             Transmission::Powershift => cfg.ratio(),
             Transmission::Cvt => cfg.cvt.ratio_max,
         };
-        Self::steady_at(cfg, i, 0.0)
+        let mut e = Self::steady_at(cfg, i, 0.0);
+        if e.in_standstill(cfg) {
+            e.hold_standstill(cfg);
+        }
+        e
+    }
+
+    /// Whether the CVT holds the tractor at a standstill: a set speed of 0 (module docs).
+    pub fn in_standstill(&self, cfg: &DrivelineConfig) -> bool {
+        cfg.transmission == Transmission::Cvt
+            && !self.stalled
+            && cfg.cvt.target_wheel_speed_mps <= 0.0
+    }
+
+    /// Active standstill: the wheels held at 0 and the engine unloaded at the governor's
+    /// no-load speed, the ratio at its slowest (so that a set speed given later takes the
+    /// tractor off from rest at the ratio's rate limit).
+    pub fn hold_standstill(&mut self, cfg: &DrivelineConfig) {
+        let n_nl = cfg.engine_speed_setpoint_rpm;
+        self.wheel_rad_s = 0.0;
+        self.engine_rad_s = n_nl * RAD_S_PER_RPM;
+        self.engine_torque_nm = cfg.engine_torque(n_nl).0;
+        self.ratio = cfg.cvt.ratio_max;
+        self.ratio_rate_per_s = 0.0;
     }
 
     /// The CVT's ratio control over a step of `dt_s` (module docs; nothing with a
     /// powershift). Call before [`EngineState::drive`].
     pub fn control_ratio(&mut self, cfg: &DrivelineConfig, rolling_radius_m: f64, dt_s: f64) {
         self.ratio_rate_per_s = 0.0;
-        if cfg.transmission != Transmission::Cvt || self.stalled || dt_s <= 0.0 {
+        if cfg.transmission != Transmission::Cvt
+            || self.stalled
+            || dt_s <= 0.0
+            || self.in_standstill(cfg)
+        {
             return;
         }
         let c = &cfg.cvt;
         let i = self.ratio;
         let w_e = self.wheel_rad_s * i;
         let w_lim = cfg.engine_speed_setpoint_rpm * RAD_S_PER_RPM * (1.0 - c.engine_load_control);
-        // The speed's ratio, unless the engine would fall below the limit: the larger one
-        // (continuous across the limit: above it, the ratio may only fall as far as the one
-        // that takes the engine down to it).
-        let mut target = w_e * rolling_radius_m / c.target_wheel_speed_mps;
-        if w_e > 0.0 {
-            target = target.max(i * w_lim / w_e);
-        }
+        let i_v = w_e * rolling_radius_m / c.target_wheel_speed_mps;
+        let target = if w_e < w_lim {
+            // Below the limit: back up the ratio that puts the engine on the limit at the
+            // present wheel speed (or the set speed's, if more).
+            if w_e > 0.0 {
+                (i * w_lim / w_e).max(i_v)
+            } else {
+                c.ratio_max
+            }
+        } else if i_v < i {
+            // Speeding up: the full way to the set speed's ratio with the engine a band
+            // above the limit, none at the limit (continuous with the branch above).
+            let band = c.load_control_band * cfg.engine_speed_setpoint_rpm * RAD_S_PER_RPM;
+            let lambda = ((w_e - w_lim) / band).min(1.0);
+            i + lambda * (i_v - i)
+        } else {
+            i_v
+        };
         if !target.is_finite() {
             return;
         }

@@ -881,14 +881,26 @@ impl Plant {
             e.control_ratio(&self.config.driveline, r, dt);
         }
         let wheel = match &self.engine {
-            Some(e) if !e.stalled => e.drive(&self.config.driveline),
-            // A stalled engine holds the wheels.
+            Some(e) if !e.stalled && !e.in_standstill(&self.config.driveline) => {
+                e.drive(&self.config.driveline)
+            }
+            // A stalled engine, or a CVT at its active standstill, holds the wheels.
             Some(_) => WheelDrive::Prescribed(0.0),
             None => WheelDrive::Prescribed(omega),
         };
         let mut w = st.advance(&self.traction, &loads, wheel, dt);
+        if let Some(e) = &self.engine
+            && e.in_standstill(&self.config.driveline)
+        {
+            // Held: the CVT's active standstill and the tyres' grip keep the tractor at rest
+            // (static friction; the tyres' relaxation would otherwise let it creep on the
+            // slip state it stopped with).
+            st.hold();
+        }
         if let Some(e) = &mut self.engine {
-            if !e.stalled {
+            if e.in_standstill(&self.config.driveline) {
+                e.hold_standstill(&self.config.driveline);
+            } else if !e.stalled {
                 e.set_wheel_speed(&self.config.driveline, w);
             }
             w = e.wheel_rad_s;

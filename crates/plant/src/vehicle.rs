@@ -290,6 +290,13 @@ impl VehicleState {
         }
     }
 
+    /// At rest, held (wheels and tractor): speed and slips 0.
+    pub fn hold(&mut self) {
+        self.ground_speed_mps = 0.0;
+        self.front_slip = 0.0;
+        self.slip = 0.0;
+    }
+
     /// Gross traction of the driven tyres at the state, reflected to the rear wheel shaft
     /// `r (G_r + (1 + lead) G_f)` [N m].
     pub fn wheel_torque_nm(&self, c: &BrixiusConstants, loads: &MotionLoads) -> f64 {

@@ -20,6 +20,9 @@ fn dynamic_config() -> PlantConfig {
     let mut cfg =
         PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config is valid");
     cfg.dynamics.model = DynamicsModel::RigidBody;
+    // The run holds the wheel speed here (the paper's mode): these tests are about the
+    // linkage and its dynamics; the engine's are engine.rs and vehicle.rs.
+    cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
     cfg
 }
 

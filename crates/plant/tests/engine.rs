@@ -5,7 +5,7 @@
 //! outputs); a load above the peak torque stalls the engine.
 
 use hitchbench_plant::config::{DynamicsModel, PlantConfig};
-use hitchbench_plant::driveline::{Drive, OnStall, RAD_S_PER_RPM};
+use hitchbench_plant::driveline::{Drive, OnStall, RAD_S_PER_RPM, Transmission};
 use hitchbench_plant::field::FieldProfile;
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
 
@@ -19,6 +19,8 @@ fn engine_config() -> PlantConfig {
         PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config is valid");
     cfg.dynamics.model = DynamicsModel::Static;
     cfg.driveline.drive = Drive::Engine;
+    // These tests hold a gear: the engine's own curves, not the CVT's control.
+    cfg.driveline.transmission = Transmission::Powershift;
     cfg
 }
 
@@ -198,7 +200,7 @@ fn driveline_config_errors_name_the_key() {
             ["driveline.governor_droop", "0.01 ..= 0.5"],
         ),
         (
-            "drive = \"prescribed_wheel_speed\"",
+            "drive = \"engine\"",
             "drive = \"diesel\"",
             ["x.toml", "diesel"],
         ),
@@ -208,7 +210,7 @@ fn driveline_config_errors_name_the_key() {
             ["driveline.cvt.ratio_max", "ratio_min"],
         ),
         (
-            "transmission = \"powershift\"",
+            "transmission = \"cvt\"",
             "transmission = \"hydrostatic\"",
             ["x.toml", "hydrostatic"],
         ),

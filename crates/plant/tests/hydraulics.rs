@@ -12,7 +12,11 @@ const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
 const DT: f64 = 0.01;
 
 fn default_config() -> PlantConfig {
-    PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config")
+    let mut cfg = PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config");
+    // The run holds the wheel speed here (the paper's mode): these tests are about the
+    // lift; the engine's are engine.rs and vehicle.rs.
+    cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
+    cfg
 }
 
 /// The default configuration with the static plant: for the lift's own relations at a load

@@ -429,6 +429,8 @@ fn a_non_converged_step_still_moves_the_tractor_on() {
     // Regression: a failed solve used to keep the distance too, so every later step retried
     // the same point of the field and the run never got past it.
     let mut cfg = default_config();
+    // At the run's wheel speed (the paper's mode): moving at 2 m/s after 0.2 s.
+    cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
     cfg.solver.max_newton_iterations = 1;
     cfg.solver.max_coupling_iterations = 2;
     let mut plant = uniform_plant(cfg);

@@ -39,6 +39,8 @@ fn config(drive: Drive, motion: Motion) -> PlantConfig {
         PlantConfig::from_toml_str(DEFAULT_TOML, "default.toml").expect("default config is valid");
     cfg.dynamics.model = DynamicsModel::Static;
     cfg.driveline.drive = drive;
+    // In a gear (the engine's curves; `transmission_run` chooses the CVT).
+    cfg.driveline.transmission = hitchbench_plant::driveline::Transmission::Powershift;
     cfg.vehicle.motion = Some(motion);
     cfg
 }
@@ -538,4 +540,33 @@ fn with_pitch_and_bounce_the_links_accelerate_the_implement_with_the_tractor() {
         "the step slows the tractor by more than 0.1 m/s^2: {want}"
     );
     assert!((got - want).abs() < 0.1 * want.abs(), "{got} vs {want}");
+}
+
+#[test]
+fn a_cvt_set_to_zero_speed_holds_the_tractor_at_rest_with_the_engine_unloaded() {
+    let mut cfg = config(Drive::Engine, Motion::Dynamic);
+    cfg.driveline.transmission = hitchbench_plant::driveline::Transmission::Cvt;
+    cfg.driveline.cvt.target_wheel_speed_mps = 0.0;
+    cfg.validate().expect("a set speed of 0 is valid");
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    // In work (the plough's draught on the tractor) and raised, 5 s each.
+    let mut o = *plant.last_outputs();
+    for position in [0.3, 1.0] {
+        for _ in 0..500 {
+            o = plant.step(&inputs(position, 0.0), 0.01);
+            assert!(!o.flags.engine_stalled);
+            assert_eq!(o.wheel_speed_mps, 0.0);
+            assert_eq!(o.distance_m, 0.0);
+            assert_eq!(o.ground_speed_mps, 0.0);
+        }
+    }
+    // The engine unloaded on its governor: the no-load (set) speed, no torque.
+    let n_nl = cfg.driveline.engine_speed_setpoint_rpm;
+    assert!(
+        (o.engine_speed_rad_s / RAD_S_PER_RPM - n_nl).abs() < 1e-9,
+        "{}",
+        o.engine_speed_rad_s / RAD_S_PER_RPM
+    );
+    assert!(o.engine_torque_nm.abs() < 1e-9, "{}", o.engine_torque_nm);
 }

@@ -427,6 +427,16 @@ impl Battery {
                         format!("field `{name}`: `gear` = {g}: expected a whole number (1-based)"),
                     ));
                 }
+                if cvt {
+                    return Err(invalid(
+                        Some(v.span()),
+                        format!(
+                            "field `{name}`: `gear` is a powershift input: this field's transmission \
+                             is the CVT (set transmission = \"powershift\", or the CVT's set speed \
+                             with `wheel_speed_mps`)"
+                        ),
+                    ));
+                }
                 cfg.plant.driveline.gear = g as usize;
             }
             if let Some(v) = &f.engine_speed_setpoint_rpm {
@@ -1351,25 +1361,40 @@ mod tests {
         assert_eq!(d.transmission, Transmission::Cvt);
         assert_eq!(d.cvt.target_wheel_speed_mps, 2.0);
         assert_eq!(nominal_wheel_speed_mps(&b.fields[0].cfg), 2.0);
-        let e = engine_error("transmission = \"cvt\"", "transmission");
+        let e = engine_error(
+            "drive = \"prescribed_wheel_speed\"\ntransmission = \"cvt\"",
+            "transmission",
+        );
         assert!(e.contains("`transmission` is an engine input"), "{e}");
+        // The shipped plant's default: the engine with a CVT.
+        let (_, b) = engine_battery("wheel_speed_mps = 2.4");
+        let d = &b.unwrap().fields[0].cfg.plant.driveline;
+        assert!(d.cvt_in_use());
+        assert_eq!(d.cvt.target_wheel_speed_mps, 2.4);
         let e = engine_error(
             "drive = \"engine\"\ntransmission = \"manual\"",
             "transmission",
         );
         assert!(e.contains("expected \"powershift\" or \"cvt\""), "{e}");
-        // A standing CVT is no set speed: the plant's range, on the field's line.
-        let e = engine_error(
-            "drive = \"engine\"\ntransmission = \"cvt\"\nwheel_speed_mps = 0.0",
-            "wheel_speed_mps",
+        // A set speed of 0 is the CVT's active standstill.
+        let (_, b) =
+            engine_battery("drive = \"engine\"\ntransmission = \"cvt\"\nwheel_speed_mps = 0.0");
+        assert_eq!(
+            b.unwrap().fields[0]
+                .cfg
+                .plant
+                .driveline
+                .cvt
+                .target_wheel_speed_mps,
+            0.0
         );
-        assert!(e.contains("driveline.cvt.target_wheel_speed_mps"), "{e}");
     }
 
     #[test]
     fn engine_fields_set_the_driveline_and_refuse_a_wheel_speed() {
-        let (_, b) =
-            engine_battery("drive = \"engine\"\ngear = 6\nengine_speed_setpoint_rpm = 2000.0");
+        let (_, b) = engine_battery(
+            "drive = \"engine\"\ntransmission = \"powershift\"\ngear = 6\nengine_speed_setpoint_rpm = 2000.0",
+        );
         let b = b.unwrap();
         let d = &b.fields[0].cfg.plant.driveline;
         assert_eq!(d.drive, Drive::Engine);
@@ -1388,24 +1413,27 @@ mod tests {
         let limit = b.fields[0].cfg.run.time_limit_s.unwrap();
         assert!((limit - (150.0 / v + 60.0)).abs() < 1e-9, "{limit}");
         // A prescribed field has no engine reference.
-        let (_, p) = engine_battery("wheel_speed_mps = 2.0");
+        let (_, p) = engine_battery("drive = \"prescribed_wheel_speed\"\nwheel_speed_mps = 2.0");
         assert_eq!(
             p.unwrap().score_settings(0).engine_reference_speed_rad_s,
             None
         );
 
         let e = engine_error(
-            "drive = \"engine\"\nwheel_speed_mps = 2.5",
+            "drive = \"engine\"\ntransmission = \"powershift\"\nwheel_speed_mps = 2.5",
             "wheel_speed_mps",
         );
         assert!(
             e.contains("`wheel_speed_mps` is no input with drive = \"engine\""),
             "{e}"
         );
-        let e = engine_error("gear = 6", "gear");
+        let e = engine_error("drive = \"prescribed_wheel_speed\"\ngear = 6", "gear");
         assert!(e.contains("`gear` is an engine input"), "{e}");
+        // The shipped default's CVT has no gears.
+        let e = engine_error("gear = 6", "gear");
+        assert!(e.contains("`gear` is a powershift input"), "{e}");
         let e = engine_error(
-            "engine_speed_setpoint_rpm = 2000.0",
+            "drive = \"prescribed_wheel_speed\"\nengine_speed_setpoint_rpm = 2000.0",
             "engine_speed_setpoint_rpm",
         );
         assert!(e.contains("needs drive = \"engine\""), "{e}");
@@ -1414,12 +1442,21 @@ mod tests {
             e.contains("\"diesel\"") && e.contains("expected \"engine\""),
             "{e}"
         );
-        let e = engine_error("drive = \"engine\"\ngear = 2.5", "gear");
+        let e = engine_error(
+            "drive = \"engine\"\ntransmission = \"powershift\"\ngear = 2.5",
+            "gear",
+        );
         assert!(e.contains("whole number"), "{e}");
-        let e = engine_error("drive = \"engine\"\ngear = 0", "gear");
+        let e = engine_error(
+            "drive = \"engine\"\ntransmission = \"powershift\"\ngear = 0",
+            "gear",
+        );
         assert!(e.contains("`gear` = 0 is out of range"), "{e}");
         // Past the gear table: the plant's check names the key.
-        let e = engine_error("drive = \"engine\"\ngear = 13", "gear");
+        let e = engine_error(
+            "drive = \"engine\"\ntransmission = \"powershift\"\ngear = 13",
+            "gear",
+        );
         assert!(
             e.contains("driveline.gear") && e.contains("1 ..= 12"),
             "{e}"

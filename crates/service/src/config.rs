@@ -393,6 +393,16 @@ impl RunConfig {
                     message: format!("`gear` must be a whole number (1-based), found {g}"),
                 });
             }
+            if plant.driveline.cvt_in_use() {
+                return Err(ConfigError::Parse {
+                    at: section("run"),
+                    message: format!(
+                        "`gear` = {g} is a powershift input, and the plant's transmission is the \
+                         CVT ({plant_label}): set [plant.driveline] transmission = \"powershift\", \
+                         or the CVT's set speed with `wheel_speed_mps`"
+                    ),
+                });
+            }
             plant.driveline.gear = g as usize;
         }
         let cvt = plant.driveline.cvt_in_use();

@@ -251,9 +251,11 @@ mod tests {
     use hitchbench_plant::field::FieldProfile;
     use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
 
-    /// The outputs of one step of the default plant, for the tests to overwrite.
+    /// The outputs of one step of the default plant at a prescribed wheel speed (no engine),
+    /// for the tests to overwrite.
     fn plant_outputs() -> PlantOutputs {
-        let cfg = PlantConfig::from_toml_str(crate::config::DEFAULT_PLANT_TOML, "d").unwrap();
+        let mut cfg = PlantConfig::from_toml_str(crate::config::DEFAULT_PLANT_TOML, "d").unwrap();
+        cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
         let field = FieldProfile::uniform(cfg.soil, 0.0, 100.0);
         let mut plant = Plant::new(cfg, field).unwrap();
         plant.step(

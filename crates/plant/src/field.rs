@@ -74,6 +74,8 @@
 //! cv = 0.12                      # CV of the plough's soil draught, 0-0.5; default by
 //!                                # texture [E]: loam 0.12, clay 0.16 (measured 8-19 % [S])
 //! correlation_length_m = 1.0     # [E] 0.05-100 m, default 1.0: corner v / (2 pi L_c)
+//! reference_moisture = 0.20      # water content of `cv` [kg/kg]; default the texture's
+//! dry_exponent = 1.0             # [E] 0-4: CV (w_ref / w)^m along the soil state's w
 //! [[stone]]                      # any number
 //! at_m = 60.0                    # where it begins along the field, 0 to length_m
 //! length_m = 0.3                 # along the travel, > 0 to 10 m
@@ -1201,6 +1203,8 @@ struct FluctuationDef {
     seed: Spanned<u64>,
     cv: Option<Spanned<f64>>,
     correlation_length_m: Option<Spanned<f64>>,
+    reference_moisture: Option<Spanned<f64>>,
+    dry_exponent: Option<Spanned<f64>>,
 }
 
 /// `[[stone]]`: one stone (module [`events`]).
@@ -1530,12 +1534,40 @@ where
         }
         None => events::DEFAULT_CORRELATION_LENGTH_M,
     };
+    let w_ref = match &def.reference_moisture {
+        Some(s) => {
+            let v = finite(s, "fluctuation.reference_moisture", bad)?;
+            check_range(
+                "fluctuation.reference_moisture",
+                v,
+                Parameter::Moisture.range(),
+                Parameter::Moisture.unit(),
+            )
+            .map_err(|r| bad(s.span(), r))?;
+            v
+        }
+        None => texture.relations().reference_moisture,
+    };
+    let m = match &def.dry_exponent {
+        Some(s) => {
+            let v = finite(s, "fluctuation.dry_exponent", bad)?;
+            check_range(
+                "fluctuation.dry_exponent",
+                v,
+                events::DRY_EXPONENT_RANGE,
+                "(dimensionless)",
+            )
+            .map_err(|r| bad(s.span(), r))?;
+            v
+        }
+        None => events::DEFAULT_DRY_EXPONENT,
+    };
     let span = def
         .correlation_length_m
         .as_ref()
         .map_or(def.seed.span(), |s| s.span());
     Fluctuation::new(*def.seed.get_ref(), cv, lc, length_m)
-        .map(Some)
+        .map(|f| Some(f.with_drying(w_ref, m)))
         .map_err(|e| bad(span, FieldRule::BadFluctuation(e.to_string())))
 }
 

@@ -383,9 +383,11 @@ pub struct Plant {
     /// pitch and bounce the inertial forces -m_b a act at every CG (so the links and the pins
     /// carry the implement's), the tyres' horizontal forces balance them.
     inertial_pull_n: f64,
-    /// The field's soil-force fluctuation and each body's CV (see [`body_cv`]), when the field
-    /// has one with a CV above 0.
-    fluctuation: Option<(Fluctuation, f64)>,
+    /// The field's soil-force fluctuation and each body's CV (see [`body_cv`]; with the
+    /// drying factor of a constant water content), when the field has one with a CV above 0;
+    /// true when the water content varies along the field (the factor is then sampled at
+    /// each share tip).
+    fluctuation: Option<(Fluctuation, f64, bool)>,
     /// The field's stones (None without).
     stones: Option<Stones>,
 }
@@ -518,7 +520,14 @@ impl Plant {
         let fluctuation = field.fluctuation().filter(|f| f.cv() > 0.0).map(|f| {
             let kin = mb.kinematics(&q);
             let tips: Vec<f64> = kin.tips[..mb.body_count()].iter().map(|t| t.x).collect();
-            (f.clone(), body_cv(f.cv(), f.correlation_length_m(), &tips))
+            let cv = body_cv(f.cv(), f.correlation_length_m(), &tips);
+            let moisture = crate::field::Parameter::Moisture;
+            if f.dry_exponent() != 0.0 && field.may_vary(moisture) {
+                (f.clone(), cv, true)
+            } else {
+                let w = field.sample_parameter(moisture, 0.0);
+                (f.clone(), cv * f.drying_factor(w), false)
+            }
         });
         let stones = (!field.stones().is_empty()).then(|| field.stones().clone());
         let field_length_m = field.length_m();
@@ -1290,7 +1299,15 @@ impl Plant {
             let fs = self.sample(tip.x);
             e.depths[i] = fs.surface_height_m - tip.y;
             let (mut f, mut s) = self.body_force(i, &fs.soil, e.depths[i], v_in, prev_i);
-            if let Some((fl, cv)) = &self.fluctuation {
+            if let Some((fl, cv, drying)) = &self.fluctuation {
+                let cv = if *drying {
+                    let w = self
+                        .field
+                        .sample_parameter(crate::field::Parameter::Moisture, tip.x);
+                    cv * fl.drying_factor(w)
+                } else {
+                    *cv
+                };
                 let k = (1.0 + cv * fl.noise(tip.x)).max(0.0);
                 f.horizontal_n *= k;
                 f.vertical_n *= k;

@@ -1,6 +1,7 @@
 //! Draught fluctuation and stones (issue 15, item 5): the seeded soil-force fluctuation's CV
-//! and spectrum over 1 km of uniform loam, bit-for-bit determinism by seed, CV 0 against the
-//! run without the feature, stone force peaks body by body, and the errors of bad input.
+//! and spectrum over 1 km of uniform loam, its growth as the soil dries, bit-for-bit
+//! determinism by seed, CV 0 against the run without the feature, stone force peaks body by
+//! body, and the errors of bad input.
 //!
 //! Every expected number is computed here from the configuration (the CV, the correlation
 //! length, the stone's size and place) and the run's own geometry, never copied from a run.
@@ -337,7 +338,7 @@ fn located(e: &FieldError) -> (&str, usize, &FieldRule) {
 #[test]
 fn bad_stone_and_fluctuation_input_names_the_file_and_line() {
     // (text, line of the bad value, words the message must hold)
-    let cases: [(String, usize, &[&str]); 9] = [
+    let cases: [(String, usize, &[&str]); 11] = [
         (
             loam_field(
                 100.0,
@@ -392,6 +393,16 @@ fn bad_stone_and_fluctuation_input_names_the_file_and_line() {
             loam_field(100.0, "[fluctuation]\nseed = 1\nsigma = 0.1\n"),
             6,
             &["sigma"],
+        ),
+        (
+            loam_field(100.0, "[fluctuation]\nseed = 1\ndry_exponent = 9.0\n"),
+            6,
+            &["fluctuation.dry_exponent", "out of range", "4"],
+        ),
+        (
+            loam_field(100.0, "[fluctuation]\nseed = 1\nreference_moisture = 0.0\n"),
+            6,
+            &["fluctuation.reference_moisture", "out of range"],
         ),
         (
             loam_field(100.0, "[fluctuation]\nseed = -4\n"),
@@ -482,4 +493,96 @@ fn defaults_follow_the_texture_and_an_absent_table_is_off() {
     assert!(SoilClass::Clay.default_draught_cv() > SoilClass::Loam.default_draught_cv());
     let off = field(&loam_field(100.0, ""));
     assert!(off.fluctuation().is_none() && off.stones().is_empty());
+}
+
+/// Each body's soil-force ratio (its share force over the earthmoving equation's at its depth,
+/// speed and soil, without fluctuation: `1 + cv_body f(w) n(x_tip)`) over the steps whose
+/// share tips are all in `[from_m, to_m)`.
+fn body_ratios(out: &[PlantOutputs], from_m: f64, to_m: f64) -> Vec<Vec<f64>> {
+    let cfg = static_config();
+    let body = cfg.plough.body_geometry();
+    let mb = Multibody::new(&cfg);
+    let n = mb.body_count();
+    let mut ratio = vec![Vec::new(); n];
+    for o in out {
+        let tips = tips_x(&mb, o);
+        if o.flags.raised || tips.iter().any(|&x| x < from_m || x >= to_m) {
+            continue;
+        }
+        for (i, r) in ratio.iter_mut().enumerate() {
+            let f0 = mckyes_body_force(&o.field.soil, &body, o.depths_m[i], o.ground_speed_mps);
+            r.push(o.body_forces_n[i][0] / f0.horizontal_n);
+        }
+    }
+    ratio
+}
+
+#[test]
+fn the_draught_cv_grows_as_the_soil_dries() {
+    // cv at the reference water content; (w_ref / w)^m along the soil state's water content.
+    let (cv, lc, m) = (0.12, 0.5, 1.0);
+    let fl = format!("[fluctuation]\nseed = 11\ncv = {cv}\ncorrelation_length_m = {lc}\n");
+    let w_ref = hitchbench_plant::soil::SoilClass::Loam
+        .relations()
+        .reference_moisture;
+    let cfg = static_config();
+    let mb = Multibody::new(&cfg);
+    // Two constant water contents and a step between them at 160 m.
+    let field_at = |w: f64, extra: &str| {
+        format!("length_m = 330.0\n[soil]\ntexture = \"loam\"\nmoisture = {w}\n{extra}{fl}")
+    };
+    let (dry, wet) = (0.15, 0.30);
+    let step = format!(
+        "[[variation]]\nparameter = \"moisture\"\nkind = \"step\"\nat_m = 160.0\nvalue = {wet}\n"
+    );
+    let mut cvs = Vec::new();
+    for (name, text, windows) in [
+        ("dry", field_at(dry, ""), [(25.0, 320.0, dry)].to_vec()),
+        ("wet", field_at(wet, ""), [(25.0, 320.0, wet)].to_vec()),
+        (
+            "step",
+            field_at(dry, &step),
+            [(25.0, 155.0, dry), (165.0, 320.0, wet)].to_vec(),
+        ),
+    ] {
+        let out = run(&text, 325.0, 0.02);
+        let tips = tips_x(&mb, out.iter().find(|o| o.distance_m > 30.0).unwrap());
+        for (from, to, w) in windows {
+            let want = expected_body_cv(cv, lc, &tips) * (w_ref / w).powf(m);
+            for (i, r) in body_ratios(&out, from, to).iter().enumerate() {
+                assert!(r.len() > 1000, "{name}: {} samples", r.len());
+                let got = std_dev(r) / mean(r);
+                eprintln!("{name} {from}-{to} m, w {w}: body {i} CV {got:.4} (expected {want:.4})");
+                assert!(
+                    (got / want - 1.0).abs() < 0.12,
+                    "{name} {from}-{to} m body {i}: CV {got} against {want}"
+                );
+                cvs.push((name, w, got));
+            }
+        }
+    }
+    // Drier soil fluctuates more, by (w_wet / w_dry)^m = 2 on the same noise.
+    let mean_cv = |n: &str, w: f64| {
+        let xs: Vec<f64> = cvs
+            .iter()
+            .filter(|c| c.0 == n && c.1 == w)
+            .map(|c| c.2)
+            .collect();
+        mean(&xs)
+    };
+    let ratio = mean_cv("dry", dry) / mean_cv("wet", wet);
+    assert!(
+        (ratio / (wet / dry).powf(m) - 1.0).abs() < 0.05,
+        "dry / wet CV {ratio}"
+    );
+    // Off (m = 0): the CV does not follow the water content.
+    let off = field(&format!(
+        "length_m = 100.0\n[soil]\ntexture = \"loam\"\nmoisture = {dry}\n{fl}dry_exponent = 0.0\n"
+    ));
+    assert_eq!(off.fluctuation().unwrap().drying_factor(dry), 1.0);
+    let on = field(&field_at(dry, ""));
+    let f = on.fluctuation().unwrap();
+    assert_eq!(f.reference_moisture(), w_ref);
+    assert_eq!(f.dry_exponent(), 1.0);
+    assert!((f.drying_factor(dry) - w_ref / dry).abs() < 1e-12);
 }

@@ -8,6 +8,13 @@
 //! \[S\]. Its spectrum is not published: the shape and the correlation length here are
 //! estimates \[E\].
 //!
+//! **Drying.** `cv` is the CV at the reference water content `w_ref` (`reference_moisture`,
+//! default the texture's reference state, 0.20); where the soil state's water content `w(x)`
+//! differs the CV is `cv (w_ref / w(x))^m` (`dry_exponent` m, default 1 \[E\]: the published
+//! trend is qualitative; at m = 1 a loam at 15 % water fluctuates by 16 %, at 30 % by 8 %,
+//! inside the measured 8-19 %), at most [`CV_RANGE`]'s upper end. A field given by soil
+//! parameters rather than a soil state has the reference water content (factor 1).
+//!
 //! The model: a unit-variance first-order (Ornstein-Uhlenbeck) process n(x) over travelled
 //! distance x with correlation length L_c, autocorrelation exp(-|d| / L_c) at distance lag d
 //! \[E\]. It is generated once, when the field is built, on a grid of spacing
@@ -47,6 +54,10 @@ pub const MAX_SPACING_IN_CORRELATION_LENGTHS: f64 = 1.0 / 8.0;
 
 /// Range of `cv` (dimensionless): above ~0.5 the clamp at zero force distorts the process.
 pub const CV_RANGE: (f64, f64) = (0.0, 0.5);
+/// Range of `dry_exponent` (dimensionless; 0: the CV does not follow the water content).
+pub const DRY_EXPONENT_RANGE: (f64, f64) = (0.0, 4.0);
+/// Default `dry_exponent` \[E\] (module docs).
+pub const DEFAULT_DRY_EXPONENT: f64 = 1.0;
 /// Range of `correlation_length_m` \[m\].
 pub const CORRELATION_LENGTH_RANGE_M: (f64, f64) = (0.05, 100.0);
 /// Default correlation length \[m\] \[E\]: at 1.8 m/s a corner of 0.29 Hz (below the ECU's
@@ -87,6 +98,9 @@ pub enum FluctuationError {
 pub struct Fluctuation {
     seed: u64,
     cv: f64,
+    /// Drying (module docs): w_ref \[kg/kg\] and the exponent m.
+    reference_moisture: f64,
+    dry_exponent: f64,
     correlation_length_m: f64,
     spacing_m: f64,
     values: Arc<[f32]>,
@@ -143,6 +157,8 @@ impl Fluctuation {
         Ok(Fluctuation {
             seed,
             cv,
+            reference_moisture: crate::soil::SoilState::loam().moisture,
+            dry_exponent: DEFAULT_DRY_EXPONENT,
             correlation_length_m: lc,
             spacing_m,
             values: values.into(),
@@ -157,6 +173,44 @@ impl Fluctuation {
     /// Coefficient of variation of the plough's soil draught (dimensionless).
     pub fn cv(&self) -> f64 {
         self.cv
+    }
+
+    /// This fluctuation with the drying rule `cv (w_ref / w)^m` (module docs). The caller
+    /// checks the ranges (`reference_moisture` > 0, `dry_exponent` in
+    /// [`DRY_EXPONENT_RANGE`]); values outside them are taken as no drying (m = 0).
+    pub fn with_drying(mut self, reference_moisture: f64, dry_exponent: f64) -> Fluctuation {
+        let ok = reference_moisture.is_finite()
+            && reference_moisture > 0.0
+            && dry_exponent.is_finite()
+            && (DRY_EXPONENT_RANGE.0..=DRY_EXPONENT_RANGE.1).contains(&dry_exponent);
+        self.reference_moisture = if ok { reference_moisture } else { 1.0 };
+        self.dry_exponent = if ok { dry_exponent } else { 0.0 };
+        self
+    }
+
+    /// The reference water content of `cv` \[kg/kg\].
+    pub fn reference_moisture(&self) -> f64 {
+        self.reference_moisture
+    }
+
+    /// The drying exponent m.
+    pub fn dry_exponent(&self) -> f64 {
+        self.dry_exponent
+    }
+
+    /// The factor on `cv` at the water content `moisture` \[kg/kg\]: `(w_ref / w)^m`, at most
+    /// the one that takes `cv` to [`CV_RANGE`]'s upper end (1 for m = 0 or a water content
+    /// that is no number or not above 0).
+    pub fn drying_factor(&self, moisture: f64) -> f64 {
+        if self.dry_exponent == 0.0 || !(moisture.is_finite() && moisture > 0.0) {
+            return 1.0;
+        }
+        let f = (self.reference_moisture / moisture).powf(self.dry_exponent);
+        if self.cv > 0.0 {
+            f.min(CV_RANGE.1 / self.cv)
+        } else {
+            f
+        }
     }
 
     /// Correlation length L_c \[m\].

@@ -8,9 +8,11 @@
 //! position command through the lift (the tractor's servo and the electro-hydraulic lift's
 //! substeps) instead of a measured position; `--first-order`: the first-order actuator instead
 //! of the electro-hydraulic lift; `--dynamic`: pitch and bounce, `[dynamics] model =
-//! "rigid_body"`, instead of the static solve; `--engine`: `drive = "engine"` with its dynamic
-//! vehicle motion, the wheel speed an outcome, starting from rest). Also prints the mean coupling passes and Newton iterations
-//! per step, and the per-step wall time's median, 99th percentile and maximum.
+//! "rigid_body"`, instead of the static solve; the shipped drive is the engine with a CVT (its
+//! dynamic vehicle motion, the wheel speed an outcome, starting from rest); `--engine` keeps
+//! it, `--prescribed`: `drive = "prescribed_wheel_speed"`, the paper's mode). Also prints the
+//! mean coupling passes and Newton iterations per step, and the per-step wall time's median,
+//! 99th percentile and maximum.
 
 use hitchbench_plant::config::{Coupling, PlantConfig};
 use hitchbench_plant::field::FieldProfile;
@@ -34,6 +36,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if std::env::args().any(|a| a == "--engine") {
         cfg.driveline.drive = hitchbench_plant::driveline::Drive::Engine;
+    }
+    if std::env::args().any(|a| a == "--prescribed") {
+        cfg.driveline.drive = hitchbench_plant::driveline::Drive::PrescribedWheelSpeed;
     }
     let command = std::env::args().any(|a| a == "--command");
     let undulating = std::env::args().any(|a| a == "--undulating");

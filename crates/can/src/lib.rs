@@ -4,6 +4,8 @@
 //! * [`frame`]: the classic CAN [`Frame`] used everywhere.
 //! * [`codec`]: DBC loading (`can-dbc`) compiled into a fast signal codec with the ISOBUS rules
 //!   (reserved bits sent as 1, error / not-available ranges decode as missing).
+//! * [`signal`]: the bench signals ([`BenchSignal`], one list of names) and per-signal value
+//!   slots ([`SignalValues`]).
 //! * [`map`]: the TOML signal map (bench names in SI units <-> DBC signals) and the sans-IO
 //!   [`MappedCodec`].
 //! * [`bus`]: the async [`Bus`] trait with the SocketCAN and in-memory backends, the transmit
@@ -21,6 +23,7 @@ pub mod codec;
 pub mod frame;
 pub mod id;
 pub mod map;
+pub mod signal;
 
 pub use accept::{InvalidCounts, InvalidKind, Rejection};
 pub use address_claim::{AddressClaimer, ClaimEvent, ClaimState, Name};
@@ -29,6 +32,7 @@ pub use codec::{Database, MessageDef, MissingRule, SignalDef, SignalValue};
 pub use frame::Frame;
 pub use id::{IdFilter, J1939Id, Pgn};
 pub use map::{Direction, MappedCodec, SignalMap, SignalSource};
+pub use signal::{BenchSignal, SignalValues, UnknownSignal};
 
 /// The shipped ISOBUS DBC (`bench-configs/can/isobus.dbc`).
 pub const ISOBUS_DBC: &str = include_str!("../../../bench-configs/can/isobus.dbc");

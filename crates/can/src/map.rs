@@ -12,6 +12,7 @@
 use crate::accept::{InvalidKind, Rejection};
 use crate::codec::{Addressing, Database, DbcLoadError, EncodeError, MessageDef, SignalValue};
 use crate::frame::Frame;
+use crate::signal::{BENCH_SIGNAL_COUNT, BenchSignal, SignalValues};
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -31,41 +32,9 @@ pub const DEFAULT_PLANT_ADDRESS: u8 = 0xF0;
 /// Default J1939 source address of the hitch ECU under test: 0x80.
 pub const DEFAULT_ECU_ADDRESS: u8 = 0x80;
 
-/// The bench signal names the plant and the emulated ECU know (a map may use any subset; a
-/// name outside this set is refused at load, with its line and this list).
-pub const BENCH_SIGNALS: [&str; 26] = [
-    "hitch_position",
-    "hitch_in_work",
-    "hitch_lower_link_force",
-    "draft_n",
-    "wheel_speed_mps",
-    "wheel_distance_m",
-    "wheel_direction",
-    "ground_speed_mps",
-    "ground_distance_m",
-    "ground_direction",
-    "selected_speed_mps",
-    "selected_speed_source",
-    "engine_speed_rpm",
-    "draft_left_n",
-    "draft_right_n",
-    "lockstep_tick",
-    "lockstep_time_s",
-    "lockstep_ack",
-    "wheel_slip",
-    "traction_coefficient",
-    "implement_in_soil",
-    "hitch_at_end_stop",
-    "wheel_spin",
-    "plant_fault",
-    "hitch_position_command",
-    "hitch_valve_command",
-];
-
-/// Bench name of the hitch position command (ECU to plant, fraction of stroke).
-pub const SIGNAL_POSITION_COMMAND: &str = "hitch_position_command";
-/// Bench name of the hitch valve command (ECU to plant, signed flow fraction -1 ..= 1).
-pub const SIGNAL_VALVE_COMMAND: &str = "hitch_valve_command";
+/// The bench signal names (the one list is [`BenchSignal`]; a map may use any subset; a name
+/// outside this set is refused at load, with its `file:line:column` and this list).
+pub use crate::signal::BENCH_SIGNALS;
 
 /// How the ECU commands the hitch (map key `hitch_command`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
@@ -82,10 +51,17 @@ pub enum HitchCommandInterface {
 
 impl HitchCommandInterface {
     /// The bench signal of this interface.
-    pub fn signal(self) -> &'static str {
+    pub fn signal(self) -> BenchSignal {
         match self {
-            HitchCommandInterface::Position => SIGNAL_POSITION_COMMAND,
-            HitchCommandInterface::Valve => SIGNAL_VALVE_COMMAND,
+            HitchCommandInterface::Position => BenchSignal::HitchPositionCommand,
+            HitchCommandInterface::Valve => BenchSignal::HitchValveCommand,
+        }
+    }
+    /// The map's name of this interface (`hitch_command = "..."`).
+    pub fn name(self) -> &'static str {
+        match self {
+            HitchCommandInterface::Position => "position",
+            HitchCommandInterface::Valve => "valve",
         }
     }
 }
@@ -123,18 +99,30 @@ pub struct SignalMap {
     /// Bench signal entries.
     #[serde(default, rename = "signal")]
     pub signals: Vec<SignalEntry>,
-    /// 1-based line of each `[[message]]`'s `message` key and of each `[[signal]]`'s `name`
-    /// key in the text it was parsed from (empty when built in code).
+    /// 1-based line and column of each `[[message]]`'s `message` and `period_s` values and of
+    /// each `[[signal]]`'s `name`, `message` and `signal` values in the text it was parsed from
+    /// (empty when built in code).
     #[serde(skip)]
     lines: Lines,
 }
 
-/// Source lines of the entries (for errors).
+/// 1-based line and column in a map's text.
+type Place = (usize, usize);
+
+/// Source places of the entries (for errors).
 #[derive(Debug, Clone, Default)]
 struct Lines {
-    messages: Vec<usize>,
-    signals: Vec<usize>,
-    period_s: Vec<Option<usize>>,
+    messages: Vec<Place>,
+    period_s: Vec<Option<Place>>,
+    signals: Vec<SignalPlaces>,
+}
+
+/// Where a `[[signal]]`'s values are.
+#[derive(Debug, Clone, Copy)]
+struct SignalPlaces {
+    name: Place,
+    message: Option<Place>,
+    signal: Option<Place>,
 }
 
 fn default_plant_address() -> u8 {
@@ -161,12 +149,19 @@ struct SpannedEntry {
 #[derive(Deserialize)]
 struct SpannedSignal {
     name: toml::Spanned<toml::Value>,
+    #[serde(default)]
+    message: Option<toml::Spanned<toml::Value>>,
+    #[serde(default)]
+    signal: Option<toml::Spanned<toml::Value>>,
 }
 
-fn line_of(text: &str, offset: usize) -> usize {
-    text.get(..offset)
-        .map_or(0, |head| head.bytes().filter(|b| *b == b'\n').count())
-        + 1
+/// 1-based line and column (in characters) of byte `offset` of `text`.
+fn place_of(text: &str, offset: usize) -> Place {
+    let head = text.get(..offset).unwrap_or("");
+    let line_start = head.rfind('\n').map_or(0, |i| i + 1);
+    let line = head.bytes().filter(|b| *b == b'\n').count() + 1;
+    let column = head.get(line_start..).map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
 }
 
 /// `[[message]]`: one DBC message the bench exchanges.
@@ -263,21 +258,22 @@ impl SignalMap {
         })?;
         // The document parsed, so its shadow does too; without it errors just lack the line.
         if let Ok(doc) = toml::from_str::<SpannedDoc>(text) {
+            let at = |v: &toml::Spanned<toml::Value>| place_of(text, v.span().start);
             map.lines = Lines {
-                messages: doc
-                    .messages
-                    .iter()
-                    .map(|m| line_of(text, m.message.span().start))
-                    .collect(),
+                messages: doc.messages.iter().map(|m| at(&m.message)).collect(),
                 period_s: doc
                     .messages
                     .iter()
-                    .map(|m| m.period_s.as_ref().map(|p| line_of(text, p.span().start)))
+                    .map(|m| m.period_s.as_ref().map(at))
                     .collect(),
                 signals: doc
                     .signals
                     .iter()
-                    .map(|s| line_of(text, s.name.span().start))
+                    .map(|s| SignalPlaces {
+                        name: at(&s.name),
+                        message: s.message.as_ref().map(at),
+                        signal: s.signal.as_ref().map(at),
+                    })
                     .collect(),
             };
         }
@@ -292,7 +288,8 @@ impl SignalMap {
     }
 }
 
-/// Values a caller provides for encoding, by bench name (SI units).
+/// Values a caller provides for encoding, by bench name (SI units): the convenience form for
+/// tools and tests; the nodes encode from typed slots ([`MappedCodec::encode_with`]).
 pub trait SignalSource {
     /// The value of a bench signal, `None` = missing (sent as "not available").
     fn get(&self, name: &str) -> Option<f64>;
@@ -334,8 +331,8 @@ pub type DecodedSignals<'a> = Vec<(&'a str, Option<f64>)>;
 /// A mapped bench signal.
 #[derive(Debug, Clone)]
 pub struct MappedSignal {
-    /// Bench name.
-    pub name: String,
+    /// The bench signal (resolved from the map's name at load).
+    pub signal: BenchSignal,
     /// Index of the DBC signal in its message.
     pub signal_index: usize,
     /// `si = dbc * scale + si_offset`.
@@ -344,6 +341,13 @@ pub struct MappedSignal {
     pub si_offset: f64,
     /// SI unit.
     pub unit: String,
+}
+
+impl MappedSignal {
+    /// Bench name.
+    pub fn name(&self) -> &'static str {
+        self.signal.name()
+    }
 }
 
 /// A mapped message.
@@ -376,6 +380,8 @@ pub struct MappedCodec {
     messages: Vec<MappedMessage>,
     /// db message index -> mapped message index.
     by_db: Vec<Option<usize>>,
+    /// Bench signal slot -> mapped message index carrying it.
+    by_signal: [Option<usize>; BENCH_SIGNAL_COUNT],
 }
 
 impl MappedCodec {
@@ -418,14 +424,16 @@ impl MappedCodec {
     /// are known ([`BENCH_SIGNALS`]) and mapped once, periods are 0 or in
     /// [`MIN_PERIOD_S`]`..=`[`MAX_PERIOD_S`], priorities 0..=7, the plant's and the ECU's
     /// addresses are distinct unicast addresses (0..=0xFD), the ECU's messages are sent from
-    /// `ecu_address` and no plant message from it. Errors name `label` and, for maps parsed
-    /// from text, the line.
+    /// `ecu_address` and no plant message from it. Each bench name is resolved to its
+    /// [`BenchSignal`] here, once. Errors name `label` and, for maps parsed from text, the
+    /// line and column of the offending value (`label:line:column: ...`); a name that is not
+    /// a bench signal, a DBC message or a DBC signal lists the valid names.
     pub fn new(db: Database, map: &SignalMap, label: &str) -> Result<MappedCodec, MapError> {
-        let at = |line: Option<usize>| match line {
-            Some(l) => format!("{label}:{l}"),
+        let at = |place: Option<Place>| match place {
+            Some((line, column)) => format!("{label}:{line}:{column}"),
             None => label.to_string(),
         };
-        let invalid_at = |line: Option<usize>, what: String| MapError::Invalid {
+        let invalid_at = |line: Option<Place>, what: String| MapError::Invalid {
             path: at(line),
             what,
         };
@@ -454,9 +462,14 @@ impl MappedCodec {
                 invalid_at(
                     line,
                     format!(
-                        "[[message]] #{} names DBC message {:?}, which the DBC does not have",
+                        "[[message]] #{} names DBC message {:?}, which the DBC does not have; its messages: {}",
                         n + 1,
-                        e.message
+                        e.message,
+                        db.messages()
+                            .iter()
+                            .map(|m| m.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     ),
                 )
             })?;
@@ -542,33 +555,42 @@ impl MappedCodec {
                 signals: Vec::new(),
             });
         }
-        let mut seen = std::collections::HashSet::new();
+        let mut seen = [false; BENCH_SIGNAL_COUNT];
         for (n, s) in map.signals.iter().enumerate() {
-            let line = map.lines.signals.get(n).copied();
-            let invalid = |what: String| invalid_at(line, what);
-            if !BENCH_SIGNALS.contains(&s.name.as_str()) {
-                return Err(invalid(format!(
-                    "[[signal]] name = {:?} is not a bench signal; valid names: {}",
-                    s.name,
-                    BENCH_SIGNALS.join(", ")
-                )));
-            }
-            if !seen.insert(s.name.as_str()) {
-                return Err(invalid(format!(
-                    "bench signal {:?} is mapped twice",
-                    s.name
-                )));
+            let places = map.lines.signals.get(n).copied();
+            let name_at = places.map(|p| p.name);
+            let invalid = |what: String| invalid_at(name_at, what);
+            let signal: BenchSignal = s
+                .name
+                .parse()
+                .map_err(|e| invalid(format!("[[signal]] name = {e}")))?;
+            if let Some(seen) = seen.get_mut(signal.index()) {
+                if *seen {
+                    return Err(invalid(format!(
+                        "bench signal {:?} is mapped twice",
+                        s.name
+                    )));
+                }
+                *seen = true;
             }
             let mi = db
                 .message_index(&s.message)
                 .and_then(|i| by_db.get(i).copied().flatten())
                 .ok_or_else(|| {
-                    invalid(format!(
-                        "[[signal]] #{} {:?}: message {:?} has no [[message]] entry or is not in the DBC",
-                        n + 1,
-                        s.name,
-                        s.message
-                    ))
+                    invalid_at(
+                        places.and_then(|p| p.message).or(name_at),
+                        format!(
+                            "[[signal]] #{} {:?}: message {:?} has no [[message]] entry or is not in the DBC; the [[message]] entries: {}",
+                            n + 1,
+                            s.name,
+                            s.message,
+                            messages
+                                .iter()
+                                .map(|m| m.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    )
                 })?;
             let mm = messages
                 .get_mut(mi)
@@ -577,10 +599,20 @@ impl MappedCodec {
                 .message(mm.message_index)
                 .ok_or_else(|| invalid("internal index".into()))?;
             let si = def.signal_index(&s.signal).ok_or_else(|| {
-                invalid(format!(
-                    "[[signal]] {:?}: DBC message {} has no signal {:?}",
-                    s.name, s.message, s.signal
-                ))
+                invalid_at(
+                    places.and_then(|p| p.signal).or(name_at),
+                    format!(
+                        "[[signal]] {:?}: DBC message {} has no signal {:?}; its signals: {}",
+                        s.name,
+                        s.message,
+                        s.signal,
+                        def.signals
+                            .iter()
+                            .map(|d| d.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                )
             })?;
             if !(s.scale.is_finite() && s.scale != 0.0 && s.si_offset.is_finite()) {
                 return Err(invalid(format!(
@@ -595,7 +627,7 @@ impl MappedCodec {
                     .unwrap_or_default()
             });
             mm.signals.push(MappedSignal {
-                name: s.name.clone(),
+                signal,
                 signal_index: si,
                 scale: s.scale,
                 si_offset: s.si_offset,
@@ -609,12 +641,19 @@ impl MappedCodec {
         }
         .signal();
         messages.retain(|m| {
-            !(m.direction == Direction::EcuToPlant && m.signals.iter().any(|s| s.name == inactive))
+            !(m.direction == Direction::EcuToPlant
+                && m.signals.iter().any(|s| s.signal == inactive))
         });
         let mut by_db = vec![None; by_db.len()];
+        let mut by_signal = [None; BENCH_SIGNAL_COUNT];
         for (i, m) in messages.iter().enumerate() {
             if let Some(slot) = by_db.get_mut(m.message_index) {
                 *slot = Some(i);
+            }
+            for s in &m.signals {
+                if let Some(slot) = by_signal.get_mut(s.signal.index()) {
+                    *slot = Some(i);
+                }
             }
         }
         Ok(MappedCodec {
@@ -624,6 +663,7 @@ impl MappedCodec {
             hitch_command: map.hitch_command,
             messages,
             by_db,
+            by_signal,
         })
     }
 
@@ -681,11 +721,19 @@ impl MappedCodec {
     pub fn message(&self, name: &str) -> Option<&MappedMessage> {
         self.messages.iter().find(|m| m.name == name)
     }
-    /// Which message carries a bench signal.
+    /// Which message carries a bench signal, by name (`None` also for a name that is not a
+    /// bench signal).
     pub fn message_of_signal(&self, bench_name: &str) -> Option<&MappedMessage> {
-        self.messages
-            .iter()
-            .find(|m| m.signals.iter().any(|s| s.name == bench_name))
+        self.message_of(BenchSignal::from_name(bench_name)?)
+    }
+    /// The index in [`MappedCodec::messages`] of the message carrying `signal`, resolved at
+    /// load (`None` = not mapped).
+    pub fn message_index_of(&self, signal: BenchSignal) -> Option<usize> {
+        self.by_signal.get(signal.index()).copied().flatten()
+    }
+    /// The message carrying `signal`.
+    pub fn message_of(&self, signal: BenchSignal) -> Option<&MappedMessage> {
+        self.messages.get(self.message_index_of(signal)?)
     }
 
     /// Encodes one mapped message from bench values. Unmapped signals and missing values are
@@ -695,15 +743,35 @@ impl MappedCodec {
         mapped: &MappedMessage,
         values: &(impl SignalSource + ?Sized),
     ) -> Result<Frame, MapError> {
+        self.encode_with(mapped, |s| values.get(s.name()))
+    }
+
+    /// Encodes one mapped message from typed values ([`MappedCodec::encode_message`] without
+    /// names): `value(signal)` for each bench signal the message carries, `None` = sent as
+    /// "not available".
+    pub fn encode_with(
+        &self,
+        mapped: &MappedMessage,
+        value: impl Fn(BenchSignal) -> Option<f64>,
+    ) -> Result<Frame, MapError> {
         let def = self.def(mapped)?;
         let mut raw = [None; 64];
         for s in &mapped.signals {
-            if let (Some(v), Some(slot)) = (values.get(&s.name), raw.get_mut(s.signal_index)) {
+            if let (Some(v), Some(slot)) = (value(s.signal), raw.get_mut(s.signal_index)) {
                 *slot = Some((v - s.si_offset) / s.scale);
             }
         }
         let n = def.signals.len().min(64);
         Ok(def.encode(raw.get(..n).unwrap_or(&[]), Some(mapped.addressing))?)
+    }
+
+    /// Encodes one mapped message from a table of values.
+    pub fn encode_values(
+        &self,
+        mapped: &MappedMessage,
+        values: &SignalValues,
+    ) -> Result<Frame, MapError> {
+        self.encode_with(mapped, |s| values.get(s))
     }
 
     /// Encodes every message sent in `direction` (one frame each, map order).
@@ -732,6 +800,17 @@ impl MappedCodec {
         frame: &Frame,
         mut sink: impl FnMut(&'a str, Option<f64>),
     ) -> Option<&'a MappedMessage> {
+        self.decode_incoming_signals_with(frame, |s, v| sink(s.name(), v))
+    }
+
+    /// Allocation-free typed decode: calls `sink(signal, SI value)` per mapped signal, in the
+    /// message's map order.
+    #[inline]
+    pub fn decode_incoming_signals_with<'a>(
+        &'a self,
+        frame: &Frame,
+        mut sink: impl FnMut(BenchSignal, Option<f64>),
+    ) -> Option<&'a MappedMessage> {
         let di = self.db.lookup(frame)?;
         let mi = self.by_db.get(di).copied().flatten()?;
         let mapped = self.messages.get(mi)?;
@@ -742,7 +821,7 @@ impl MappedCodec {
                 .get(s.signal_index)
                 .and_then(|d| d.decode(frame.data8(), frame.len()).value())
                 .map(|v| v * s.scale + s.si_offset);
-            sink(s.name.as_str(), v);
+            sink(s.signal, v);
         }
         Some(mapped)
     }
@@ -796,6 +875,17 @@ impl MappedCodec {
         frame: &Frame,
         mut sink: impl FnMut(&'a str, SignalValue),
     ) {
+        self.decode_signal_values_with(mapped, frame, |s, v| sink(s.name(), v));
+    }
+
+    /// [`MappedCodec::decode_values_with`], typed: `sink(signal, value)`.
+    #[inline]
+    pub fn decode_signal_values_with(
+        &self,
+        mapped: &MappedMessage,
+        frame: &Frame,
+        mut sink: impl FnMut(BenchSignal, SignalValue),
+    ) {
         let Some(def) = self.db.message(mapped.message_index) else {
             return;
         };
@@ -807,7 +897,7 @@ impl MappedCodec {
                 },
                 None => SignalValue::Absent,
             };
-            sink(s.name.as_str(), v);
+            sink(s.signal, v);
         }
     }
 

@@ -38,40 +38,14 @@ use std::time::Duration;
 use hitchbench_can::address_claim::{ClaimError, ECU_NAME, claim_at_start};
 use hitchbench_can::map::MappedMessage;
 use hitchbench_can::{
-    Bus, BusError, BusEvent, ClaimEvent, Direction, Frame, IdFilter, InvalidCounts, InvalidKind,
-    MappedCodec, Pgn, SignalValue,
+    BenchSignal, Bus, BusError, BusEvent, ClaimEvent, Direction, Frame, IdFilter, InvalidCounts,
+    InvalidKind, MappedCodec, Pgn, SignalValue,
 };
 
 use crate::config::EcuConfig;
 use crate::controller::HitchController;
 use crate::io::{ControllerInputs, ControllerOutputs, Measurement, OperatorSettings};
 use crate::params::EcuParams;
-
-/// Bench name of the measured hitch position (fraction of stroke).
-pub const SIGNAL_HITCH_POSITION: &str = "hitch_position";
-/// Bench name of the measured draft [N].
-pub const SIGNAL_DRAFT: &str = "draft_n";
-/// Bench name of the wheel-based speed [m/s].
-pub const SIGNAL_WHEEL_SPEED: &str = "wheel_speed_mps";
-/// Bench name of the ground-based speed [m/s].
-pub const SIGNAL_GROUND_SPEED: &str = "ground_speed_mps";
-/// Bench name of the engine speed [rpm] (EEC1).
-pub const SIGNAL_ENGINE_SPEED: &str = "engine_speed_rpm";
-/// Bench name of the rear hitch position command (fraction of stroke).
-pub const SIGNAL_COMMAND: &str = hitchbench_can::map::SIGNAL_POSITION_COMMAND;
-/// Bench name of the rear lift valve command (signed flow fraction), the output with the map's
-/// `hitch_command = "valve"`.
-pub const SIGNAL_VALVE_COMMAND: &str = hitchbench_can::map::SIGNAL_VALVE_COMMAND;
-/// Bench name of the lockstep tick sequence number.
-pub const SIGNAL_TICK: &str = "lockstep_tick";
-/// Bench name of the lockstep tick's simulated time [s].
-pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
-/// The lockstep acknowledgement (ECU to plant, optional in a map): the sequence number of the
-/// tick just answered, sent right after the command frame. The plant takes the answer to tick
-/// `k` to be complete when the acknowledgement of `k` arrives, so a command frame that was on
-/// its way before the ECU saw the tick (auto clock, a late answer to an earlier tick) cannot
-/// be taken for the answer and shift the exchange by one step.
-pub const SIGNAL_TICK_ACK: &str = "lockstep_ack";
 
 /// The lockstep sequence number wraps at 2^32.
 const TICK_SEQUENCE_MODULUS: f64 = 4_294_967_296.0;
@@ -95,8 +69,8 @@ pub enum AdapterError {
         "signal map has no `{signal}` signal; the emulated ECU needs it ({why}). Map it in the signal map (see bench-configs/can/isobus-map.toml)"
     )]
     MissingSignal {
-        /// Bench signal name.
-        signal: &'static str,
+        /// Bench signal.
+        signal: BenchSignal,
         /// What it is for.
         why: &'static str,
     },
@@ -105,8 +79,8 @@ pub enum AdapterError {
         "signal map: `{signal}` is carried by message {message}, which is sent {actual:?}; the emulated ECU needs it {needed:?}"
     )]
     WrongDirection {
-        /// Bench signal name.
-        signal: &'static str,
+        /// Bench signal.
+        signal: BenchSignal,
         /// DBC message name.
         message: String,
         /// Direction in the map.
@@ -164,13 +138,26 @@ impl Slot {
     }
 }
 
-const INPUTS: [&str; 5] = [
-    SIGNAL_HITCH_POSITION,
-    SIGNAL_DRAFT,
-    SIGNAL_WHEEL_SPEED,
-    SIGNAL_GROUND_SPEED,
-    SIGNAL_ENGINE_SPEED,
+/// The controller's inputs, in the order of the node's slots.
+const INPUTS: [BenchSignal; 5] = [
+    BenchSignal::HitchPosition,
+    BenchSignal::Draft,
+    BenchSignal::WheelSpeed,
+    BenchSignal::GroundSpeed,
+    BenchSignal::EngineSpeed,
 ];
+
+/// The slot of a controller input ([`INPUTS`]), `None` for the other signals.
+const fn input_slot(signal: BenchSignal) -> Option<usize> {
+    match signal {
+        BenchSignal::HitchPosition => Some(0),
+        BenchSignal::Draft => Some(1),
+        BenchSignal::WheelSpeed => Some(2),
+        BenchSignal::GroundSpeed => Some(3),
+        BenchSignal::EngineSpeed => Some(4),
+        _ => None,
+    }
+}
 
 /// Counters of a node, for logs and tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -220,7 +207,7 @@ pub struct EcuNode {
     /// Valve output (map `hitch_command = "valve"`): the node sends
     /// [`crate::controller::valve_command`] of the position command every control step.
     valve: bool,
-    /// The message carrying [`SIGNAL_TICK_ACK`], when the map has one.
+    /// The message carrying [`BenchSignal::LockstepAck`], when the map has one.
     ack_message: Option<usize>,
     /// The acknowledgement of the last tick, to send after its command frame.
     pending_ack: Option<Frame>,
@@ -253,30 +240,34 @@ impl EcuNode {
         let command_message = find(
             &codec,
             if valve {
-                SIGNAL_VALVE_COMMAND
+                BenchSignal::HitchValveCommand
             } else {
-                SIGNAL_COMMAND
+                BenchSignal::HitchPositionCommand
             },
             Direction::EcuToPlant,
             "it is the ECU's output",
         )?;
         find(
             &codec,
-            SIGNAL_HITCH_POSITION,
+            BenchSignal::HitchPosition,
             Direction::PlantToEcu,
             "every control mode needs the measured hitch position",
         )?;
-        let ack_message = match codec.message_of_signal(SIGNAL_TICK_ACK) {
+        let ack_message = match codec.message_of(BenchSignal::LockstepAck) {
             None => None,
             Some(_) => Some(find(
                 &codec,
-                SIGNAL_TICK_ACK,
+                BenchSignal::LockstepAck,
                 Direction::EcuToPlant,
                 "it acknowledges the plant's lockstep tick",
             )?),
         };
-        for signal in [SIGNAL_DRAFT, SIGNAL_WHEEL_SPEED, SIGNAL_GROUND_SPEED] {
-            if let Some(m) = codec.message_of_signal(signal)
+        for signal in [
+            BenchSignal::Draft,
+            BenchSignal::WheelSpeed,
+            BenchSignal::GroundSpeed,
+        ] {
+            if let Some(m) = codec.message_of(signal)
                 && m.direction != Direction::PlantToEcu
             {
                 return Err(AdapterError::WrongDirection {
@@ -359,9 +350,11 @@ impl EcuNode {
             .outgoing(Direction::PlantToEcu)
             .filter(|m| {
                 m.signals.iter().any(|s| {
-                    INPUTS.contains(&s.name.as_str())
-                        || s.name == SIGNAL_TICK
-                        || s.name == SIGNAL_TICK_TIME
+                    INPUTS.contains(&s.signal)
+                        || matches!(
+                            s.signal,
+                            BenchSignal::LockstepTick | BenchSignal::LockstepTime
+                        )
                 })
             })
             .filter_map(|m| {
@@ -394,31 +387,36 @@ impl EcuNode {
         let mut values: [Option<Option<f64>>; 5] = [None; 5];
         let (mut tick_seq, mut tick_time, mut is_tick) = (None, None, false);
         let (mut errors, mut not_available) = (false, false);
-        self.codec.decode_values_with(mapped, frame, |name, v| {
-            let input = INPUTS.iter().position(|n| *n == name);
-            if input.is_some() || name == SIGNAL_TICK || name == SIGNAL_TICK_TIME {
-                match v {
-                    SignalValue::Value(_) | SignalValue::Absent => {}
-                    // The engine speed is an optional input: a tractor (or a bench with a
-                    // prescribed wheel speed) that sends it as "not available" is normal.
-                    SignalValue::NotAvailable if name == SIGNAL_ENGINE_SPEED => {}
-                    SignalValue::NotAvailable => not_available = true,
-                    SignalValue::Error | SignalValue::Reserved => errors = true,
+        self.codec
+            .decode_signal_values_with(mapped, frame, |signal, v| {
+                let input = input_slot(signal);
+                let tick_signal = matches!(
+                    signal,
+                    BenchSignal::LockstepTick | BenchSignal::LockstepTime
+                );
+                if input.is_some() || tick_signal {
+                    match v {
+                        SignalValue::Value(_) | SignalValue::Absent => {}
+                        // The engine speed is an optional input: a tractor (or a bench with a
+                        // prescribed wheel speed) that sends it as "not available" is normal.
+                        SignalValue::NotAvailable if signal == BenchSignal::EngineSpeed => {}
+                        SignalValue::NotAvailable => not_available = true,
+                        SignalValue::Error | SignalValue::Reserved => errors = true,
+                    }
                 }
-            }
-            let v = v.value();
-            if let Some(i) = input
-                && let Some(slot) = values.get_mut(i)
-            {
-                *slot = Some(v);
-            } else if name == SIGNAL_TICK {
-                is_tick = true;
-                tick_seq = v;
-            } else if name == SIGNAL_TICK_TIME {
-                is_tick = true;
-                tick_time = v;
-            }
-        });
+                let v = v.value();
+                if let Some(i) = input
+                    && let Some(slot) = values.get_mut(i)
+                {
+                    *slot = Some(v);
+                } else if signal == BenchSignal::LockstepTick {
+                    is_tick = true;
+                    tick_seq = v;
+                } else if signal == BenchSignal::LockstepTime {
+                    is_tick = true;
+                    tick_time = v;
+                }
+            });
         if errors || not_available {
             let name = mapped.name.clone();
             if errors {
@@ -529,7 +527,10 @@ impl EcuNode {
         let command = self.command_frame()?;
         self.pending_ack = match (self.ack_message, self.last_tick_seq) {
             (Some(i), Some(seq)) => match self.codec.messages().get(i) {
-                Some(m) => Some(self.codec.encode_message(m, &[(SIGNAL_TICK_ACK, seq)])?),
+                Some(m) => Some(
+                    self.codec
+                        .encode_with(m, |s| (s == BenchSignal::LockstepAck).then_some(seq))?,
+                ),
                 None => None,
             },
             _ => None,
@@ -537,7 +538,8 @@ impl EcuNode {
         Ok(command)
     }
 
-    /// The acknowledgement of the tick just answered ([`SIGNAL_TICK_ACK`]), to send after the
+    /// The acknowledgement of the tick just answered ([`BenchSignal::LockstepAck`]), to send
+    /// after the
     /// command frame that [`EcuNode::on_frame`] returned; `None` when the map has no
     /// acknowledgement or no tick was answered since the last call.
     pub fn take_ack(&mut self) -> Option<Frame> {
@@ -567,20 +569,26 @@ impl EcuNode {
         let mapped: Option<&MappedMessage> = self.codec.messages().get(self.command_message);
         let Some(mapped) = mapped else {
             return Err(AdapterError::MissingSignal {
-                signal: SIGNAL_COMMAND,
+                signal: if self.valve {
+                    BenchSignal::HitchValveCommand
+                } else {
+                    BenchSignal::HitchPositionCommand
+                },
                 why: "it is the ECU's output",
             });
         };
         let frame = if self.valve {
             let measured = self.slots[0].stamp_s.and(self.slots[0].value);
             let u = crate::controller::valve_command(&self.params, command, measured);
-            self.codec
-                .encode_message(mapped, &[(SIGNAL_VALVE_COMMAND, u)])?
+            self.codec.encode_with(mapped, |s| {
+                (s == BenchSignal::HitchValveCommand).then_some(u)
+            })?
         } else {
-            match command {
-                Some(c) => self.codec.encode_message(mapped, &[(SIGNAL_COMMAND, c)])?,
-                None => self.codec.encode_message(mapped, &[] as &[(&str, f64)])?,
-            }
+            self.codec.encode_with(mapped, |s| {
+                (s == BenchSignal::HitchPositionCommand)
+                    .then_some(command)
+                    .flatten()
+            })?
         };
         self.stats.commands_sent += 1;
         Ok(frame)
@@ -595,14 +603,12 @@ fn next_deadline(previous_s: f64, period_s: f64, t_s: f64) -> f64 {
 
 fn find(
     codec: &MappedCodec,
-    signal: &'static str,
+    signal: BenchSignal,
     needed: Direction,
     why: &'static str,
 ) -> Result<usize, AdapterError> {
     let index = codec
-        .messages()
-        .iter()
-        .position(|m| m.signals.iter().any(|s| s.name == signal))
+        .message_index_of(signal)
         .ok_or(AdapterError::MissingSignal { signal, why })?;
     let m = codec
         .messages()

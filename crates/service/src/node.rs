@@ -33,21 +33,12 @@
 //! period does (well inside the 3-period timeout).
 
 use hitchbench_can::map::{HitchCommandInterface, MapError, MappedMessage};
-use hitchbench_can::{Direction, Frame, InvalidCounts, InvalidKind, MappedCodec, SignalValue};
+use hitchbench_can::signal::BENCH_SIGNAL_COUNT;
+use hitchbench_can::{
+    BenchSignal, Direction, Frame, InvalidCounts, InvalidKind, MappedCodec, SignalValue,
+    SignalValues,
+};
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
-
-/// Bench name of the ECU's hitch position command (fraction of stroke).
-pub const SIGNAL_COMMAND: &str = hitchbench_can::map::SIGNAL_POSITION_COMMAND;
-/// Bench name of the ECU's valve command (signed flow fraction), with the map's
-/// `hitch_command = "valve"`.
-pub const SIGNAL_VALVE_COMMAND: &str = hitchbench_can::map::SIGNAL_VALVE_COMMAND;
-/// Bench name of the lockstep tick sequence.
-pub const SIGNAL_TICK: &str = "lockstep_tick";
-/// Bench name of the lockstep tick time [s].
-pub const SIGNAL_TICK_TIME: &str = "lockstep_time_s";
-/// Bench name of the ECU's acknowledgement of a tick (the tick's sequence number; optional in
-/// a map, see `hitchbench_ecu::adapter::SIGNAL_TICK_ACK`).
-pub const SIGNAL_TICK_ACK: &str = "lockstep_ack";
 
 /// Node settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,12 +64,13 @@ pub enum NodeError {
         "signal map has no `{signal}` signal in an ecu_to_plant message: the plant needs the ECU's hitch command (map hitch_command = \"{interface}\")"
     )]
     NoCommand {
-        signal: &'static str,
+        signal: BenchSignal,
         interface: &'static str,
     },
     /// Lockstep needs the tick message.
     #[error(
-        "signal map has no plant_to_ecu message carrying `{SIGNAL_TICK}`: virtual lockstep needs the tick (HbLockstepTick in bench-configs/can/isobus-map.toml)"
+        "signal map has no plant_to_ecu message carrying `{}`: virtual lockstep needs the tick (HbLockstepTick in bench-configs/can/isobus-map.toml)",
+        BenchSignal::LockstepTick
     )]
     NoTick,
     /// Encoding failed (a bug in the value limits, reported rather than panicking).
@@ -154,13 +146,9 @@ struct TxSlot {
     last_slot: Option<u64>,
 }
 
-/// Value limits of a mapped plant-to-ECU signal in SI units (to saturate like a sensor).
-#[derive(Debug, Clone)]
-struct Limit {
-    name: String,
-    lo: f64,
-    hi: f64,
-}
+/// Value limits `(lo, hi)` of each mapped signal in SI units (to saturate like a sensor),
+/// by [`BenchSignal::index`].
+type Limits = [Option<(f64, f64)>; BENCH_SIGNAL_COUNT];
 
 /// Counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -187,10 +175,10 @@ pub struct PlantNode {
     settings: NodeSettings,
     tx: Vec<TxSlot>,
     tick: Option<usize>,
-    /// The map has an ECU-to-plant message with [`SIGNAL_TICK_ACK`].
+    /// The map has an ECU-to-plant message with [`BenchSignal::LockstepAck`].
     acknowledged: bool,
     last_ack: Option<f64>,
-    limits: Vec<Limit>,
+    limits: Limits,
     ecu_timeout_s: f64,
     /// The ECU's command interface (map `hitch_command`) and its signal.
     interface: HitchCommandInterface,
@@ -213,18 +201,11 @@ impl PlantNode {
     ) -> Result<Self, NodeError> {
         let interface = codec.hitch_command();
         let cmd = codec
-            .messages()
-            .iter()
-            .find(|m| {
-                m.direction == Direction::EcuToPlant
-                    && m.signals.iter().any(|s| s.name == interface.signal())
-            })
+            .message_of(interface.signal())
+            .filter(|m| m.direction == Direction::EcuToPlant)
             .ok_or(NodeError::NoCommand {
                 signal: interface.signal(),
-                interface: match interface {
-                    HitchCommandInterface::Position => "position",
-                    HitchCommandInterface::Valve => "valve",
-                },
+                interface: interface.name(),
             })?;
         let cmd_period_s = if cmd.period_s > 0.0 {
             cmd.period_s
@@ -238,7 +219,10 @@ impl PlantNode {
             if m.direction != Direction::PlantToEcu {
                 continue;
             }
-            if m.signals.iter().any(|s| s.name == SIGNAL_TICK) {
+            if m.signals
+                .iter()
+                .any(|s| s.signal == BenchSignal::LockstepTick)
+            {
                 tick = Some(i);
                 continue;
             }
@@ -255,10 +239,9 @@ impl PlantNode {
             return Err(NodeError::NoTick);
         }
         let limits = signal_limits(&codec);
-        let acknowledged = codec.messages().iter().any(|m| {
-            m.direction == Direction::EcuToPlant
-                && m.signals.iter().any(|s| s.name == SIGNAL_TICK_ACK)
-        });
+        let acknowledged = codec
+            .message_of(BenchSignal::LockstepAck)
+            .is_some_and(|m| m.direction == Direction::EcuToPlant);
         Ok(PlantNode {
             plant,
             codec,
@@ -284,7 +267,8 @@ impl PlantNode {
         })
     }
 
-    /// Whether the ECU acknowledges ticks (the map has [`SIGNAL_TICK_ACK`] from the ECU).
+    /// Whether the ECU acknowledges ticks (the map has [`BenchSignal::LockstepAck`] from the
+    /// ECU).
     pub fn acknowledged(&self) -> bool {
         self.acknowledged
     }
@@ -349,13 +333,15 @@ impl PlantNode {
         };
         let mut command = None;
         let mut ack = None;
-        self.codec.decode_values_with(mapped, frame, |name, v| {
-            if name == self.interface.signal() {
-                command = Some(v);
-            } else if name == SIGNAL_TICK_ACK {
-                ack = Some(v);
-            }
-        });
+        let command_signal = self.interface.signal();
+        self.codec
+            .decode_signal_values_with(mapped, frame, |signal, v| {
+                if signal == command_signal {
+                    command = Some(v);
+                } else if signal == BenchSignal::LockstepAck {
+                    ack = Some(v);
+                }
+            });
         if let Some(SignalValue::Value(seq)) = ack {
             self.last_ack = Some(seq);
         }
@@ -454,12 +440,6 @@ impl PlantNode {
         }
         self.wheel_distance_m += outputs.wheel_speed_mps * dt_s;
         let values = self.sensor_values(&outputs);
-        let lookup = |name: &str| {
-            values
-                .iter()
-                .find(|(n, _)| *n == name)
-                .and_then(|(_, v)| *v)
-        };
         let mut frames = Vec::with_capacity(self.tx.len() + 1);
         for slot in &mut self.tx {
             let s = index / slot.period_steps;
@@ -468,7 +448,7 @@ impl PlantNode {
             }
             slot.last_slot = Some(s);
             if let Some(m) = self.codec.messages().get(slot.mapped) {
-                frames.push(encode_clamped(&self.codec, m, &self.limits, &lookup)?);
+                frames.push(encode_clamped(&self.codec, m, &self.limits, &values)?);
             }
         }
         if self.settings.lockstep
@@ -476,8 +456,11 @@ impl PlantNode {
         {
             let seq = Self::tick_sequence(index);
             let time = t_s.rem_euclid(4_294_967.295);
-            let tick_values = [(SIGNAL_TICK, seq), (SIGNAL_TICK_TIME, time)];
-            frames.push(self.codec.encode_message(m, &tick_values)?);
+            frames.push(self.codec.encode_with(m, |s| match s {
+                BenchSignal::LockstepTick => Some(seq),
+                BenchSignal::LockstepTime => Some(time),
+                _ => None,
+            })?);
         }
         self.counters.steps += 1;
         self.counters.frames_tx += frames.len() as u64;
@@ -493,40 +476,49 @@ impl PlantNode {
         })
     }
 
-    /// Bench values of the plant-to-ECU signals from the plant outputs (names of
-    /// `bench-configs/can/isobus-map.toml`; a name the plant has no value for is sent as
-    /// "not available").
-    fn sensor_values(&self, o: &PlantOutputs) -> [(&'static str, Option<f64>); 21] {
+    /// Bench values of the plant-to-ECU signals from the plant outputs; a signal the plant
+    /// has no value for is sent as "not available". Every bench signal is decided here (an
+    /// exhaustive match: a new signal needs a decision).
+    fn sensor_values(&self, o: &PlantOutputs) -> SignalValues {
         let b = |x: bool| Some(if x { 1.0 } else { 0.0 });
         let at_stop = o.hitch_position_fraction <= 1e-6 || o.hitch_position_fraction >= 1.0 - 1e-6;
-        [
-            ("hitch_position", Some(o.hitch_position_fraction)),
-            ("hitch_in_work", b(!o.flags.raised)),
-            ("hitch_lower_link_force", None),
-            ("draft_n", Some(o.draft_n)),
-            ("wheel_speed_mps", Some(o.wheel_speed_mps)),
-            ("wheel_distance_m", Some(self.wheel_distance_m)),
-            ("wheel_direction", Some(1.0)),
-            ("ground_speed_mps", Some(o.ground_speed_mps)),
-            ("ground_distance_m", Some(o.distance_m)),
-            ("ground_direction", Some(1.0)),
-            ("selected_speed_mps", Some(o.ground_speed_mps)),
-            ("selected_speed_source", Some(1.0)),
-            // Not available with a prescribed wheel speed (no engine in the plant).
-            (
-                "engine_speed_rpm",
-                (self.plant.config().driveline.drive == hitchbench_plant::driveline::Drive::Engine)
+        let mut values = SignalValues::new();
+        for signal in BenchSignal::ALL {
+            let v = match signal {
+                BenchSignal::HitchPosition => Some(o.hitch_position_fraction),
+                BenchSignal::HitchInWork => b(!o.flags.raised),
+                BenchSignal::HitchLowerLinkForce => None,
+                BenchSignal::Draft => Some(o.draft_n),
+                BenchSignal::WheelSpeed => Some(o.wheel_speed_mps),
+                BenchSignal::WheelDistance => Some(self.wheel_distance_m),
+                BenchSignal::WheelDirection => Some(1.0),
+                BenchSignal::GroundSpeed => Some(o.ground_speed_mps),
+                BenchSignal::GroundDistance => Some(o.distance_m),
+                BenchSignal::GroundDirection => Some(1.0),
+                BenchSignal::SelectedSpeed => Some(o.ground_speed_mps),
+                BenchSignal::SelectedSpeedSource => Some(1.0),
+                // Not available with a prescribed wheel speed (no engine in the plant).
+                BenchSignal::EngineSpeed => (self.plant.config().driveline.drive
+                    == hitchbench_plant::driveline::Drive::Engine)
                     .then(|| o.engine_speed_rad_s / hitchbench_plant::driveline::RAD_S_PER_RPM),
-            ),
-            ("draft_left_n", Some(o.draft_left_n)),
-            ("draft_right_n", Some(o.draft_right_n)),
-            ("wheel_slip", Some(o.slip)),
-            ("traction_coefficient", Some(o.mu_star)),
-            ("implement_in_soil", b(!o.flags.raised)),
-            ("hitch_at_end_stop", b(at_stop)),
-            ("wheel_spin", b(o.flags.traction_limited)),
-            ("plant_fault", b(o.flags.solver_not_converged)),
-        ]
+                BenchSignal::DraftLeft => Some(o.draft_left_n),
+                BenchSignal::DraftRight => Some(o.draft_right_n),
+                BenchSignal::WheelSlip => Some(o.slip),
+                BenchSignal::TractionCoefficient => Some(o.mu_star),
+                BenchSignal::ImplementInSoil => b(!o.flags.raised),
+                BenchSignal::HitchAtEndStop => b(at_stop),
+                BenchSignal::WheelSpin => b(o.flags.traction_limited),
+                BenchSignal::PlantFault => b(o.flags.solver_not_converged),
+                // The tick's signals are sent with the tick; the rest are the ECU's.
+                BenchSignal::LockstepTick
+                | BenchSignal::LockstepTime
+                | BenchSignal::LockstepAck
+                | BenchSignal::HitchPositionCommand
+                | BenchSignal::HitchValveCommand => None,
+            };
+            values.set(signal, v);
+        }
+        values
     }
 }
 
@@ -534,26 +526,25 @@ impl PlantNode {
 fn encode_clamped(
     codec: &MappedCodec,
     m: &MappedMessage,
-    limits: &[Limit],
-    lookup: &impl Fn(&str) -> Option<f64>,
+    limits: &Limits,
+    values: &SignalValues,
 ) -> Result<Frame, MapError> {
-    let source = |name: &str| {
-        let v = lookup(name)?;
+    codec.encode_with(m, |signal| {
+        let v = values.get(signal)?;
         if !v.is_finite() {
             return None;
         }
-        Some(match limits.iter().find(|l| l.name == name) {
-            Some(l) => v.clamp(l.lo, l.hi),
+        Some(match limits.get(signal.index()).copied().flatten() {
+            Some((lo, hi)) => v.clamp(lo, hi),
             None => v,
         })
-    };
-    codec.encode_message(m, &source)
+    })
 }
 
 /// SI limits of every mapped signal: the DBC range (or the raw range), converted with the
 /// map's `si = dbc * scale + si_offset`, shrunk by one raw step so rounding stays inside.
-fn signal_limits(codec: &MappedCodec) -> Vec<Limit> {
-    let mut out = Vec::new();
+fn signal_limits(codec: &MappedCodec) -> Limits {
+    let mut out = [None; BENCH_SIGNAL_COUNT];
     for m in codec.messages() {
         let Some(def) = codec.database().message(m.message_index) else {
             continue;
@@ -577,11 +568,10 @@ fn signal_limits(codec: &MappedCodec) -> Vec<Limit> {
             if a > b {
                 std::mem::swap(&mut a, &mut b);
             }
-            out.push(Limit {
-                name: s.name.clone(),
-                lo: a,
-                hi: b,
-            });
+            // Each signal is mapped once (refused at load otherwise).
+            if let Some(slot) = out.get_mut(s.signal.index()) {
+                *slot = Some((a, b));
+            }
         }
     }
     out
@@ -591,6 +581,12 @@ fn signal_limits(codec: &MappedCodec) -> Vec<Limit> {
 mod tests {
     use super::*;
     use hitchbench_plant::config::PlantConfig;
+
+    // The bench names the tests build and read frames with (the one list: BenchSignal).
+    const SIGNAL_COMMAND: &str = BenchSignal::HitchPositionCommand.name();
+    const SIGNAL_VALVE_COMMAND: &str = BenchSignal::HitchValveCommand.name();
+    const SIGNAL_TICK: &str = BenchSignal::LockstepTick.name();
+    const SIGNAL_TICK_TIME: &str = BenchSignal::LockstepTime.name();
     use hitchbench_plant::field::FieldProfile;
 
     fn node(lockstep: bool) -> PlantNode {

@@ -621,7 +621,7 @@ impl RunChannels {
             let specs: Vec<SignalSpec> = m
                 .signals
                 .iter()
-                .map(|s| SignalSpec::new(s.name.clone(), s.unit.clone()))
+                .map(|s| SignalSpec::new(s.name().to_string(), s.unit.clone()))
                 .collect();
             if specs.is_empty() {
                 continue;
@@ -764,7 +764,9 @@ impl RunChannels {
         }
         let mut values = [f64::NAN; 64];
         let mut n = 0usize;
-        if let Some(m) = self.codec.decode_incoming_with(frame, |_, v| {
+        // The channel of each message and the order of its values were resolved when the
+        // channels were registered: per frame only the values, no names.
+        if let Some(m) = self.codec.decode_incoming_signals_with(frame, |_, v| {
             if let Some(slot) = values.get_mut(n) {
                 *slot = v.unwrap_or(f64::NAN);
             }

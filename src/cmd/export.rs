@@ -5,13 +5,13 @@
 //! - `csv`: one JSON channel flattened to columns (`/plant/state` by default, else the first
 //!   `/can/decoded/*`): `log_time_s`, then one column per scalar field, nested objects as
 //!   `a.b`, arrays as `a[i]`, null as an empty cell.
-use std::fmt::Write as _;
 use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use hitchbench_record::candump::write_candump;
 use hitchbench_record::records::{TOPIC_CAN_RX, TOPIC_CAN_TX};
-use hitchbench_record::{CanDirection, RecordedCanFrame, RecordingReader};
+use hitchbench_record::{CanDirection, RecordingReader};
 
 use super::inspect::open_recording;
 
@@ -52,38 +52,6 @@ pub struct Args {
     pub partial: bool,
 }
 
-/// One frame as a `candump -L` line (without newline). Log time in ns since the Unix epoch (or
-/// of the run's virtual clock) becomes `(sec.usec)`, truncated to microseconds as candump does.
-/// Remote frames print `ID#R` (plus the DLC digit when non-zero), error frames carry the
-/// `CAN_ERR_FLAG` (0x20000000) in an 8-digit id, CAN FD frames use `ID##<flags><data>`.
-pub fn candump_line(f: &RecordedCanFrame, iface: &str) -> String {
-    let secs = f.log_time_ns / 1_000_000_000;
-    let usec = (f.log_time_ns % 1_000_000_000) / 1_000;
-    let mut s = format!("({secs}.{usec:06}) {iface} ");
-    let fr = &f.frame;
-    if fr.error {
-        let _ = write!(s, "{:08X}#", fr.id | 0x2000_0000);
-    } else if fr.extended {
-        let _ = write!(s, "{:08X}#", fr.id);
-    } else {
-        let _ = write!(s, "{:03X}#", fr.id);
-    }
-    if fr.rtr {
-        s.push('R');
-        if (1..=8).contains(&f.dlc) {
-            let _ = write!(s, "{}", f.dlc);
-        }
-        return s;
-    }
-    if fr.data().len() > 8 {
-        s.push_str("#0");
-    }
-    for b in fr.data() {
-        let _ = write!(s, "{b:02X}");
-    }
-    s
-}
-
 /// Runs `body` on the output (the `--out` file, else standard output), buffered, and flushes.
 /// A file output is written to a temporary file in its folder (refused first when it is the
 /// recording or exists without `--force`) and renamed into place when `body` succeeded.
@@ -122,16 +90,8 @@ fn export_candump(r: &RecordingReader, args: &Args) -> Result<usize> {
         ),
     };
     write_out(args, |w| {
-        let mut n = 0usize;
-        r.for_each_can_frame(&dirs, |f| {
-            let iface = args.iface.as_deref().unwrap_or(&f.interface);
-            let iface = if iface.is_empty() { "can0" } else { iface };
-            writeln!(w, "{}", candump_line(&f, iface)).context("writing the candump log")?;
-            n += 1;
-            Ok::<(), anyhow::Error>(())
-        })
-        .with_context(|| format!("reading CAN frames of {}", r.path().display()))?;
-        Ok(n)
+        write_candump(r, &dirs, args.iface.as_deref(), w)
+            .with_context(|| format!("reading CAN frames of {}", r.path().display()))
     })
 }
 

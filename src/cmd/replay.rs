@@ -25,13 +25,13 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use anyhow::{Context, Result, bail};
 use hitchbench_can::Frame;
 use hitchbench_can::bus::{SocketCanTx, TxAttempt};
+use hitchbench_record::candump::candump_line;
 use hitchbench_record::replay::{Plan, ReplayOptions, TimingStats, TimingSummary, Window};
 use hitchbench_record::{
     CanDirection, CanFrameRecord, EventKind, Recorder, RecorderOptions, RecordingReader, RunEvent,
     RunInfo,
 };
 
-use super::export::candump_line;
 use super::inspect::open_recording;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -45,6 +45,7 @@
 //! into [`CanFrameRecord`], [`RunEvent`], [`LoopTiming`], decoded signal values, and its own
 //! serde-serialised state on channels it registers with its own JSON schema.
 
+pub mod candump;
 mod error;
 pub mod json;
 mod path;

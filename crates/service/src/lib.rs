@@ -16,6 +16,7 @@ pub mod clock;
 pub mod config;
 pub mod node;
 pub mod recording;
+pub mod replay;
 pub mod run;
 pub mod scores;
 pub mod summary;

@@ -17,6 +17,7 @@ pub mod config;
 pub mod node;
 pub mod recording;
 pub mod replay;
+pub mod resim;
 pub mod run;
 pub mod scores;
 pub mod summary;

@@ -58,6 +58,9 @@ enum Command {
     Tune(cmd::tune::Args),
     /// Combine the result files of battery slices (`battery --shard I/N --results F`).
     Merge(cmd::battery::MergeArgs),
+    /// Run test scenarios (operator timeline, faults, checks): a verdict per check, JUnit XML,
+    /// exit 1 on any failure.
+    Test(cmd::test::Args),
 }
 
 /// The error and its causes joined by ": ", leaving out a cause whose text the message before
@@ -117,5 +120,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Battery(args) => cmd::battery::run(args),
         Command::Tune(args) => cmd::tune::run(args),
         Command::Merge(args) => cmd::battery::run_merge(args),
+        Command::Test(args) => cmd::test::run(args),
     }
 }

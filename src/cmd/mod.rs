@@ -10,4 +10,5 @@ pub mod recover;
 pub mod replay;
 pub mod resim;
 pub mod run;
+pub mod test;
 pub mod tune;

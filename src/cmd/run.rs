@@ -205,6 +205,7 @@ pub fn run_and_report(
         git_revision: env!("HITCHBENCH_GIT_REV").to_string(),
         stop: stop_flag()?,
         progress: bar.as_ref().map(|(f, _)| f.clone()),
+        hooks: Default::default(),
     };
     let report = hitchbench_service::run(cfg, &opts).context(failed)?;
     if let Some((_, b)) = bar {

@@ -210,11 +210,15 @@ pub enum EventKind {
     AddressConflict,
     /// The plant's engine stalled (`drive = "engine"`; detail: time, distance, what ends).
     Stall,
+    /// A scenario's operator action (detail: `<name>: <what changed>`).
+    Operator,
+    /// A scenario's injected fault began or ended (detail: `<name> started|ended: <what>`).
+    FaultInjected,
 }
 
 impl EventKind {
     /// All kinds, in schema order.
-    pub const ALL: [EventKind; 15] = [
+    pub const ALL: [EventKind; 17] = [
         EventKind::Start,
         EventKind::Stop,
         EventKind::Phase,
@@ -230,6 +234,8 @@ impl EventKind {
         EventKind::InvalidFrame,
         EventKind::AddressConflict,
         EventKind::Stall,
+        EventKind::Operator,
+        EventKind::FaultInjected,
     ];
 
     /// The snake_case name used in the JSON payload.
@@ -250,6 +256,8 @@ impl EventKind {
             EventKind::InvalidFrame => "invalid_frame",
             EventKind::AddressConflict => "address_conflict",
             EventKind::Stall => "stall",
+            EventKind::Operator => "operator",
+            EventKind::FaultInjected => "fault_injected",
         }
     }
 }

@@ -36,6 +36,7 @@ fn main() {
             git_revision: "bench".into(),
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
+            hooks: Default::default(),
         };
         let t = std::time::Instant::now();
         let r = hitchbench_service::run(&cfg, &opts).expect("run");

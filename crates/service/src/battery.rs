@@ -999,6 +999,7 @@ fn run_job(
         git_revision: opts.git_revision.clone(),
         stop: opts.stop.clone(),
         progress: None,
+        hooks: Default::default(),
     };
     let report = run(&cfg, &ropts).map_err(|e| BatteryError::Run {
         field: field.name.clone(),

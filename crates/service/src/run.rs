@@ -22,6 +22,7 @@ use crate::clock::{
     sleep_until_ns,
 };
 use crate::config::RunConfig;
+use crate::hooks::{Action, RunHooks};
 use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
 use crate::recording::{EcuState, PlantState, RunChannels};
 use crate::scores::{ScoreAcc, ScoreSample, ScoreSettings, Scores};
@@ -96,6 +97,8 @@ pub struct RunOptions {
     pub stop: Arc<AtomicBool>,
     /// Called about every 0.1 s of wall time.
     pub progress: Option<ProgressFn>,
+    /// A scenario's timeline and node faults ([`crate::hooks`]); in-process lockstep only.
+    pub hooks: RunHooks,
 }
 
 impl std::fmt::Debug for RunOptions {
@@ -174,6 +177,11 @@ pub enum ServiceError {
     /// A thread panicked.
     #[error("the {0} thread panicked")]
     Panic(&'static str),
+    /// A scenario's timeline or faults on a bus or in real time (not built yet).
+    #[error(
+        "a scenario's timeline and node faults run in process (virtual lockstep on the in-memory bus) only, not yet on --iface or in real time"
+    )]
+    HooksInProcessOnly,
     /// One of the bench's J1939 addresses is taken ([`crate::claim`]).
     #[error(
         "address claim of the {who} on {iface}: {event}; stopping (another node uses the signal map's address: check the bus, or change plant_address / ecu_address in the map)"
@@ -554,9 +562,16 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         )?),
         None => None,
     };
+    if !opts.hooks.is_empty() && (opts.clock != ClockMode::Lockstep || opts.iface.is_some()) {
+        drop(ctx);
+        if let Some(r) = recorder {
+            let _ = r.finish();
+        }
+        return Err(ServiceError::HooksInProcessOnly);
+    }
     let result = match (opts.clock, &opts.iface) {
         (ClockMode::Lockstep, None) => {
-            pump_in_process(&mut node, ecu, &mut ctx).map(|r| (r, None, Vec::new()))
+            pump_in_process(&mut node, ecu, &mut ctx, &opts.hooks).map(|r| (r, None, Vec::new()))
         }
         (ClockMode::Lockstep, Some(iface)) => {
             lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx)
@@ -642,10 +657,61 @@ fn pump_in_process(
     node: &mut PlantNode,
     mut ecu: Option<EcuNode>,
     ctx: &mut Ctx<'_>,
+    hooks: &RunHooks,
 ) -> Result<String, ServiceError> {
     let mut k = 0u64;
+    let mut fired = vec![false; hooks.timeline.len()];
+    let mut operator = ecu.as_ref().map(|e| *e.operator());
+    let mut distance_m = node.plant().last_outputs().distance_m;
     loop {
+        if !hooks.timeline.is_empty() {
+            let t_s = node.time_of(k);
+            for (a, done) in hooks.timeline.iter().zip(fired.iter_mut()) {
+                if *done || !a.at.reached(t_s, distance_m) {
+                    continue;
+                }
+                *done = true;
+                let log = ctx.log_ns(t_s);
+                let (kind, detail) = match &a.action {
+                    Action::Operator {
+                        settings,
+                        description,
+                    } => {
+                        operator = Some(*settings);
+                        if let Some(e) = ecu.as_mut() {
+                            e.set_operator(*settings);
+                        }
+                        (EventKind::Operator, format!("{}: {description}", a.name))
+                    }
+                    Action::EcuKill => {
+                        ecu = None;
+                        (
+                            EventKind::FaultInjected,
+                            format!("{} started: the emulated ECU is killed", a.name),
+                        )
+                    }
+                    Action::EcuStart => {
+                        let detail = match &ctx.cfg.ecu {
+                            Some(c) if ecu.is_none() => {
+                                let mut e =
+                                    EcuNode::new(*c, ctx.cfg.codec.clone(), EcuClock::Lockstep)?;
+                                if let Some(o) = operator {
+                                    e.set_operator(o);
+                                }
+                                ecu = Some(e);
+                                format!("{} ended: the emulated ECU starts again", a.name)
+                            }
+                            Some(_) => format!("{}: the emulated ECU runs already", a.name),
+                            None => format!("{}: no emulated ECU in this run", a.name),
+                        };
+                        (EventKind::FaultInjected, detail)
+                    }
+                };
+                ctx.ch.event(log, RunEvent::new(kind, detail));
+            }
+        }
         let out = node.step(k)?;
+        distance_m = out.outputs.distance_m;
         let log = ctx.log_ns(out.t_s);
         for f in &out.frames {
             ctx.ch.frame(CanDirection::Tx, log, f, None);

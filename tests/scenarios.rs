@@ -129,8 +129,14 @@ fn the_shipped_scenarios_pass_and_independent_readers_agree() -> Result<()> {
         .filter(|e| e["kind"] == "operator")
         .map(|e| e["detail"].as_str().unwrap().to_string())
         .collect();
+    let entries =
+        std::fs::read_to_string(root().join("bench-configs/scenarios/headland-cycle.toml"))?
+            .matches("[[timeline]]")
+            .count();
     ensure!(
-        kinds.len() == 3 && kinds[1] == "raise: request = \"transport\"",
+        kinds.len() == entries
+            && kinds.iter().any(|k| k == "raise: request = \"transport\"")
+            && kinds.iter().any(|k| k == "slow: wheel_speed_mps = 1.5"),
         "{kinds:?}"
     );
     let (raise_t, reach_t) = (
@@ -215,8 +221,9 @@ fn a_wrong_limit_fails_with_its_evidence_and_exit_code_1() -> Result<()> {
     );
     let j = py(JUNIT, &junit)?;
     let suite = &j["wrong"];
+    let checks = text.matches("[[check]]").count();
     ensure!(
-        suite["tests"] == 6 && suite["failures"] == 1 && suite["errors"] == 0,
+        suite["tests"] == checks && suite["failures"] == 1 && suite["errors"] == 0,
         "{suite}"
     );
     let failed = &suite["failed"][0];

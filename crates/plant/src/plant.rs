@@ -928,6 +928,24 @@ impl Plant {
         solved.warm.ground_speed_mps = st.ground_speed_mps;
     }
 
+    /// The CVT's set speed from now on [m/s] (the operator's lever; `drive = "engine"` with
+    /// `transmission = "cvt"`; 0 is the active standstill). Without a CVT it changes nothing
+    /// (the run's prescribed wheel speed, or the gear, sets the speed) and returns false.
+    pub fn set_cvt_target_wheel_speed_mps(&mut self, v_mps: f64) -> Result<bool, PlantError> {
+        if !(v_mps.is_finite() && (0.0..=15.0).contains(&v_mps)) {
+            return Err(PlantError::BadInput {
+                what: "CVT set speed [m/s]",
+                value: v_mps,
+                expected: "0 ..= 15",
+            });
+        }
+        if !self.config.driveline.cvt_in_use() {
+            return Ok(false);
+        }
+        self.config.driveline.cvt.target_wheel_speed_mps = v_mps;
+        Ok(true)
+    }
+
     /// An external drawbar load (a load car, a trailed implement) [N], held until changed;
     /// it loads the tractor with dynamic motion only ([`crate::vehicle`]).
     pub fn set_drawbar_load_n(&mut self, drawbar_n: f64) -> Result<(), PlantError> {

@@ -42,6 +42,9 @@ pub enum Action {
         settings: OperatorSettings,
         description: String,
     },
+    /// The operator's speed from now on [m/s] ([`crate::node::PlantNode::set_wheel_speed_mps`]:
+    /// the CVT's set speed, or the prescribed wheel speed).
+    WheelSpeed(f64),
     /// The emulated ECU stops (killed: no frames, its state lost).
     EcuKill,
     /// The emulated ECU starts again from its configuration, with the operator's current

@@ -76,6 +76,9 @@ pub enum NodeError {
     /// Encoding failed (a bug in the value limits, reported rather than panicking).
     #[error(transparent)]
     Map(#[from] MapError),
+    /// An operator input out of its range.
+    #[error(transparent)]
+    Plant(#[from] hitchbench_plant::plant::PlantError),
 }
 
 /// Something the node wants recorded in `/run/events`.
@@ -290,6 +293,14 @@ impl PlantNode {
     /// The plant.
     pub fn plant(&self) -> &Plant {
         &self.plant
+    }
+
+    /// The operator's speed from now on [m/s]: the prescribed wheel speed, or with the
+    /// engine and a CVT its set speed (with a powershift the gear sets the speed: no effect).
+    pub fn set_wheel_speed_mps(&mut self, v_mps: f64) -> Result<(), NodeError> {
+        self.plant.set_cvt_target_wheel_speed_mps(v_mps)?;
+        self.settings.wheel_speed_mps = v_mps;
+        Ok(())
     }
     /// The codec.
     pub fn codec(&self) -> &MappedCodec {

@@ -683,6 +683,13 @@ fn pump_in_process(
                         }
                         (EventKind::Operator, format!("{}: {description}", a.name))
                     }
+                    Action::WheelSpeed(v) => {
+                        node.set_wheel_speed_mps(*v)?;
+                        (
+                            EventKind::Operator,
+                            format!("{}: wheel_speed_mps = {v}", a.name),
+                        )
+                    }
                     Action::EcuKill => {
                         ecu = None;
                         (

@@ -15,6 +15,11 @@
 //! at_m = 80.0                         # or at_s
 //! operator = { request = "raise" }    # keys of an ECU file's [operator] table
 //! [[timeline]]
+//! name = "slow down"
+//! at_m = 100.0
+//! wheel_speed_mps = 1.5               # the operator's speed: the CVT's set speed (or the
+//!                                     #   prescribed wheel speed)
+//! [[timeline]]
 //! name = "reboot"
 //! at_s = 60.0
 //! ecu = "kill"                        # node fault: "kill" stops the emulated ECU, "start"
@@ -28,6 +33,13 @@
 //! value = 0.95
 //! within_s = 3.0
 //! after = "raise"
+//! [[check]]
+//! kind = "any"                        # some sample of the window meets `op value`
+//! signal = "draft_n"
+//! op = ">="
+//! value = 70000.0
+//! from_m = 110.0
+//! to_m = 120.0
 //! [[check]]
 //! kind = "band"                       # at least `fraction` of the window's samples within
 //! signal = "mean_depth_m"             #   target +- tolerance (relative, or tolerance_abs)
@@ -185,6 +197,13 @@ pub enum CheckKind {
         within_s: f64,
         after: String,
     },
+    /// Some sample of `signal` in the window meets `op value`.
+    Any {
+        signal: String,
+        op: Cmp,
+        value: f64,
+        window: Window,
+    },
     /// At least `fraction` of the window's samples within `target +- tolerance_abs`.
     Band {
         signal: String,
@@ -288,6 +307,7 @@ struct RawTimeline {
     at_s: Option<Spanned<f64>>,
     at_m: Option<Spanned<f64>>,
     operator: Option<Spanned<OperatorToml>>,
+    wheel_speed_mps: Option<Spanned<f64>>,
     ecu: Option<Spanned<String>>,
 }
 
@@ -483,6 +503,26 @@ impl Scenario {
                 }
             };
             let action = match (&e.operator, &e.ecu) {
+                (None, None) if e.wheel_speed_mps.is_some() => {
+                    let v = e.wheel_speed_mps.as_ref().map_or(0.0, |v| *v.get_ref());
+                    if !(v.is_finite() && (0.0..=15.0).contains(&v)) {
+                        return Err(invalid(
+                            e.wheel_speed_mps.as_ref().map(|v| v.span()),
+                            format!(
+                                "timeline `{label}`: `wheel_speed_mps` = {v}: expected 0 to 15 m/s"
+                            ),
+                        ));
+                    }
+                    Action::WheelSpeed(v)
+                }
+                _ if e.wheel_speed_mps.is_some() => {
+                    return Err(invalid(
+                        entry_span,
+                        format!(
+                            "timeline `{label}`: one action per entry: `operator`, `wheel_speed_mps` or `ecu`"
+                        ),
+                    ));
+                }
                 (Some(op), None) => {
                     ecu.apply_operator(op.get_ref(), text, &origin, None)
                         .map_err(|source| ScenarioError::Ecu {
@@ -510,7 +550,7 @@ impl Scenario {
                     return Err(invalid(
                         entry_span,
                         format!(
-                            "timeline `{label}`: expected one of `operator` (a table of operator settings) or `ecu` (\"kill\" or \"start\")"
+                            "timeline `{label}`: expected one of `operator` (a table of operator settings), `wheel_speed_mps` (the CVT's set speed, or the prescribed wheel speed) or `ecu` (\"kill\" or \"start\")"
                         ),
                     ));
                 }
@@ -626,7 +666,25 @@ impl Scenario {
                 }
                 Ok(Window { from, to })
             };
+            let cmp = || match c.op.as_ref().map(|o| o.get_ref().as_str()) {
+                Some(">=") => Ok(Cmp::Ge),
+                Some(">") => Ok(Cmp::Gt),
+                Some("<=") => Ok(Cmp::Le),
+                Some("<") => Ok(Cmp::Lt),
+                other => Err(invalid(
+                    c.op.as_ref().map(|o| o.span()).or(Some(c.kind.span())),
+                    format!(
+                        "check `{label}`: `op` = {other:?}: expected \">=\", \">\", \"<=\" or \"<\""
+                    ),
+                )),
+            };
             let kind = match c.kind.get_ref().as_str() {
+                "any" => CheckKind::Any {
+                    signal: one_of(&c.signal, "signal", &signal_refs)?,
+                    op: cmp()?,
+                    value: need(&c.value, "value")?,
+                    window: window()?,
+                },
                 "reach" => {
                     let op = match c.op.as_ref().map(|o| o.get_ref().as_str()) {
                         Some(">=") => Cmp::Ge,
@@ -719,7 +777,7 @@ impl Scenario {
                     return Err(invalid(
                         Some(c.kind.span()),
                         format!(
-                            "check `{label}`: kind `{other}` is unknown; expected one of: reach, band, bound, event, no_event, score"
+                            "check `{label}`: kind `{other}` is unknown; expected one of: reach, any, band, bound, event, no_event, score"
                         ),
                     ));
                 }
@@ -807,6 +865,7 @@ impl Scenario {
             .iter()
             .filter_map(|c| match &c.kind {
                 CheckKind::Reach { signal, .. }
+                | CheckKind::Any { signal, .. }
                 | CheckKind::Band { signal, .. }
                 | CheckKind::Bound { signal, .. } => Some(signal.clone()),
                 _ => None,
@@ -1035,6 +1094,46 @@ impl Recorded {
                     }
                 };
                 (p, e, "reach")
+            }
+            CheckKind::Any {
+                signal,
+                op,
+                value,
+                window,
+            } => {
+                let (p, e) = match self.times(window) {
+                    Err(e) => (false, e),
+                    Ok((t0, t1)) => {
+                        let xs: Vec<(f64, f64)> = self.series[signal]
+                            .iter()
+                            .filter(|(t, _)| *t >= t0 && *t <= t1)
+                            .copied()
+                            .collect();
+                        match xs.iter().find(|(_, x)| op.holds(*x, *value)) {
+                            Some((t, x)) => (
+                                true,
+                                format!("t {t:.2} s: {signal} {x:.4} {} {value}", op.as_str()),
+                            ),
+                            None => {
+                                let it = xs.iter().map(|(_, x)| *x);
+                                let best = match op {
+                                    Cmp::Ge | Cmp::Gt => it.fold(f64::NEG_INFINITY, f64::max),
+                                    Cmp::Le | Cmp::Lt => it.fold(f64::INFINITY, f64::min),
+                                };
+                                (
+                                    false,
+                                    format!(
+                                        "{signal} never {} {value} over {t0:.2}..{:.2} s ({} samples): closest {best:.4}",
+                                        op.as_str(),
+                                        t1.min(self.end_s),
+                                        xs.len()
+                                    ),
+                                )
+                            }
+                        }
+                    }
+                };
+                (p, e, "any")
             }
             CheckKind::Band {
                 signal,

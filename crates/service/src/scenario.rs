@@ -678,6 +678,21 @@ impl Scenario {
                     ),
                 )),
             };
+            let limits = || {
+                if c.min.is_none() && c.max.is_none() {
+                    return Err(invalid(
+                        Some(c.kind.span()),
+                        format!(
+                            "check `{label}`: kind `{}` needs `min`, `max` or both",
+                            c.kind.get_ref()
+                        ),
+                    ));
+                }
+                Ok((
+                    c.min.as_ref().map(|v| *v.get_ref()),
+                    c.max.as_ref().map(|v| *v.get_ref()),
+                ))
+            };
             let kind = match c.kind.get_ref().as_str() {
                 "any" => CheckKind::Any {
                     signal: one_of(&c.signal, "signal", &signal_refs)?,
@@ -685,29 +700,13 @@ impl Scenario {
                     value: need(&c.value, "value")?,
                     window: window()?,
                 },
-                "reach" => {
-                    let op = match c.op.as_ref().map(|o| o.get_ref().as_str()) {
-                        Some(">=") => Cmp::Ge,
-                        Some(">") => Cmp::Gt,
-                        Some("<=") => Cmp::Le,
-                        Some("<") => Cmp::Lt,
-                        other => {
-                            return Err(invalid(
-                                c.op.as_ref().map(|o| o.span()).or(Some(c.kind.span())),
-                                format!(
-                                    "check `{label}`: `op` = {other:?}: expected \">=\", \">\", \"<=\" or \"<\""
-                                ),
-                            ));
-                        }
-                    };
-                    CheckKind::Reach {
-                        signal: one_of(&c.signal, "signal", &signal_refs)?,
-                        op,
-                        value: need(&c.value, "value")?,
-                        within_s: need(&c.within_s, "within_s")?,
-                        after: one_of(&c.after, "after", &entries)?,
-                    }
-                }
+                "reach" => CheckKind::Reach {
+                    signal: one_of(&c.signal, "signal", &signal_refs)?,
+                    op: cmp()?,
+                    value: need(&c.value, "value")?,
+                    within_s: need(&c.within_s, "within_s")?,
+                    after: one_of(&c.after, "after", &entries)?,
+                },
                 "band" => {
                     let target = need(&c.target, "target")?;
                     let tolerance_abs = match (&c.tolerance, &c.tolerance_abs) {
@@ -738,16 +737,11 @@ impl Scenario {
                     }
                 }
                 "bound" => {
-                    if c.min.is_none() && c.max.is_none() {
-                        return Err(invalid(
-                            Some(c.kind.span()),
-                            format!("check `{label}`: kind `bound` needs `min`, `max` or both"),
-                        ));
-                    }
+                    let (min, max) = limits()?;
                     CheckKind::Bound {
                         signal: one_of(&c.signal, "signal", &signal_refs)?,
-                        min: c.min.as_ref().map(|v| *v.get_ref()),
-                        max: c.max.as_ref().map(|v| *v.get_ref()),
+                        min,
+                        max,
                         window: window()?,
                     }
                 }
@@ -761,16 +755,11 @@ impl Scenario {
                     window: window()?,
                 },
                 "score" => {
-                    if c.min.is_none() && c.max.is_none() {
-                        return Err(invalid(
-                            Some(c.kind.span()),
-                            format!("check `{label}`: kind `score` needs `min`, `max` or both"),
-                        ));
-                    }
+                    let (min, max) = limits()?;
                     CheckKind::Score {
                         score: one_of(&c.score, "score", &score_refs)?,
-                        min: c.min.as_ref().map(|v| *v.get_ref()),
-                        max: c.max.as_ref().map(|v| *v.get_ref()),
+                        min,
+                        max,
                     }
                 }
                 other => {

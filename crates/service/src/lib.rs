@@ -7,6 +7,7 @@
 //!   timeout).
 //! * [`run`]: one run on the in-process pump, a SocketCAN interface, or the real-time loop.
 //! * [`clock`]: absolute-deadline schedule, lateness statistics, real-time thread set-up.
+//! * [`faults`]: signal and frame faults on a window (sans-IO), and their `[[fault]]` tables.
 //! * [`recording`], [`summary`]: what a run records and reports.
 
 pub mod battery;
@@ -14,6 +15,7 @@ pub mod bus_monitor;
 pub mod claim;
 pub mod clock;
 pub mod config;
+pub mod faults;
 pub mod node;
 pub mod recording;
 pub mod replay;

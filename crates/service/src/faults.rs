@@ -1102,6 +1102,12 @@ impl FaultInjector {
             if frames.is_empty() {
                 break;
             }
+            // A closed window with nothing held leaves every frame as it is.
+            let idle = self.windows.get(i).is_none_or(|w| !w.is_active())
+                && self.faults.get(i).is_none_or(|a| a.held.is_none());
+            if idle {
+                continue;
+            }
             let mut out = Vec::with_capacity(frames.len() + 1);
             for f in frames {
                 self.apply(i, dir, f, now_s, &mut out);

@@ -1014,3 +1014,48 @@ fn no_input_panics() {
     }
     let _ = inj.take_events();
 }
+
+#[test]
+fn faults_stack_in_order_and_held_frames_outlive_their_window() {
+    let c = codec();
+    let mut inj = injector(vec![
+        spec(
+            FaultKind::Delay {
+                message: "RearHitchStatus".into(),
+                delay_s: 0.5,
+            },
+            0.0,
+            Some(1.0),
+        ),
+        spec(
+            FaultKind::Offset {
+                signal: BenchSignal::Draft,
+                value: 1_000.0,
+            },
+            1.2,
+            None,
+        ),
+        spec(
+            FaultKind::Reorder {
+                message: "WheelBasedSpeedDistance".into(),
+            },
+            0.0,
+            Some(1.0),
+        ),
+    ]);
+    // Delayed at 0.8, released at 1.3 into the offset's window (open from 1.2).
+    assert!(
+        inj.process(P2E, rhs(&c, 10_000.0, 0.2), 0.8, 0.0)
+            .is_empty()
+    );
+    let w1 = wbsd(&c, 1.0);
+    assert!(inj.process(P2E, w1, 0.9, 0.0).is_empty());
+    // The reorder window has closed; the held frame still follows the next one.
+    let w2 = wbsd(&c, 2.0);
+    assert_eq!(inj.process(P2E, w2, 1.1, 0.0), vec![w2, w1]);
+    assert!(inj.due(1.2).is_empty());
+    let late = inj.due(1.3);
+    assert_eq!(late.len(), 1);
+    assert_eq!(draft_of(&late[0].1), 11_000.0);
+    assert_eq!(inj.in_flight(), 0);
+}

@@ -1662,3 +1662,82 @@ fn parse_mask(m: &Spanned<toml::Value>) -> Result<u64, (Span, String)> {
         _ => Err(bad()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hitchbench_can::Database;
+
+    /// Intel and Motorola, signed and unsigned signals side by side.
+    const MOTOROLA_DBC: &str = include_str!("../../can/tests/data/motorola.dbc");
+
+    #[test]
+    fn set_raw_changes_one_signal_and_keeps_every_other_bit() {
+        let db = Database::from_str(MOTOROLA_DBC, "motorola.dbc").expect("dbc");
+        let m = db
+            .messages()
+            .iter()
+            .find(|m| m.name == "MotoMix")
+            .expect("MotoMix");
+        let before = [100.0, -10.0, -5.0, 1.5, 1.0, 11.0];
+        let after = [2000.0, 60.25, 63.0, -99.0, 0.0, 1.0];
+        let values: Vec<Option<f64>> = before.iter().map(|v| Some(*v)).collect();
+        let frame = m.encode(&values, None).expect("encode");
+        for (i, s) in m.signals.iter().enumerate() {
+            let raw = s.value_to_raw(after[i]).expect("in range");
+            let out = set_raw(s, frame, raw);
+            let changed = u64::from_le_bytes(*out.data8()) ^ u64::from_le_bytes(*frame.data8());
+            assert_eq!(changed & !s.footprint(), 0, "{}: bits outside it", s.name);
+            for (j, o) in m.signals.iter().enumerate() {
+                let want = if i == j { after[j] } else { before[j] };
+                let got = o.decode(out.data8(), out.len()).value().expect("a value");
+                assert!(
+                    (got - want).abs() < 1e-9,
+                    "{} set: {} = {got}, want {want}",
+                    s.name,
+                    o.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn error_and_out_of_range_patterns_by_size() {
+        let db = Database::isobus();
+        let sig = |msg: &str, name: &str| {
+            db.messages()
+                .iter()
+                .find(|m| m.name == msg)
+                .and_then(|m| m.signals.iter().find(|s| s.name == name))
+                .cloned()
+                .expect("signal")
+        };
+        let draft = sig("RearHitchStatus", "RearDraft");
+        assert_eq!(error_raw(&draft), Some(0xFEFF));
+        assert_eq!(
+            error_raw(&sig("RearHitchStatus", "RearHitchPosition")),
+            Some(0xFE)
+        );
+        assert_eq!(
+            error_raw(&sig("WheelBasedSpeedDistance", "WheelBasedMachineDistance")),
+            Some(0xFEFF_FFFF)
+        );
+        assert_eq!(
+            error_raw(&sig("RearHitchStatus", "RearHitchInWorkIndication")),
+            Some(0b10)
+        );
+        assert_eq!(
+            error_raw(&sig("RearHitchStatus", "RearHitchPositionLimitStatus")),
+            Some(0b110)
+        );
+        // Up to the top of the reserved range (0xFDFF), not into the error range.
+        assert_eq!(
+            out_of_range_raw(&draft, 0xFDFF as f64 * 10.0 - 320_000.0),
+            Ok(0xFDFF)
+        );
+        assert!(out_of_range_raw(&draft, 0xFE00 as f64 * 10.0 - 320_000.0).is_err());
+        assert!(out_of_range_raw(&draft, -320_010.0).is_err());
+        // The lockstep counter has no missing patterns (HbMissingRule "none").
+        assert_eq!(error_raw(&sig("HbLockstepTick", "LockstepSequence")), None);
+    }
+}

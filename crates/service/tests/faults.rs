@@ -965,6 +965,12 @@ fn unknown_kind_missing_parameter_inverted_window_and_stray_keys() {
     assert!(e.starts_with("s.toml:6:8: ") && e.contains("unique"), "{e}");
     let text = "[[fault]]\nkind = \"not_available\"\nsignal = \"wheel_direction\"\nfrom_s = 1\n";
     parse_faults(text, "s.toml", &codec()).expect("a 2-bit signal has a not-available pattern");
+    let text = "a = 1\n[[fault]]\nsignal = \"draft_n\"\n";
+    let e = parse_err(text);
+    assert!(
+        e.starts_with("s.toml:2:") && e.contains("missing field `kind`"),
+        "{e}"
+    );
     let text = "fault = 3\n";
     assert!(parse_err(text).starts_with("s.toml:1:9: "));
 }

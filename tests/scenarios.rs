@@ -51,11 +51,15 @@ with open(sys.argv[1], "rb") as f:
                 t0 = message.log_time
             events.append({"t": (message.log_time - t0) * 1e-9, "kind": d["kind"], "detail": d["detail"]})
         else:
-            plant.append((d["t_s"], d["hitch_position"]))
+            plant.append((d["t_s"], d["hitch_position"], d["distance_m"]))
 raise_t = next((e["t"] for e in events if e["kind"] == "operator" and e["detail"].startswith("raise:")), None)
 reach = None
 if raise_t is not None:
-    reach = next((t for t, h in plant if t > raise_t and h >= 0.95), None)
+    reach = next((t for t, h, _ in plant if t > raise_t and h >= 0.95), None)
+# The plant's distance at each event: its first sample at or after the event's time.
+for e in events:
+    after = [x for t, _, x in plant if t >= e["t"] - 1e-9]
+    e["distance_m"] = after[0] if after else None
 print(json.dumps({"events": events, "raise_t": raise_t, "reach_t": reach}))
 "#;
 
@@ -175,6 +179,29 @@ fn the_shipped_scenarios_pass_and_independent_readers_agree() -> Result<()> {
             && faults[0].starts_with("reboot started")
             && faults[1].starts_with("restarted ended"),
         "{faults:?}"
+    );
+    // The radar's fault window opens at 60 m and closes at 90 m of the plant's own distance.
+    let radar = py(RECORDING, &dir.path().join("rec/radar-loss.mcap"))?;
+    let edges: Vec<(String, f64)> = radar["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "fault_injected")
+        .map(|e| {
+            (
+                e["detail"].as_str().unwrap().to_string(),
+                e["distance_m"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    ensure!(edges.len() == 2, "{edges:?}");
+    ensure!(
+        edges[0].0.starts_with("radar lost started") && (60.0..60.1).contains(&edges[0].1),
+        "{edges:?}"
+    );
+    ensure!(
+        edges[1].0.starts_with("radar lost ended") && (90.0..90.1).contains(&edges[1].1),
+        "{edges:?}"
     );
     Ok(())
 }

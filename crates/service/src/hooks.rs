@@ -1,37 +1,15 @@
-//! What a scenario ([`crate::scenario`]) does to a run while it runs: the operator's timeline
-//! and node faults (the emulated ECU killed and restarted). Pure data; the in-process pump of
-//! [`crate::run`] carries it out at the start of each step and records every action as a
-//! `/run/events` record (`operator`, `fault_injected`).
+//! What a scenario ([`crate::scenario`]) does to a run while it runs: the operator's timeline,
+//! node faults (the emulated ECU killed and restarted) and signal and frame faults
+//! ([`crate::faults`]). Pure data; the in-process pump of [`crate::run`] carries it out at the
+//! start of each step (the faults on every frame between plant and ECU) and records every
+//! action as a `/run/events` record (`operator`, `fault_injected`).
 
+use crate::faults::FaultSpec;
 use hitchbench_ecu::OperatorSettings;
 
 /// When an action fires: at a simulated time or a travelled distance (the first step that
-/// reaches it).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Trigger {
-    /// Simulated time [s].
-    TimeS(f64),
-    /// Distance travelled by the rear axle [m].
-    DistanceM(f64),
-}
-
-impl Trigger {
-    /// Whether a step at `t_s` with the tractor at `distance_m` has reached it.
-    pub fn reached(self, t_s: f64, distance_m: f64) -> bool {
-        match self {
-            Trigger::TimeS(t) => t_s >= t,
-            Trigger::DistanceM(d) => distance_m >= d,
-        }
-    }
-
-    /// `at 12 s` / `at 40 m`.
-    pub fn describe(self) -> String {
-        match self {
-            Trigger::TimeS(t) => format!("at {t} s"),
-            Trigger::DistanceM(d) => format!("at {d} m"),
-        }
-    }
-}
+/// reaches it); the fault windows' edges are the same.
+pub use crate::faults::Trigger;
 
 /// What happens.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,11 +44,13 @@ pub struct TimedAction {
 pub struct RunHooks {
     /// In file order; each fires once, at the first step that reaches its trigger.
     pub timeline: Vec<TimedAction>,
+    /// Signal and frame faults on the frames between plant and ECU.
+    pub faults: Vec<FaultSpec>,
 }
 
 impl RunHooks {
     /// Whether there is nothing to do.
     pub fn is_empty(&self) -> bool {
-        self.timeline.is_empty()
+        self.timeline.is_empty() && self.faults.is_empty()
     }
 }

@@ -22,6 +22,7 @@ use crate::clock::{
     sleep_until_ns,
 };
 use crate::config::RunConfig;
+use crate::faults::FaultInjector;
 use crate::hooks::{Action, RunHooks};
 use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
 use crate::recording::{EcuState, PlantState, RunChannels};
@@ -30,7 +31,9 @@ use crate::summary::{RunSummary, SummaryAcc};
 use hdrhistogram::Histogram;
 use hitchbench_can::address_claim::{ECU_NAME, PLANT_NAME, Started, plant_secondary_name};
 use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};
-use hitchbench_can::{AnyBus, Bus, BusError, BusEvent, ClaimEvent, Frame, InvalidCounts};
+use hitchbench_can::{
+    AnyBus, Bus, BusError, BusEvent, ClaimEvent, Direction, Frame, InvalidCounts,
+};
 use hitchbench_ecu::adapter::{AdapterError, ClockMode as EcuClock, EcuEvent, EcuNode};
 use hitchbench_plant::plant::Plant;
 use hitchbench_record::{
@@ -182,6 +185,9 @@ pub enum ServiceError {
         "a scenario's timeline and node faults run in process (virtual lockstep on the in-memory bus) only, not yet on --iface or in real time"
     )]
     HooksInProcessOnly,
+    /// A scenario's faults do not fit the run's signal map.
+    #[error("faults: {0}")]
+    Faults(#[from] crate::faults::FaultError),
     /// One of the bench's J1939 addresses is taken ([`crate::claim`]).
     #[error(
         "address claim of the {who} on {iface}: {event}; stopping (another node uses the signal map's address: check the bus, or change plant_address / ecu_address in the map)"
@@ -663,6 +669,11 @@ fn pump_in_process(
     let mut fired = vec![false; hooks.timeline.len()];
     let mut operator = ecu.as_ref().map(|e| *e.operator());
     let mut distance_m = node.plant().last_outputs().distance_m;
+    let mut faults = if hooks.faults.is_empty() {
+        None
+    } else {
+        Some(FaultInjector::new(hooks.faults.clone(), &ctx.cfg.codec)?)
+    };
     loop {
         if !hooks.timeline.is_empty() {
             let t_s = node.time_of(k);
@@ -717,26 +728,59 @@ fn pump_in_process(
                 ctx.ch.event(log, RunEvent::new(kind, detail));
             }
         }
+        // Frames a fault held back (delay, reorder) whose time has come, before this step's.
+        let mut held = Vec::new();
+        if let Some(inj) = faults.as_mut() {
+            let t_s = node.time_of(k);
+            inj.advance(t_s, distance_m);
+            held = inj.due(t_s);
+            record_fault_events(ctx, inj);
+        }
+        for (dir, f) in held {
+            let t_s = node.time_of(k);
+            let log = ctx.log_ns(t_s);
+            match dir {
+                Direction::PlantToEcu => {
+                    if let Some(e) = ecu.as_mut()
+                        && let Some(answer) = e.on_frame(&f, t_s)?
+                    {
+                        deliver_to_plant(node, &mut faults, ctx, log, t_s, distance_m, answer);
+                    }
+                }
+                Direction::EcuToPlant => {
+                    ctx.ch.frame(CanDirection::Rx, log, &f, None);
+                    node.on_frame(&f, t_s);
+                }
+            }
+        }
         let out = node.step(k)?;
         distance_m = out.outputs.distance_m;
         let log = ctx.log_ns(out.t_s);
         for f in &out.frames {
+            // /can/tx: what the plant sent; the ECU gets it through the faults.
             ctx.ch.frame(CanDirection::Tx, log, f, None);
-            if let Some(e) = ecu.as_mut()
-                && let Some(answer) = e.on_frame(f, out.t_s)?
-            {
-                ctx.ch.frame(CanDirection::Rx, log, &answer, None);
-                node.on_frame(&answer, out.t_s);
-                if let Some(ack) = e.take_ack() {
-                    ctx.ch.frame(CanDirection::Rx, log, &ack, None);
-                    node.on_frame(&ack, out.t_s);
-                }
-                if ctx.ch.is_recorded()
-                    && let Some(o) = e.last_outputs()
+            let to_ecu = match faults.as_mut() {
+                Some(inj) => inj.process(Direction::PlantToEcu, *f, out.t_s, distance_m),
+                None => vec![*f],
+            };
+            for f in to_ecu {
+                if let Some(e) = ecu.as_mut()
+                    && let Some(answer) = e.on_frame(&f, out.t_s)?
                 {
-                    ctx.ch.ecu_state(log, &EcuState::new(out.t_s, o));
+                    deliver_to_plant(node, &mut faults, ctx, log, out.t_s, distance_m, answer);
+                    if let Some(ack) = e.take_ack() {
+                        deliver_to_plant(node, &mut faults, ctx, log, out.t_s, distance_m, ack);
+                    }
+                    if ctx.ch.is_recorded()
+                        && let Some(o) = e.last_outputs()
+                    {
+                        ctx.ch.ecu_state(log, &EcuState::new(out.t_s, o));
+                    }
                 }
             }
+        }
+        if let Some(inj) = faults.as_mut() {
+            record_fault_events(ctx, inj);
         }
         if let Some(e) = ecu.as_mut() {
             record_ecu_events(&ctx.ch, log, out.t_s, e.take_events());
@@ -748,6 +792,47 @@ fn pump_in_process(
             return Ok(end);
         }
         k += 1;
+    }
+}
+
+/// An ECU frame on its way to the plant: through the faults, then recorded as `/can/rx` (what
+/// the plant received) and handed to the plant node.
+fn deliver_to_plant(
+    node: &mut PlantNode,
+    faults: &mut Option<FaultInjector>,
+    ctx: &mut Ctx<'_>,
+    log: u64,
+    t_s: f64,
+    distance_m: f64,
+    frame: Frame,
+) {
+    let frames = match faults.as_mut() {
+        Some(inj) => inj.process(Direction::EcuToPlant, frame, t_s, distance_m),
+        None => vec![frame],
+    };
+    for f in frames {
+        ctx.ch.frame(CanDirection::Rx, log, &f, None);
+        node.on_frame(&f, t_s);
+    }
+}
+
+/// The fault windows' starts and ends as `fault_injected` events (`<name> started: ...`).
+fn record_fault_events(ctx: &mut Ctx<'_>, inj: &mut FaultInjector) {
+    for e in inj.take_events() {
+        ctx.ch.event(
+            ctx.log_ns(e.time_s),
+            RunEvent::new(
+                EventKind::FaultInjected,
+                format!(
+                    "{} {}: {} (at {:.3} s, {:.3} m)",
+                    e.name,
+                    e.edge.as_str(),
+                    e.description,
+                    e.time_s,
+                    e.distance_m
+                ),
+            ),
+        );
     }
 }
 

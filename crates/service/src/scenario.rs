@@ -25,6 +25,13 @@
 //! ecu = "kill"                        # node fault: "kill" stops the emulated ECU, "start"
 //!                                     # starts it again from its configuration
 //!
+//! [[fault]]                           # signal and frame faults on a window: crate::faults
+//! name = "radar lost"
+//! kind = "not_available"
+//! signal = "ground_speed_mps"
+//! from_m = 60.0
+//! to_m = 90.0
+//!
 //! [[check]]
 //! name = "raised within 3 s"
 //! kind = "reach"                      # some sample of `signal` meets `op value` within
@@ -32,7 +39,8 @@
 //! op = ">="
 //! value = 0.95
 //! within_s = 3.0
-//! after = "raise"
+//! after = "raise"                     # a timeline entry, a fault (its start) or
+//!                                     #   `<fault>.end` (its end)
 //! [[check]]
 //! kind = "any"                        # some sample of the window meets `op value`
 //! signal = "draft_n"
@@ -287,6 +295,10 @@ struct Raw {
     timeline: Vec<RawTimeline>,
     #[serde(default)]
     check: Vec<RawCheck>,
+    /// Read by [`crate::faults::parse_faults`].
+    #[serde(default)]
+    #[allow(dead_code)]
+    fault: Vec<toml::Value>,
 }
 
 #[derive(Deserialize)]
@@ -562,6 +574,17 @@ impl Scenario {
             });
         }
 
+        // Faults on the frames between plant and ECU.
+        let faults =
+            crate::faults::parse_faults(text, &origin, &cfg.codec).map_err(|e| match e {
+                crate::faults::FaultError::Parse { at, what } => {
+                    ScenarioError::Invalid { at, message: what }
+                }
+                other => ScenarioError::Invalid {
+                    at: origin.clone(),
+                    message: other.to_string(),
+                },
+            })?;
         // Checks.
         let signals = signal_names(&cfg).map_err(|e| ScenarioError::Run {
             name: name.clone(),
@@ -569,7 +592,14 @@ impl Scenario {
         })?;
         let scores = score_names();
         let events: Vec<&str> = EventKind::ALL.iter().map(|k| k.as_str()).collect();
-        let entries: Vec<&str> = timeline.iter().map(|t| t.name.as_str()).collect();
+        // `after` names a timeline entry, a fault (its start) or `<fault>.end` (its end).
+        let fault_ends: Vec<String> = faults.iter().map(|f| format!("{}.end", f.name)).collect();
+        let entries: Vec<&str> = timeline
+            .iter()
+            .map(|t| t.name.as_str())
+            .chain(faults.iter().map(|f| f.name.as_str()))
+            .chain(fault_ends.iter().map(String::as_str))
+            .collect();
         let mut checks = Vec::new();
         for (i, c) in raw.check.iter().enumerate() {
             let label = c
@@ -784,7 +814,7 @@ impl Scenario {
             description: head.description.clone().unwrap_or_default(),
             path: path.to_path_buf(),
             cfg,
-            hooks: RunHooks { timeline },
+            hooks: RunHooks { timeline, faults },
             checks,
         })
     }
@@ -989,6 +1019,15 @@ impl Recorded {
 
     /// When the timeline entry `name` fired (its `operator` or `fault_injected` event).
     fn entry_time(&self, name: &str) -> Option<f64> {
+        if let Some(fault) = name.strip_suffix(".end") {
+            let end = self.events.iter().find_map(|(t, kind, detail)| {
+                (kind == "fault_injected" && detail.starts_with(&format!("{fault} ended:")))
+                    .then_some(*t)
+            });
+            if end.is_some() {
+                return end;
+            }
+        }
         self.events.iter().find_map(|(t, kind, detail)| {
             ((kind == "operator" || kind == "fault_injected")
                 && (detail.starts_with(&format!("{name}:"))

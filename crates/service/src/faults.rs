@@ -55,8 +55,7 @@ use crate::config::locate;
 use hitchbench_can::codec::{ByteOrder, MissingRule, SignalDef};
 use hitchbench_can::{BenchSignal, Frame, J1939Id, MappedCodec};
 use hitchbench_files::ShortF64;
-use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::{RngCore, SeedableRng};
+use hitchbench_plant::field::events::Normals;
 use serde::Deserialize;
 use std::collections::VecDeque;
 use std::fmt;
@@ -760,7 +759,7 @@ fn resolve_kind(spec: &FaultSpec, codec: &MappedCodec) -> Result<Active, Bad> {
                     format!("std_dev must be a finite number >= 0, not {std_dev}"),
                 ));
             }
-            rng = Some(Normals::new(*seed));
+            rng = Some(Normals::from_seed(*seed));
         }
         FaultKind::Spike {
             value, duration_s, ..
@@ -832,7 +831,7 @@ fn resolve_kind(spec: &FaultSpec, codec: &MappedCodec) -> Result<Active, Bad> {
                 if !(1..=64).contains(count) {
                     return Err(bad("count", format!("count must be 1..=64, not {count}")));
                 }
-                rng = Some(Normals::new(*seed));
+                rng = Some(Normals::from_seed(*seed));
             }
         },
         FaultKind::WrongSourceAddress { .. } if !(def.extended && def.j1939) => {
@@ -925,50 +924,18 @@ fn unknown_message(name: &str, codec: &MappedCodec) -> String {
     )
 }
 
-/// Standard normal numbers (and raw words) from a ChaCha8 stream (Box-Muller, both outputs
-/// used), as the plant's soil fluctuation draws them.
-#[derive(Debug)]
-struct Normals {
-    rng: ChaCha8Rng,
-    spare: Option<f64>,
-}
-
-impl Normals {
-    fn new(seed: u64) -> Self {
-        let mut bytes = [0u8; 32];
-        if let Some(head) = bytes.get_mut(..8) {
-            head.copy_from_slice(&seed.to_le_bytes());
-        }
-        Normals {
-            rng: ChaCha8Rng::from_seed(bytes),
-            spare: None,
-        }
+/// `count` distinct bit positions below `bits` (partial Fisher-Yates) from `rng`.
+fn distinct_bits(rng: &mut Normals, count: u32, bits: usize) -> u64 {
+    let mut pos: [u8; 64] = std::array::from_fn(|i| i as u8);
+    let n = bits.min(64);
+    let k = (count as usize).min(n);
+    let mut mask = 0u64;
+    for i in 0..k {
+        let j = i + (rng.next_u64() % (n - i) as u64) as usize;
+        pos.swap(i, j);
+        mask |= 1u64 << pos.get(i).copied().unwrap_or(0);
     }
-    fn uniform(&mut self) -> f64 {
-        ((self.rng.next_u64() >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-    fn normal(&mut self) -> f64 {
-        if let Some(s) = self.spare.take() {
-            return s;
-        }
-        let r = (-2.0 * self.uniform().ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * self.uniform()).sin_cos();
-        self.spare = Some(r * s);
-        r * c
-    }
-    /// `count` distinct bit positions below `bits` (partial Fisher-Yates).
-    fn distinct_bits(&mut self, count: u32, bits: usize) -> u64 {
-        let mut pos: [u8; 64] = std::array::from_fn(|i| i as u8);
-        let n = bits.min(64);
-        let k = (count as usize).min(n);
-        let mut mask = 0u64;
-        for i in 0..k {
-            let j = i + (self.rng.next_u64() % (n - i) as u64) as usize;
-            pos.swap(i, j);
-            mask |= 1u64 << pos.get(i).copied().unwrap_or(0);
-        }
-        mask
-    }
+    mask
 }
 
 impl FaultInjector {
@@ -1218,9 +1185,10 @@ impl FaultInjector {
                 let nbits = f.len() * 8;
                 let mut mask = match bits {
                     BitCorruption::Mask(m) => *m,
-                    BitCorruption::Random { count, .. } => {
-                        a.rng.as_mut().map_or(0, |r| r.distinct_bits(*count, nbits))
-                    }
+                    BitCorruption::Random { count, .. } => a
+                        .rng
+                        .as_mut()
+                        .map_or(0, |r| distinct_bits(r, *count, nbits)),
                 };
                 if nbits < 64 {
                     mask &= (1u64 << nbits) - 1;

@@ -142,16 +142,14 @@ impl Fluctuation {
             }
         }
         let intervals = ((length_m / spacing_m).ceil() as usize).max(1);
-        let mut seed_bytes = [0u8; 32];
-        seed_bytes[..8].copy_from_slice(&seed.to_le_bytes());
-        let mut normals = Normals::new(ChaCha8Rng::from_seed(seed_bytes));
+        let mut normals = Normals::from_seed(seed);
         let phi = (-spacing_m / lc).exp();
         let gain = (1.0 - phi * phi).sqrt();
-        let mut n = normals.next();
+        let mut n = normals.normal();
         let mut values = Vec::with_capacity(intervals + 1);
         values.push(n as f32);
         for _ in 0..intervals {
-            n = phi * n + gain * normals.next();
+            n = phi * n + gain * normals.normal();
             values.push(n as f32);
         }
         Ok(Fluctuation {
@@ -249,23 +247,38 @@ impl Fluctuation {
     }
 }
 
-/// Standard normal numbers from a ChaCha8 stream (Box-Muller, both outputs used).
-struct Normals {
+/// Standard normal numbers (and raw words) from a ChaCha8 stream seeded by a `u64` (its
+/// little-endian bytes, the rest zero): Box-Muller, both outputs used. Shared by the soil
+/// fluctuation and the bench's seeded faults (`hitchbench_service::faults`).
+#[derive(Debug, Clone)]
+pub struct Normals {
     rng: ChaCha8Rng,
     spare: Option<f64>,
 }
 
 impl Normals {
-    fn new(rng: ChaCha8Rng) -> Self {
-        Normals { rng, spare: None }
+    /// The stream of `seed`.
+    pub fn from_seed(seed: u64) -> Self {
+        let mut seed_bytes = [0u8; 32];
+        seed_bytes[..8].copy_from_slice(&seed.to_le_bytes());
+        Normals {
+            rng: ChaCha8Rng::from_seed(seed_bytes),
+            spare: None,
+        }
+    }
+
+    /// The next raw 64-bit word.
+    pub fn next_u64(&mut self) -> u64 {
+        self.rng.next_u64()
     }
 
     /// Uniform in (0, 1] from the top 53 bits of one output.
-    fn uniform(&mut self) -> f64 {
+    pub fn uniform(&mut self) -> f64 {
         ((self.rng.next_u64() >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    fn next(&mut self) -> f64 {
+    /// The next standard normal number.
+    pub fn normal(&mut self) -> f64 {
         if let Some(s) = self.spare.take() {
             return s;
         }

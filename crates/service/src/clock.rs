@@ -2,13 +2,12 @@
 //!
 //! - [`Schedule`] and [`LatenessStats`] are sans-IO: they turn wake-up and finish times (ns on a
 //!   monotonic clock, handed in) into cycle indices, lateness and overrun counts.
-//! - [`run_periodic`] is the real-time driver: it runs a cycle function on the calling thread
-//!   (meant to be a dedicated thread) at absolute deadlines with `clock_nanosleep(CLOCK_MONOTONIC,
-//!   TIMER_ABSTIME)`, so that sleep error never accumulates; [`RtOptions`] asks for SCHED_FIFO
-//!   and `mlockall` where permitted and warns clearly where not.
+//! - [`sleep_until_ns`] sleeps to an absolute deadline with `clock_nanosleep(CLOCK_MONOTONIC,
+//!   TIMER_ABSTIME)`, so that sleep error never accumulates: the real-time loop of
+//!   [`crate::run`] drives a [`Schedule`] with it on a dedicated thread; [`RtOptions`] asks for
+//!   SCHED_FIFO and `mlockall` where permitted and warns clearly where not.
 
 use hdrhistogram::Histogram;
-use std::ops::ControlFlow;
 
 /// Absolute-deadline schedule: cycle `k` is due at `start_ns + k * period_ns`.
 ///
@@ -253,25 +252,6 @@ pub fn sleep_until_ns(deadline_ns: u64) {
         };
         if rc != libc::EINTR {
             break;
-        }
-    }
-}
-
-/// Run `cycle` every `period_ns` on absolute deadlines on the calling thread until it returns
-/// `ControlFlow::Break`. Returns the loop's statistics.
-pub fn run_periodic<F>(period_ns: u64, mut cycle: F) -> LatenessStats
-where
-    F: FnMut(&CycleTiming) -> ControlFlow<()>,
-{
-    let mut schedule = Schedule::new(monotonic_now_ns() + period_ns, period_ns);
-    let mut stats = LatenessStats::new();
-    loop {
-        sleep_until_ns(schedule.next_deadline_ns());
-        let timing = schedule.on_wake(monotonic_now_ns());
-        let flow = cycle(&timing);
-        stats.record(&timing, monotonic_now_ns(), schedule.period_ns());
-        if flow.is_break() {
-            return stats;
         }
     }
 }

@@ -16,7 +16,9 @@ pub const DEFAULT_SUITE: &str = "bench-configs/scenarios";
 pub struct Args {
     /// Scenario files or folders of them (`*.toml`, sorted by name); default the standard suite.
     pub scenarios: Vec<PathBuf>,
-    /// SocketCAN interface (not yet: scenarios run in process).
+    /// SocketCAN interface: plant and emulated ECU in virtual lockstep over it, each on its own
+    /// socket, one scenario at a time (signal and frame faults only: an operator timeline or an
+    /// ECU reboot is refused there so far).
     #[arg(long)]
     pub iface: Option<String>,
     /// Write the verdicts as JUnit XML here (one test suite per scenario, a test case per check).
@@ -72,11 +74,6 @@ fn scenario_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.iface.is_some() {
-        bail!(
-            "--iface: scenarios run in process only so far (the timeline and the node faults are applied by the in-process pump)"
-        );
-    }
     if args.jobs == Some(0) {
         bail!("--jobs 0: at least one");
     }
@@ -137,7 +134,7 @@ pub fn run(args: Args) -> Result<()> {
 
     let base = RunOptions {
         clock: ClockMode::Lockstep,
-        iface: None,
+        iface: args.iface.clone(),
         allow_tx: false,
         out: None,
         overwrite: args.force,
@@ -151,10 +148,14 @@ pub fn run(args: Args) -> Result<()> {
         progress: None,
         hooks: Default::default(),
     };
-    let threads = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, scenarios.len().max(1));
+    // One bus: one scenario at a time on it.
+    let threads = if args.iface.is_some() {
+        1
+    } else {
+        args.jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .clamp(1, scenarios.len().max(1))
+    };
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<ScenarioResult>>> = Mutex::new(vec![None; scenarios.len()]);
     let wall = std::time::Instant::now();

@@ -6,6 +6,7 @@ mod can_layer;
 mod ecu;
 mod harness;
 mod replay;
+mod scenario;
 mod service;
 mod smoke;
 mod trust;
@@ -17,6 +18,7 @@ fn main() {
         ecu::cases(),
         service::cases(),
         replay::cases(),
+        scenario::cases(),
         bus::cases(),
         trust::cases(),
     ]);

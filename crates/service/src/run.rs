@@ -180,9 +180,9 @@ pub enum ServiceError {
     /// A thread panicked.
     #[error("the {0} thread panicked")]
     Panic(&'static str),
-    /// A scenario's timeline or faults on a bus or in real time (not built yet).
+    /// A scenario's timeline on a bus, or its hooks in real time (not built yet).
     #[error(
-        "a scenario's timeline and node faults run in process (virtual lockstep on the in-memory bus) only, not yet on --iface or in real time"
+        "a scenario's operator timeline and ECU reboots run in process (virtual lockstep on the in-memory bus) only, its faults also in virtual lockstep on --iface; not in real time"
     )]
     HooksInProcessOnly,
     /// A scenario's faults do not fit the run's signal map.
@@ -568,7 +568,10 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         )?),
         None => None,
     };
-    if !opts.hooks.is_empty() && (opts.clock != ClockMode::Lockstep || opts.iface.is_some()) {
+    let on_bus = opts.iface.is_some();
+    if (!opts.hooks.is_empty() && opts.clock != ClockMode::Lockstep)
+        || (on_bus && !opts.hooks.timeline.is_empty())
+    {
         drop(ctx);
         if let Some(r) = recorder {
             let _ = r.finish();
@@ -580,7 +583,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
             pump_in_process(&mut node, ecu, &mut ctx, &opts.hooks).map(|r| (r, None, Vec::new()))
         }
         (ClockMode::Lockstep, Some(iface)) => {
-            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx)
+            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx, &opts.hooks)
                 .map(|r| (r, None, Vec::new()))
         }
         (ClockMode::Realtime, iface) => realtime(node, ecu, &mut ctx, iface.as_deref(), opts),
@@ -874,7 +877,13 @@ fn lockstep_process(
     ctx: &mut Ctx<'_>,
     iface: &str,
     allow_tx: bool,
+    hooks: &RunHooks,
 ) -> Result<String, ServiceError> {
+    let mut faults = if hooks.faults.is_empty() {
+        None
+    } else {
+        Some(FaultInjector::new(hooks.faults.clone(), &ctx.cfg.codec)?)
+    };
     let rt = runtime()?;
     rt.block_on(async {
         let bus = open_bus(iface, allow_tx)?;
@@ -906,7 +915,7 @@ fn lockstep_process(
         };
         let watch = Watch::new(Claimant::Plant, &plant_claim, iface);
         let plant_fut = async {
-            let r = lockstep_on_bus(&bus, node, ctx, Some(watch)).await;
+            let r = lockstep_on_bus(&bus, node, ctx, Some(watch), faults.as_mut()).await;
             let _ = stop_tx.send(true);
             r
         };
@@ -966,8 +975,10 @@ async fn lockstep_on_bus<B: Bus>(
     node: &mut PlantNode,
     ctx: &mut Ctx<'_>,
     mut watch: Option<Watch>,
+    mut faults: Option<&mut FaultInjector>,
 ) -> Result<String, ServiceError> {
     let wait = Duration::from_secs_f64(ctx.cfg.run.lockstep_answer_timeout_s);
+    let mut distance_m = node.plant().last_outputs().distance_m;
     let mut k = 0u64;
     let mut last_answer: Option<SystemTime> = None;
     // Outages and counters are wall-clock things: seconds since the driver started.
@@ -975,9 +986,38 @@ async fn lockstep_on_bus<B: Bus>(
     let wall0 = Instant::now();
     let wall_s = || wall0.elapsed().as_secs_f64();
     loop {
+        // A scenario's faults: the plant's frames go on the bus as the faults leave them, the
+        // ECU's reach the node through them (frames held back are sent or delivered when due).
+        let mut to_plant: Vec<Frame> = Vec::new();
+        let mut send: Vec<Frame> = Vec::new();
+        if let Some(inj) = faults.as_deref_mut() {
+            let t_s = node.time_of(k);
+            inj.advance(t_s, distance_m);
+            for (dir, f) in inj.due(t_s) {
+                match dir {
+                    Direction::PlantToEcu => send.push(f),
+                    Direction::EcuToPlant => to_plant.push(f),
+                }
+            }
+            record_fault_events(ctx, inj);
+        }
         let out = node.step(k)?;
+        distance_m = out.outputs.distance_m;
         let log = ctx.log_ns(out.t_s);
-        for (i, f) in out.frames.iter().enumerate() {
+        for f in to_plant {
+            ctx.ch.frame(CanDirection::Rx, log, &f, None);
+            node.on_frame(&f, out.t_s);
+        }
+        match faults.as_deref_mut() {
+            Some(inj) => {
+                for f in &out.frames {
+                    send.extend(inj.process(Direction::PlantToEcu, *f, out.t_s, distance_m));
+                }
+                record_fault_events(ctx, inj);
+            }
+            None => send.extend_from_slice(&out.frames),
+        }
+        for (i, f) in send.iter().enumerate() {
             match send_frame(bus, f).await? {
                 Ok(()) => {
                     if i == 0
@@ -1026,7 +1066,14 @@ async fn lockstep_on_bus<B: Bus>(
                             continue;
                         }
                     }
-                    let command = node.on_frame(&frame, out.t_s);
+                    let delivered = match faults.as_deref_mut() {
+                        Some(inj) => inj.process(Direction::EcuToPlant, frame, out.t_s, distance_m),
+                        None => vec![frame],
+                    };
+                    let mut command = false;
+                    for f in &delivered {
+                        command |= node.on_frame(f, out.t_s);
+                    }
                     if command {
                         last_answer = Some(timestamp);
                     }

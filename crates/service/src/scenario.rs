@@ -819,8 +819,8 @@ impl Scenario {
         })
     }
 
-    /// Runs the scenario in process, recorded to `out`, and evaluates its checks on the
-    /// recording.
+    /// Runs the scenario in virtual lockstep (in process, or on `base.iface`), recorded to
+    /// `out`, and evaluates its checks on the recording.
     pub fn run(&self, out: &Path, base: &RunOptions) -> ScenarioResult {
         let start = std::time::Instant::now();
         let mut result = ScenarioResult {
@@ -837,7 +837,6 @@ impl Scenario {
         };
         let opts = RunOptions {
             clock: ClockMode::Lockstep,
-            iface: None,
             out: Some(out.to_path_buf()),
             hooks: self.hooks.clone(),
             ..base.clone()

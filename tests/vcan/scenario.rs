@@ -1,0 +1,116 @@
+//! Scenario cases (issue 16): `hitchbench test --iface` runs a scenario's frame faults in
+//! virtual lockstep over a real vcan; candump (can-utils, an independent observer) shows the
+//! frames as the faults left them, and the recording holds the fault windows as events.
+
+use std::process::Stdio;
+use std::time::Duration;
+
+use anyhow::{Context, Result, ensure};
+
+use crate::harness::{Background, Case, Env};
+
+pub fn cases() -> Vec<Case> {
+    vec![Case {
+        name: "scenario::frame_faults_on_vcan_show_in_candump",
+        run: frame_faults_on_vcan_show_in_candump,
+    }]
+}
+
+/// Source address (low byte of the 29-bit id) and PGN of a candump `ID#DATA` frame.
+fn sa_pgn(frame: &str) -> Option<(u8, u32)> {
+    let (id, _) = frame.split_once('#')?;
+    let id = u32::from_str_radix(id, 16).ok()?;
+    let pf = (id >> 16) & 0xFF;
+    let pgn = if pf < 240 {
+        (id >> 8) & 0x3FF00
+    } else {
+        (id >> 8) & 0x3FFFF
+    };
+    Some(((id & 0xFF) as u8, pgn))
+}
+
+fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
+    // Rear Hitch Status (PGN 65093) from source address 0x55 instead of 0xF0 for the whole run;
+    // every 3rd Wheel-based Speed and Distance frame (PGN 65096) dropped. Embedded run (no file
+    // paths: the VM sees only the work folder); 5 s of answer timeout for the TCG VM.
+    let scenario = env.work_dir.join("faults.toml");
+    std::fs::write(
+        &scenario,
+        "[scenario]\nduration_s = 2.0\n\n\
+         [[fault]]\nname = \"rhs from 0x55\"\nkind = \"wrong_source_address\"\n\
+         message = \"RearHitchStatus\"\nsource_address = 0x55\n\n\
+         [[fault]]\nname = \"wbsd every 3rd\"\nkind = \"drop_every_nth\"\n\
+         message = \"WheelBasedSpeedDistance\"\nn = 3\n\n\
+         [[check]]\nkind = \"event\"\nevent = \"fault_injected\"\n",
+    )?;
+    let dump = env.candump(&["00FE4500:00FFFF00", "00FE4800:00FFFF00"], "candump.log")?;
+    let out_dir = env.work_dir.join("rec");
+    let mut run = Background::new(
+        "hitchbench test",
+        env.command(&env.hitchbench)
+            .args(["test", "--json", "--iface", &env.iface, "--out-dir"])
+            .arg(&out_dir)
+            .arg(&scenario)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .context("spawn hitchbench test")?,
+    );
+    let out = run.wait_with_output(Duration::from_secs(120))?;
+    std::thread::sleep(Duration::from_millis(500));
+    let lines = dump.stop()?;
+    ensure!(
+        out.status.success(),
+        "hitchbench test failed ({}): {}\n{}",
+        out.status,
+        out.stderr,
+        out.stdout
+    );
+    let v: serde_json::Value = serde_json::from_str(out.stdout.trim())
+        .with_context(|| format!("test output: {}", out.stdout))?;
+    // Steps at t = 0, 0.01, ..., sim_time_s.
+    let steps = (v["scenarios"][0]["sim_time_s"].as_f64().unwrap_or(0.0) / 0.01).round() as u64 + 1;
+    ensure!(steps >= 200, "{v}");
+    // The 0.1 s messages go once every 10 steps: slots at t = 0, 0.1, ..., 2.0 s.
+    let slots = steps.div_ceil(10);
+    let (mut rhs_f0, mut rhs_55, mut wbsd) = (0u64, 0u64, 0u64);
+    for l in &lines {
+        match sa_pgn(&l.frame) {
+            Some((0xF0, 65093)) => rhs_f0 += 1,
+            Some((0x55, 65093)) => rhs_55 += 1,
+            Some((0xF0, 65096)) => wbsd += 1,
+            _ => {}
+        }
+    }
+    ensure!(
+        rhs_f0 == 0 && rhs_55 == slots,
+        "Rear Hitch Status: {rhs_f0} from 0xF0, {rhs_55} from 0x55, {slots} slots"
+    );
+    // Frames 3, 6, 9, ... of the window dropped.
+    ensure!(
+        wbsd == slots - slots / 3,
+        "Wheel-based speed: {wbsd} of {slots} slots (expected {})",
+        slots - slots / 3
+    );
+    // The recording holds the two fault windows as events.
+    let rec = out_dir.join("faults.mcap");
+    let r = hitchbench_record::RecordingReader::open(&rec)?;
+    let mut started = Vec::new();
+    r.for_each_message(&["/run/events"], |m| {
+        if let Ok(e) = serde_json::from_slice::<serde_json::Value>(&m.data)
+            && e["kind"] == "fault_injected"
+        {
+            started.push(e["detail"].as_str().unwrap_or("").to_string());
+        }
+    });
+    ensure!(
+        started
+            .iter()
+            .any(|d| d.starts_with("rhs from 0x55 started"))
+            && started
+                .iter()
+                .any(|d| d.starts_with("wbsd every 3rd started")),
+        "{started:?}"
+    );
+    Ok(())
+}

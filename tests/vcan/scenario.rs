@@ -41,9 +41,24 @@ fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
          message = \"RearHitchStatus\"\nsource_address = 0x55\n\n\
          [[fault]]\nname = \"wbsd every 3rd\"\nkind = \"drop_every_nth\"\n\
          message = \"WheelBasedSpeedDistance\"\nn = 3\n\n\
+         [[fault]]\nname = \"rhs late\"\nkind = \"delay\"\n\
+         message = \"RearHitchStatus\"\ndelay_s = 0.05\n\n\
+         [[fault]]\nname = \"gbsd twice\"\nkind = \"duplicate\"\n\
+         message = \"GroundBasedSpeedDistance\"\n\n\
+         [[fault]]\nname = \"mss short\"\nkind = \"wrong_dlc\"\n\
+         message = \"MachineSelectedSpeed\"\ndlc = 4\n\n\
          [[check]]\nkind = \"event\"\nevent = \"fault_injected\"\n",
     )?;
-    let dump = env.candump(&["00FE4500:00FFFF00", "00FE4800:00FFFF00"], "candump.log")?;
+    let dump = env.candump(
+        &[
+            "00FE4500:00FFFF00",
+            "00FE4800:00FFFF00",
+            "00FE4900:00FFFF00",
+            "00F02200:00FFFF00",
+            "00FF11F0:00FFFFFF",
+        ],
+        "candump.log",
+    )?;
     let out_dir = env.work_dir.join("rec");
     let mut run = Background::new(
         "hitchbench test",
@@ -73,17 +88,57 @@ fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
     ensure!(steps >= 200, "{v}");
     // The 0.1 s messages go once every 10 steps: slots at t = 0, 0.1, ..., 2.0 s.
     let slots = steps.div_ceil(10);
-    let (mut rhs_f0, mut rhs_55, mut wbsd) = (0u64, 0u64, 0u64);
+    let (mut rhs_f0, mut rhs_55, mut wbsd, mut gbsd) = (0u64, 0u64, 0u64, 0u64);
+    let mut mss_lens = Vec::new();
+    // The step of the last tick before each frame (the tick's first 4 bytes, little endian):
+    // a 0.05 s delay moves Rear Hitch Status 5 steps later than the undelayed wheel speed.
+    let mut tick: Option<u32> = None;
+    let (mut rhs_steps, mut wbsd_steps) = (Vec::new(), Vec::new());
     for l in &lines {
+        let data = l.frame.split_once('#').map_or("", |(_, d)| d);
         match sa_pgn(&l.frame) {
+            Some((0xF0, 0xFF11)) => {
+                tick = (data.len() >= 8)
+                    .then(|| u32::from_str_radix(&data[..8], 16).ok())
+                    .flatten()
+                    .map(u32::swap_bytes);
+            }
             Some((0xF0, 65093)) => rhs_f0 += 1,
-            Some((0x55, 65093)) => rhs_55 += 1,
-            Some((0xF0, 65096)) => wbsd += 1,
+            Some((0x55, 65093)) => {
+                rhs_55 += 1;
+                rhs_steps.extend(tick);
+            }
+            Some((0xF0, 65096)) => {
+                wbsd += 1;
+                wbsd_steps.extend(tick);
+            }
+            Some((0xF0, 65097)) => gbsd += 1,
+            Some((0xF0, 61474)) => mss_lens.push(data.len() / 2),
             _ => {}
         }
     }
+    let residues = |xs: &[u32]| {
+        let mut r: Vec<u32> = xs.iter().map(|s| s % 10).collect();
+        r.sort_unstable();
+        r.dedup();
+        r
+    };
+    let (rr, rw) = (residues(&rhs_steps), residues(&wbsd_steps));
     ensure!(
-        rhs_f0 == 0 && rhs_55 == slots,
+        rr.len() == 1 && rw.len() == 1 && rr[0] == (rw[0] + 5) % 10,
+        "steps of the last tick before each frame mod 10: Rear Hitch Status {rr:?}, wheel speed {rw:?}"
+    );
+    ensure!(
+        gbsd == 2 * slots,
+        "ground speed: {gbsd} frames, {slots} slots"
+    );
+    ensure!(
+        mss_lens.len() as u64 == slots && mss_lens.iter().all(|&n| n == 4),
+        "MachineSelectedSpeed lengths {mss_lens:?}"
+    );
+    // The last slot's frame is still held by the delay when the run ends.
+    ensure!(
+        rhs_f0 == 0 && (slots - 1..=slots).contains(&rhs_55),
         "Rear Hitch Status: {rhs_f0} from 0xF0, {rhs_55} from 0x55, {slots} slots"
     );
     // Frames 3, 6, 9, ... of the window dropped.

@@ -859,6 +859,8 @@ fn resolve_kind(spec: &FaultSpec, codec: &MappedCodec) -> Result<Active, Bad> {
 
 /// Longest `delay_s` \[s\].
 pub const MAX_DELAY_S: f64 = 60.0;
+/// A held frame is due when the clock is within this of its time [s].
+pub const DUE_TOLERANCE_S: f64 = 1e-9;
 
 fn check_window(start: Trigger, end: Option<Trigger>) -> Result<(), Bad> {
     let check = |edge: Trigger, keys: [&'static str; 2]| {
@@ -1031,7 +1033,13 @@ impl FaultInjector {
     pub fn due(&mut self, now_s: f64) -> Vec<(FaultDirection, Frame)> {
         self.advance(now_s, self.last_distance_m);
         let mut out = Vec::new();
-        while self.pending.front().is_some_and(|p| p.deadline_s <= now_s) {
+        // Within a nanosecond: a delay of whole steps lands on its step despite round-off
+        // (0.1 + 0.05 > 0.15 in binary).
+        while self
+            .pending
+            .front()
+            .is_some_and(|p| p.deadline_s <= now_s + DUE_TOLERANCE_S)
+        {
             let Some(p) = self.pending.pop_front() else {
                 break;
             };

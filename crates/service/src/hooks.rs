@@ -11,6 +11,12 @@ use hitchbench_ecu::OperatorSettings;
 /// reaches it); the fault windows' edges are the same.
 pub use crate::faults::Trigger;
 
+/// The `fault_injected` event texts of an ECU kill and restart (`<entry> started: ...`,
+/// `<entry> ended: ...`): one fault window from the kill to the restart, whatever the two
+/// entries are called.
+pub const ECU_KILLED: &str = "the emulated ECU is killed";
+pub const ECU_RESTARTED: &str = "the emulated ECU starts again";
+
 /// What happens.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {

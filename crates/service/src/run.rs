@@ -100,7 +100,8 @@ pub struct RunOptions {
     pub stop: Arc<AtomicBool>,
     /// Called about every 0.1 s of wall time.
     pub progress: Option<ProgressFn>,
-    /// A scenario's timeline and node faults ([`crate::hooks`]); in-process lockstep only.
+    /// A scenario's timeline, node faults and signal and frame faults ([`crate::hooks`]): in
+    /// virtual lockstep; on a bus (`iface`) the faults only.
     pub hooks: RunHooks,
 }
 
@@ -708,7 +709,7 @@ fn pump_in_process(
                         ecu = None;
                         (
                             EventKind::FaultInjected,
-                            format!("{} started: the emulated ECU is killed", a.name),
+                            format!("{} started: {}", a.name, crate::hooks::ECU_KILLED),
                         )
                     }
                     Action::EcuStart => {
@@ -720,7 +721,7 @@ fn pump_in_process(
                                     e.set_operator(o);
                                 }
                                 ecu = Some(e);
-                                format!("{} ended: the emulated ECU starts again", a.name)
+                                format!("{} ended: {}", a.name, crate::hooks::ECU_RESTARTED)
                             }
                             Some(_) => format!("{}: the emulated ECU runs already", a.name),
                             None => format!("{}: no emulated ECU in this run", a.name),

@@ -1061,10 +1061,20 @@ impl Recorded {
             if kind != "fault_injected" {
                 continue;
             }
+            // An ECU kill and its restart are one window, whatever their entries' names.
+            let key = |name: &str| {
+                if detail.ends_with(crate::hooks::ECU_KILLED)
+                    || detail.ends_with(crate::hooks::ECU_RESTARTED)
+                {
+                    "emulated ECU".to_string()
+                } else {
+                    name.to_string()
+                }
+            };
             if let Some((name, _)) = detail.split_once(" started:") {
-                open.push((name.to_string(), *t));
+                open.push((key(name), *t));
             } else if let Some((name, _)) = detail.split_once(" ended:")
-                && let Some(i) = open.iter().position(|(n, _)| n == name)
+                && let Some(i) = open.iter().position(|(n, _)| *n == key(name))
             {
                 let (_, t0) = open.remove(i);
                 windows.push((t0, *t));
@@ -1359,4 +1369,49 @@ pub fn junit_xml(suite_name: &str, results: &[ScenarioResult]) -> String {
     report
         .to_string()
         .unwrap_or_else(|e| format!("<!-- JUnit serialisation failed: {e} -->"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_ecu_kill_and_its_restart_are_one_window_and_faults_pair_by_name() {
+        let ev = |t: f64, d: String| (t, "fault_injected".to_string(), d);
+        let rec = Recorded {
+            plant_t: Vec::new(),
+            series: Default::default(),
+            events: vec![
+                ev(1.0, format!("reboot started: {}", crate::hooks::ECU_KILLED)),
+                ev(2.0, "radar started: not_available ground_speed_mps".into()),
+                ev(
+                    3.0,
+                    format!("restarted ended: {}", crate::hooks::ECU_RESTARTED),
+                ),
+                ev(4.0, "radar ended: not_available ground_speed_mps".into()),
+                ev(5.0, "drift started: drift draft_n".into()),
+            ],
+            end_s: 10.0,
+        };
+        let mut w = rec.fault_windows();
+        w.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(w, vec![(1.0, 3.0), (2.0, 4.0), (5.0, f64::INFINITY)]);
+        assert_eq!(rec.entry_time("radar"), Some(2.0));
+        assert_eq!(rec.entry_time("radar.end"), Some(4.0));
+        assert_eq!(rec.entry_time("restarted"), Some(3.0));
+        assert_eq!(rec.entry_time("drift.end"), None);
+        assert_eq!(
+            rec.times(&Window {
+                from: Some(Edge::After {
+                    entry: "radar".into(),
+                    offset_s: 0.5
+                }),
+                to: Some(Edge::After {
+                    entry: "radar".into(),
+                    offset_s: 1.5
+                }),
+            }),
+            Ok((2.5, 3.5))
+        );
+    }
 }

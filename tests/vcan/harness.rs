@@ -129,7 +129,22 @@ impl Env {
             .spawn()
             .map_err(|e| spawn_error("candump", e))?;
         let mut bg = Background::new("candump", child);
-        wait_for_receivers(&self.iface, before + 1, Duration::from_secs(60), &mut bg)?;
+        // Bound once the interface has one receiver more, or once candump has written a frame
+        // (another process may replace its filters meanwhile and take rows away: an ECU
+        // started just before leaves its address-claim filters for fewer receive filters,
+        // which held the count below `before + 1` for good).
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while can_receivers(&self.iface) < before + 1
+            && std::fs::metadata(&path).map_or(0, |m| m.len()) == 0
+        {
+            bg.check_running()?;
+            ensure!(
+                Instant::now() < deadline,
+                "candump did not bind a CAN socket on {} within 60 s",
+                self.iface
+            );
+            thread::sleep(Duration::from_millis(10));
+        }
         Ok(Candump { bg, path })
     }
 

@@ -543,7 +543,7 @@ impl Scenario {
                         })?;
                     Action::Operator {
                         settings: ecu.operator,
-                        description: describe_operator(&text[op.span()]),
+                        description: describe_operator(text.get(op.span()).unwrap_or("")),
                     }
                 }
                 (None, Some(n)) => match n.get_ref().as_str() {

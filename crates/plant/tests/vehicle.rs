@@ -570,3 +570,40 @@ fn a_cvt_set_to_zero_speed_holds_the_tractor_at_rest_with_the_engine_unloaded() 
     );
     assert!(o.engine_torque_nm.abs() < 1e-9, "{}", o.engine_torque_nm);
 }
+
+#[test]
+fn the_cvt_set_speed_changes_during_a_run_and_bad_values_are_refused() {
+    let mut cfg = config(Drive::Engine, Motion::Dynamic);
+    cfg.driveline.transmission = hitchbench_plant::driveline::Transmission::Cvt;
+    let field = FieldProfile::uniform(cfg.soil, 0.0, 1.0e6);
+    let mut plant = Plant::new(cfg.clone(), field).expect("plant builds");
+    let inp = inputs(1.0, 0.0);
+    let mut o = *plant.last_outputs();
+    for _ in 0..3000 {
+        o = plant.step(&inp, 0.01);
+    }
+    let set = cfg.driveline.cvt.target_wheel_speed_mps;
+    assert!(
+        (o.wheel_speed_mps - set).abs() < 0.01 * set,
+        "{}",
+        o.wheel_speed_mps
+    );
+    // The operator slows down: the wheels follow to the new set speed.
+    assert!(plant.set_cvt_target_wheel_speed_mps(1.5).expect("in range"));
+    for _ in 0..3000 {
+        o = plant.step(&inp, 0.01);
+    }
+    assert!(
+        (o.wheel_speed_mps - 1.5).abs() < 0.015,
+        "{}",
+        o.wheel_speed_mps
+    );
+    for bad in [-0.1, 15.1, f64::NAN] {
+        assert!(plant.set_cvt_target_wheel_speed_mps(bad).is_err(), "{bad}");
+    }
+    // With a powershift the gear sets the speed: nothing changes.
+    let mut ps = config(Drive::Engine, Motion::Dynamic);
+    ps.driveline.transmission = hitchbench_plant::driveline::Transmission::Powershift;
+    let mut p2 = Plant::new(ps.clone(), FieldProfile::uniform(ps.soil, 0.0, 1.0e6)).unwrap();
+    assert!(!p2.set_cvt_target_wheel_speed_mps(1.5).expect("in range"));
+}

@@ -34,6 +34,7 @@ fn controller_step(c: &mut Criterion) {
                 wheel_speed_mps: Measurement::fresh(2.2),
                 ground_speed_mps: Measurement::fresh(2.2 * (0.95 - 0.15 * wobble)),
                 engine_speed_rpm: Measurement::missing(),
+                wheel_distance_m: Measurement::missing(),
                 operator: operator(),
             };
             black_box(ctl.step(black_box(&inputs), 0.01))

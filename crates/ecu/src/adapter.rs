@@ -139,12 +139,13 @@ impl Slot {
 }
 
 /// The controller's inputs, in the order of the node's slots.
-const INPUTS: [BenchSignal; 5] = [
+const INPUTS: [BenchSignal; 6] = [
     BenchSignal::HitchPosition,
     BenchSignal::Draft,
     BenchSignal::WheelSpeed,
     BenchSignal::GroundSpeed,
     BenchSignal::EngineSpeed,
+    BenchSignal::WheelDistance,
 ];
 
 /// The slot of a controller input ([`INPUTS`]), `None` for the other signals.
@@ -155,6 +156,7 @@ const fn input_slot(signal: BenchSignal) -> Option<usize> {
         BenchSignal::WheelSpeed => Some(2),
         BenchSignal::GroundSpeed => Some(3),
         BenchSignal::EngineSpeed => Some(4),
+        BenchSignal::WheelDistance => Some(5),
         _ => None,
     }
 }
@@ -216,7 +218,7 @@ pub struct EcuNode {
     operator: OperatorSettings,
     mode: ClockMode,
     lockstep: bool,
-    slots: [Slot; 5],
+    slots: [Slot; INPUTS.len()],
     last_step_s: Option<f64>,
     next_step_s: f64,
     next_send_s: f64,
@@ -289,7 +291,7 @@ impl EcuNode {
             operator: config.operator,
             mode,
             lockstep: mode == ClockMode::Lockstep,
-            slots: [Slot::default(); 5],
+            slots: [Slot::default(); INPUTS.len()],
             last_step_s: None,
             next_step_s: 0.0,
             next_send_s: 0.0,
@@ -384,7 +386,7 @@ impl EcuNode {
                 return Ok(None);
             }
         };
-        let mut values: [Option<Option<f64>>; 5] = [None; 5];
+        let mut values: [Option<Option<f64>>; INPUTS.len()] = [None; INPUTS.len()];
         let (mut tick_seq, mut tick_time, mut is_tick) = (None, None, false);
         let (mut errors, mut not_available) = (false, false);
         self.codec
@@ -558,6 +560,7 @@ impl EcuNode {
             wheel_speed_mps: m(2),
             ground_speed_mps: m(3),
             engine_speed_rpm: m(4),
+            wheel_distance_m: m(5),
             operator: self.operator,
         };
         self.last_outputs = Some(self.controller.step(&inputs, dt_s));

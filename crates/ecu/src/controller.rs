@@ -117,6 +117,11 @@ pub struct HitchController {
     ride_offset: f64,
     engine_filter: LowPass,
     engine_reference_rpm: Option<f64>,
+    /// Wheel-speed plausibility: (controller time, wheel-based distance, wheel-based speed)
+    /// of each new distance frame over the check window.
+    wheel_check: std::collections::VecDeque<(f64, f64, f64)>,
+    /// Time since the controller started [s] (the sum of the steps' dt).
+    clock_s: f64,
 }
 
 impl HitchController {
@@ -137,7 +142,49 @@ impl HitchController {
             ride_offset: 0.0,
             engine_filter: LowPass::default(),
             engine_reference_rpm: None,
+            wheel_check: std::collections::VecDeque::new(),
+            clock_s: 0.0,
         }
+    }
+
+    /// Whether the wheel-based speed disagrees with the wheel-based distance counter: over
+    /// `wheel_speed_check_window_s` the mean of the speeds sent with each new distance and the
+    /// counter's rate differ by more than `wheel_speed_check_tolerance_mps` (a frozen or
+    /// stuck speed signal; a genuinely constant speed moves the counter at that speed). Off
+    /// without a wheel distance, with the window 0, or before the window is filled.
+    fn wheel_speed_implausible(&mut self, i: &ControllerInputs, timeout_s: f64) -> bool {
+        let p = self.params;
+        let (Usable::Ok(v), Usable::Ok(d)) = (
+            Usable::of(i.wheel_speed_mps, timeout_s),
+            Usable::of(i.wheel_distance_m, timeout_s),
+        ) else {
+            self.wheel_check.clear();
+            return false;
+        };
+        if p.wheel_speed_check_window_s <= 0.0 {
+            self.wheel_check.clear();
+            return false;
+        }
+        if self.wheel_check.back().is_none_or(|b| b.1 != d) {
+            self.wheel_check.push_back((self.clock_s, d, v));
+        }
+        let oldest = self.clock_s - p.wheel_speed_check_window_s;
+        while self.wheel_check.len() > 2 && self.wheel_check.get(1).is_some_and(|s| s.0 <= oldest) {
+            self.wheel_check.pop_front();
+        }
+        let (Some(&(t0, d0, _)), Some(&(t1, d1, _))) =
+            (self.wheel_check.front(), self.wheel_check.back())
+        else {
+            return false;
+        };
+        let span = t1 - t0;
+        if self.wheel_check.len() < 3 || span < 0.8 * p.wheel_speed_check_window_s {
+            return false;
+        }
+        let rate = (d1 - d0) / span;
+        let n = (self.wheel_check.len() - 1) as f64;
+        let mean_v = self.wheel_check.iter().skip(1).map(|s| s.2).sum::<f64>() / n;
+        (mean_v - rate).abs() > p.wheel_speed_check_tolerance_mps
     }
 
     /// The parameters in use.
@@ -169,7 +216,12 @@ impl HitchController {
         let timeout_s = p.stale_after_periods * p.input_period_s;
         let position = Usable::of(inputs.hitch_position, timeout_s);
         let draft = Usable::of(inputs.draft_n, timeout_s);
-        let wheel = Usable::of(inputs.wheel_speed_mps, timeout_s);
+        self.clock_s += dt;
+        let wheel = if self.wheel_speed_implausible(inputs, timeout_s) {
+            Usable::NotAvailable
+        } else {
+            Usable::of(inputs.wheel_speed_mps, timeout_s)
+        };
         let ground = Usable::of(inputs.ground_speed_mps, timeout_s);
         let engine = Usable::of(inputs.engine_speed_rpm, timeout_s);
 

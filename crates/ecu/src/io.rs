@@ -140,6 +140,9 @@ pub struct ControllerInputs {
     /// Engine speed [rpm] (EEC1, SPN 190). Optional: without it the engine-droop term is 0
     /// and nothing is held (a bench with a prescribed wheel speed sends "not available").
     pub engine_speed_rpm: Measurement,
+    /// Wheel-based distance [m] (WBSD, SPN 1864): optional; with it the wheel speed is
+    /// checked against the distance counter's rate (`wheel_speed_check_*` parameters).
+    pub wheel_distance_m: Measurement,
     /// Operator settings.
     pub operator: OperatorSettings,
 }

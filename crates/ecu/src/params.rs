@@ -188,6 +188,10 @@ ecu_params! {
         "Below this wheel-based speed slip is not computed and slip control is off.";
     slip_filter_cutoff_hz: "Hz", default 1.0, range 0.05 ..= 20.0,
         "Cut-off of the first-order low-pass filter on the computed slip.";
+    wheel_speed_check_window_s: "s", default 0.5, range 0.0 ..= 10.0,
+        "Plausibility of the wheel-based speed: over this window its mean is compared with the rate of the wheel-based distance counter (same message); 0 switches the check off [E].";
+    wheel_speed_check_tolerance_mps: "m/s", default 0.2, range 0.01 ..= 5.0,
+        "The wheel-based speed is implausible (treated as missing: the controller holds) while its window mean and the distance counter's rate differ by more than this (a frozen speed signal) [E].";
     slip_lift_max: "fraction of stroke", default 0.4, range 0.0 ..= 1.0,
         "Largest lift slip control adds to the work target.";
     // --- Engine droop (EEC1 engine speed; Deere EP0151325, EP0280376) ---------------------

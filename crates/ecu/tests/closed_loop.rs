@@ -190,6 +190,7 @@ fn run(field_file: &str, params: EcuParams, op: OperatorSettings) -> Run {
             wheel_speed_mps: Measurement::fresh(out.wheel_speed_mps),
             ground_speed_mps: Measurement::fresh(out.ground_speed_mps),
             engine_speed_rpm: Measurement::missing(),
+            wheel_distance_m: Measurement::missing(),
             operator: op,
         };
         let co = ctl.step(&inputs, DT_S);

@@ -54,6 +54,7 @@ impl Rig {
             wheel_speed_mps: Measurement::fresh(self.wheel_mps),
             ground_speed_mps: Measurement::fresh(self.ground_mps),
             engine_speed_rpm: Measurement::missing(),
+            wheel_distance_m: Measurement::missing(),
             operator: self.op,
         }
     }
@@ -668,6 +669,7 @@ mod properties {
                     wheel_speed_mps: Measurement::fresh(vw),
                     ground_speed_mps: Measurement::fresh(vw * (1.0 - slip)),
                     engine_speed_rpm: Measurement::missing(),
+                    wheel_distance_m: Measurement::missing(),
                     operator: o,
                 };
                 let out = ctl.step(&i, DT);
@@ -906,4 +908,64 @@ fn engine_droop_beyond_the_allowance_lifts_in_proportion_and_a_missing_engine_sp
     assert_eq!(o.state, ControllerState::InWork);
     assert_eq!(o.diagnostics.engine_lift, 0.0);
     assert_eq!(cmd(&o), sp);
+}
+
+#[test]
+fn a_wheel_speed_that_disagrees_with_the_distance_counter_counts_as_missing() {
+    // In work with slip control: the wheel speed frames say 2.5 m/s. With the distance
+    // counter moving at 2.5 m/s (a constant speed, the paper's mode) all is well; moving at
+    // 1.5 m/s (a frozen speed signal while slowing) the speed is implausible within the check
+    // window and the controller holds (input not available), not lifting on the false slip.
+    let p = EcuParams::default();
+    for (rate, implausible) in [(2.5, false), (1.5, true)] {
+        let mut ctl = HitchController::new(p);
+        let mut d = 0.0;
+        let mut last = None;
+        for k in 0..200 {
+            let t = k as f64 * DT;
+            d += rate * DT;
+            // Frames every 0.1 s: the values are fresh on those steps, aged between.
+            let age = t % 0.1;
+            let i = ControllerInputs {
+                hitch_position: Measurement::aged(0.3, age),
+                draft_n: Measurement::aged(30e3, age),
+                wheel_speed_mps: Measurement::aged(2.5, age),
+                ground_speed_mps: Measurement::aged(0.95 * rate, age),
+                engine_speed_rpm: Measurement::missing(),
+                wheel_distance_m: Measurement::aged((d * 1000.0).round() / 1000.0, age),
+                operator: OperatorSettings {
+                    slip_limit: Some(0.15),
+                    ..op(ControlMode::Position, 0.3)
+                },
+            };
+            last = Some(ctl.step(&i, DT));
+        }
+        let o = last.unwrap();
+        assert_eq!(
+            o.missing_inputs.wheel_speed, implausible,
+            "rate {rate}: {o:?}"
+        );
+        if implausible {
+            assert_eq!(o.state, ControllerState::HoldStale);
+        }
+    }
+    // The window 0 switches the check off.
+    let off = EcuParams {
+        wheel_speed_check_window_s: 0.0,
+        ..p
+    };
+    let mut ctl = HitchController::new(off);
+    let mut o = None;
+    for k in 0..200 {
+        let i = ControllerInputs {
+            hitch_position: Measurement::fresh(0.3),
+            wheel_speed_mps: Measurement::fresh(2.5),
+            ground_speed_mps: Measurement::fresh(2.4),
+            wheel_distance_m: Measurement::fresh(k as f64 * 0.015),
+            operator: op(ControlMode::Position, 0.3),
+            ..ControllerInputs::default()
+        };
+        o = Some(ctl.step(&i, DT));
+    }
+    assert!(!o.unwrap().missing_inputs.wheel_speed);
 }

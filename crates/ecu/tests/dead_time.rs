@@ -92,6 +92,7 @@ fn response(dead_s: f64, setpoint_n: f64) -> Vec<f64> {
                 wheel_speed_mps: Measurement::fresh(out.wheel_speed_mps),
                 ground_speed_mps: Measurement::fresh(out.ground_speed_mps),
                 engine_speed_rpm: Measurement::missing(),
+                wheel_distance_m: Measurement::missing(),
                 operator: op,
             },
             DT_S,

@@ -119,7 +119,20 @@ impl Env {
             spec.push(',');
             spec.push_str(f);
         }
-        let before = can_receivers(&self.iface);
+        // Another process started just before (an ECU) may still be replacing its address-claim
+        // filters with fewer receive filters: read the count once it held for 0.5 s (at most
+        // 5 s), so that candump's own row is what raises it.
+        let mut before = can_receivers(&self.iface);
+        let settle = Instant::now() + Duration::from_secs(5);
+        let mut stable_since = Instant::now();
+        while Instant::now() < settle && stable_since.elapsed() < Duration::from_millis(500) {
+            thread::sleep(Duration::from_millis(20));
+            let now = can_receivers(&self.iface);
+            if now != before {
+                before = now;
+                stable_since = Instant::now();
+            }
+        }
         let child = self
             .command("candump")
             .args(args)
@@ -435,6 +448,20 @@ pub fn parse_log_line(line: &str) -> anyhow::Result<LogLine> {
         iface: iface.to_owned(),
         frame: frame.to_owned(),
     })
+}
+
+/// Source address (low byte of the 29-bit id) and PGN (PDU2, or PDU1 with the destination
+/// dropped) of a candump `ID#DATA` frame.
+pub fn sa_pgn(frame: &str) -> Option<(u8, u32)> {
+    let (id, _) = frame.split_once('#')?;
+    let id = u32::from_str_radix(id, 16).ok()?;
+    let pf = (id >> 16) & 0xFF;
+    let pgn = if pf < 240 {
+        (id >> 8) & 0x3FF00
+    } else {
+        (id >> 8) & 0x3FFFF
+    };
+    Some(((id & 0xFF) as u8, pgn))
 }
 
 /// Counts the CAN receivers bound to `iface` (rows of /proc/net/can/rcvlist_*).

@@ -7,26 +7,13 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, ensure};
 
-use crate::harness::{Background, Case, Env};
+use crate::harness::{Background, Case, Env, sa_pgn};
 
 pub fn cases() -> Vec<Case> {
     vec![Case {
         name: "scenario::frame_faults_on_vcan_show_in_candump",
         run: frame_faults_on_vcan_show_in_candump,
     }]
-}
-
-/// Source address (low byte of the 29-bit id) and PGN of a candump `ID#DATA` frame.
-fn sa_pgn(frame: &str) -> Option<(u8, u32)> {
-    let (id, _) = frame.split_once('#')?;
-    let id = u32::from_str_radix(id, 16).ok()?;
-    let pf = (id >> 16) & 0xFF;
-    let pgn = if pf < 240 {
-        (id >> 8) & 0x3FF00
-    } else {
-        (id >> 8) & 0x3FFFF
-    };
-    Some(((id & 0xFF) as u8, pgn))
 }
 
 fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {

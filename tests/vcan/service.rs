@@ -56,14 +56,7 @@ const PGNS: [(&str, u32); 12] = [
 
 /// Message name of a candump `ID#DATA` frame, by its PGN (PDU2 or PDU1 with DA dropped).
 fn message_of(frame: &str) -> Option<&'static str> {
-    let (id, _) = frame.split_once('#')?;
-    let id = u32::from_str_radix(id, 16).ok()?;
-    let pf = (id >> 16) & 0xFF;
-    let pgn = if pf < 240 {
-        (id >> 8) & 0x3FF00
-    } else {
-        (id >> 8) & 0x3FFFF
-    };
+    let (_, pgn) = crate::harness::sa_pgn(frame)?;
     PGNS.iter()
         .find(|(n, p)| !n.is_empty() && *p == pgn)
         .map(|(n, _)| *n)

@@ -305,18 +305,10 @@ impl PlantState {
 pub fn plant_state_schema() -> serde_json::Value {
     let num = json!({"type": "number"});
     let nums = |n: usize| json!({"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n});
-    let field_props: serde_json::Map<String, serde_json::Value> = [
-        "cone_index_kpa",
-        "bulk_unit_weight_n_m3",
-        "cohesion_pa",
-        "friction_angle_deg",
-        "soil_metal_friction_deg",
-        "adhesion_pa",
-        "surface_height_m",
-    ]
-    .iter()
-    .map(|k| (k.to_string(), num.clone()))
-    .collect();
+    let field_props: serde_json::Map<String, serde_json::Value> = crate::resim::FIELD_COLUMNS
+        .iter()
+        .map(|k| (k.to_string(), num.clone()))
+        .collect();
     let flags: serde_json::Map<String, serde_json::Value> = [
         "raised",
         "traction_limited",

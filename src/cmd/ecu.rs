@@ -35,8 +35,8 @@ pub struct Args {
     /// Signal map (default: the embedded ISOBUS map, bench-configs/can/isobus-map.toml).
     #[arg(long)]
     map: Option<PathBuf>,
-    /// DBC file replacing the one the map names.
-    #[arg(long, requires = "map")]
+    /// DBC file replacing the one the map names (the embedded ISOBUS map without `--map`).
+    #[arg(long)]
     dbc: Option<PathBuf>,
     /// Override a tunable parameter, NAME=VALUE (repeatable; names as in the config file).
     #[arg(long = "set", value_name = "NAME=VALUE")]
@@ -47,6 +47,13 @@ pub struct Args {
     /// Allow transmitting on a non-virtual (real) CAN interface.
     #[arg(long)]
     allow_tx: bool,
+    /// Operator settings from standard input, one line each, as
+    /// `operator = { mode = "draft", request = "work" }` (the `[operator]` keys of the
+    /// config; a bad line is reported with its number and ignored). Prints `ready 0xAA` on
+    /// standard output once the address is claimed; stops cleanly when standard input ends.
+    /// How `hitchbench test --ecu-process` runs the emulated ECU as its own process.
+    #[arg(long)]
+    operator_stdin: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -57,10 +64,12 @@ pub fn run(args: Args) -> Result<()> {
     for item in &args.set {
         apply_override(&mut config.params, item)?;
     }
-    let codec = match &args.map {
-        Some(map) => MappedCodec::from_files(map, args.dbc.as_deref())
+    let codec = match (&args.map, &args.dbc) {
+        (Some(map), dbc) => MappedCodec::from_files(map, dbc.as_deref())
             .with_context(|| format!("loading signal map {}", map.display()))?,
-        None => MappedCodec::isobus(),
+        (None, Some(dbc)) => MappedCodec::isobus_with_dbc(dbc)
+            .with_context(|| format!("loading DBC {}", dbc.display()))?,
+        (None, None) => MappedCodec::isobus(),
     };
     let mode = match args.clock {
         Clock::Auto => ClockMode::Auto,
@@ -79,7 +88,12 @@ pub fn run(args: Args) -> Result<()> {
         };
         let bus = SocketCanBus::open(&args.iface, &options)?;
         let shutdown = shutdown_signal()?;
-        let summary = adapter::run_claimed(&bus, &mut node, shutdown).await?;
+        let summary = if args.operator_stdin {
+            let mut input = StdinOperator::new(config);
+            adapter::run_claimed_with_input(&bus, &mut node, &mut input, shutdown).await?
+        } else {
+            adapter::run_claimed(&bus, &mut node, shutdown).await?
+        };
         tracing::info!(
             steps = summary.node.steps,
             commands = summary.node.commands_sent,
@@ -102,6 +116,57 @@ pub fn run(args: Args) -> Result<()> {
         );
         Ok(())
     })
+}
+
+/// `--operator-stdin`: operator lines from standard input, checked against the configuration
+/// as its `[operator]` table is.
+struct StdinOperator {
+    lines: tokio::io::Lines<tokio::io::BufReader<tokio::io::Stdin>>,
+    config: EcuConfig,
+    line_no: u64,
+}
+
+impl StdinOperator {
+    fn new(config: EcuConfig) -> Self {
+        use tokio::io::AsyncBufReadExt as _;
+        Self {
+            lines: tokio::io::BufReader::new(tokio::io::stdin()).lines(),
+            config,
+            line_no: 0,
+        }
+    }
+}
+
+impl adapter::OperatorInput for StdinOperator {
+    /// Cancel safe: `next_line` is, and nothing else awaits.
+    async fn next(&mut self) -> Option<hitchbench_ecu::OperatorSettings> {
+        loop {
+            let line = match self.lines.next_line().await {
+                Ok(Some(line)) => line,
+                Ok(None) => return None,
+                Err(e) => {
+                    tracing::error!(error = %e, "reading operator settings from stdin");
+                    return None;
+                }
+            };
+            self.line_no += 1;
+            if line.trim().is_empty() {
+                continue;
+            }
+            let origin = format!("stdin:{}", self.line_no);
+            match self.config.apply_operator_line(&line, &origin) {
+                Ok(()) => return Some(self.config.operator),
+                Err(e) => tracing::error!("{e} (line ignored)"),
+            }
+        }
+    }
+
+    fn ready(&mut self, address: u8) {
+        use std::io::Write as _;
+        let mut out = std::io::stdout().lock();
+        // The parent reads this line; if it has gone, the run ends when stdin closes.
+        let _ = writeln!(out, "ready {address:#04X}").and_then(|()| out.flush());
+    }
 }
 
 /// `NAME=VALUE` onto the parameters, with the parameter table's checks.

@@ -206,6 +206,7 @@ pub fn run_and_report(
         stop: stop_flag()?,
         progress: bar.as_ref().map(|(f, _)| f.clone()),
         hooks: Default::default(),
+        ecu_process: None,
     };
     let report = hitchbench_service::run(cfg, &opts).context(failed)?;
     if let Some((_, b)) = bar {

@@ -17,10 +17,13 @@ pub struct Args {
     /// Scenario files or folders of them (`*.toml`, sorted by name); default the standard suite.
     pub scenarios: Vec<PathBuf>,
     /// SocketCAN interface: plant and emulated ECU in virtual lockstep over it, each on its own
-    /// socket, one scenario at a time (signal and frame faults only: an operator timeline or an
-    /// ECU reboot is refused there so far).
+    /// socket, one scenario at a time (bus faults need it).
     #[arg(long)]
     pub iface: Option<String>,
+    /// With --iface: the emulated ECU as its own process (`hitchbench ecu --operator-stdin`,
+    /// started by the bench), so an ECU reboot is SIGKILL and a new process.
+    #[arg(long, requires = "iface")]
+    pub ecu_process: bool,
     /// Write the verdicts as JUnit XML here (one test suite per scenario, a test case per check).
     #[arg(long)]
     pub junit: Option<PathBuf>,
@@ -147,6 +150,11 @@ pub fn run(args: Args) -> Result<()> {
         stop: super::run::stop_flag()?,
         progress: None,
         hooks: Default::default(),
+        ecu_process: if args.ecu_process {
+            Some(std::env::current_exe().context("locating the hitchbench executable")?)
+        } else {
+            None
+        },
     };
     // One bus: one scenario at a time on it.
     let threads = if args.iface.is_some() {

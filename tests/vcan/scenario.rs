@@ -23,6 +23,10 @@ pub fn cases() -> Vec<Case> {
             name: "scenario::ecu_reboot_and_operator_timeline_on_vcan",
             run: ecu_reboot_and_operator_timeline_on_vcan,
         },
+        Case {
+            name: "scenario::ecu_process_killed_and_restarted_on_vcan",
+            run: ecu_process_killed_and_restarted_on_vcan,
+        },
     ]
 }
 
@@ -57,7 +61,7 @@ fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
         "candump.log",
     )?;
     let out_dir = env.work_dir.join("rec");
-    let (out, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 120)?;
+    let (out, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 120, &[])?;
     let v: serde_json::Value = serde_json::from_str(out.stdout.trim())
         .with_context(|| format!("test output: {}", out.stdout))?;
     // Steps at t = 0, 0.01, ..., sim_time_s.
@@ -147,19 +151,23 @@ fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
     Ok(())
 }
 
-/// `hitchbench test --json --iface` of `scenario` into `out_dir`, waited for up to
-/// `timeout_s`; then candump's lines. Fails with the run's output unless it passed.
+/// `hitchbench test --json --iface` of `scenario` (with `extra` arguments) into `out_dir`,
+/// waited for up to `timeout_s`; then candump's lines. Fails with the run's output unless it
+/// passed.
 fn test_on_vcan(
     env: &Env,
     scenario: &std::path::Path,
     out_dir: &std::path::Path,
     dump: crate::harness::Candump,
     timeout_s: u64,
+    extra: &[&str],
 ) -> Result<(crate::harness::TextOutput, Vec<crate::harness::LogLine>)> {
     let mut run = Background::new(
         "hitchbench test",
         env.command(&env.hitchbench)
-            .args(["test", "--json", "--iface", &env.iface, "--out-dir"])
+            .args(["test", "--json", "--iface", &env.iface])
+            .args(extra)
+            .arg("--out-dir")
             .arg(out_dir)
             .arg(scenario)
             .stdout(Stdio::piped())
@@ -275,7 +283,7 @@ fn bus_and_bit_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
         "candump.log",
     )?;
     let out_dir = env.work_dir.join("rec");
-    let (_, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 180)?;
+    let (_, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 180, &[])?;
     let (frames, ticks) = by_step(&lines);
     // Babbling node: one frame per 1 ms of simulated time from 0.2 s, while the window is open
     // (steps 20..=39): floor(0.19 * 1000) + 1.
@@ -393,6 +401,63 @@ fn bus_and_bit_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
 /// (issue 16 items 2-3): its frames stop, the plant times out, the restarted ECU claims its
 /// address again (J1939-81) before it answers; an operator entry after the restart reaches it.
 fn ecu_reboot_and_operator_timeline_on_vcan(env: &Env) -> Result<()> {
+    reboot_on_vcan(env, &[]).map(drop)
+}
+
+/// The same timeline with the emulated ECU as its own process (`--ecu-process`): the kill is
+/// SIGKILL of that process, the start a new process (another pid) that claims 0x80 again, and
+/// the raise reaches the new process through its standard input. The bench records each
+/// process's start, kill and exit status; the kernel's claim frames in candump show the
+/// restart independently.
+fn ecu_process_killed_and_restarted_on_vcan(env: &Env) -> Result<()> {
+    let ev = reboot_on_vcan(env, &["--ecu-process"])?;
+    let info: Vec<&str> = ev
+        .iter()
+        .filter(|(k, _)| k == "info")
+        .map(|(_, d)| d.as_str())
+        .collect();
+    let pid_of = |d: &str, pat: &str| -> Option<u32> {
+        d.strip_prefix("ECU process ")?
+            .split_once(' ')
+            .filter(|(_, rest)| rest.starts_with(pat))?
+            .0
+            .parse()
+            .ok()
+    };
+    let started: Vec<u32> = info.iter().filter_map(|d| pid_of(d, "started")).collect();
+    let killed: Vec<(u32, &str)> = info
+        .iter()
+        .filter_map(|d| pid_of(d, "killed with SIGKILL").map(|p| (p, *d)))
+        .collect();
+    let stopped: Vec<(u32, &str)> = info
+        .iter()
+        .filter_map(|d| pid_of(d, "stopped at the end").map(|p| (p, *d)))
+        .collect();
+    for d in &info {
+        eprintln!("event: {d}");
+    }
+    ensure!(
+        started.len() == 2 && started[0] != started[1],
+        "two ECU processes with different pids expected: {info:?}"
+    );
+    ensure!(
+        killed.len() == 1 && killed[0].0 == started[0] && killed[0].1.contains("SIGKILL)"),
+        "the first process killed by signal 9: {info:?}"
+    );
+    ensure!(
+        stopped.len() == 1 && stopped[0].0 == started[1] && stopped[0].1.contains("exit status: 0"),
+        "the second process stopped cleanly at the end: {info:?}"
+    );
+    ensure!(
+        !info.iter().any(|d| d.contains("exited by itself")),
+        "an ECU process died on its own: {info:?}"
+    );
+    Ok(())
+}
+
+/// An ECU reboot and an operator raise on vcan (`extra`: more `hitchbench test` arguments);
+/// returns the recording's events.
+fn reboot_on_vcan(env: &Env, extra: &[&str]) -> Result<Vec<(String, String)>> {
     let scenario = env.work_dir.join("reboot.toml");
     std::fs::write(
         &scenario,
@@ -408,7 +473,7 @@ fn ecu_reboot_and_operator_timeline_on_vcan(env: &Env) -> Result<()> {
     // Everything the ECU (0x80) sends, and the plant's tick.
     let dump = env.candump(&["00000080:000000FF", "00FF11F0:00FFFFFF"], "candump.log")?;
     let out_dir = env.work_dir.join("rec");
-    let (_, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 240)?;
+    let (_, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 240, extra)?;
     let (frames, _) = by_step(&lines);
     let ecu: Vec<(u32, u32)> = frames
         .iter()
@@ -445,5 +510,5 @@ fn ecu_reboot_and_operator_timeline_on_vcan(env: &Env) -> Result<()> {
             && has("ecu_timeout", ""),
         "events: {ev:?}"
     );
-    Ok(())
+    Ok(ev)
 }

@@ -397,6 +397,16 @@ impl MappedCodec {
         }
     }
 
+    /// The embedded ISOBUS map on another DBC (a real ECU's, with the ISOBUS message and
+    /// signal names).
+    pub fn isobus_with_dbc(dbc: &Path) -> Result<MappedCodec, MapError> {
+        MappedCodec::new(
+            Database::from_file(dbc)?,
+            &SignalMap::isobus(),
+            "isobus-map.toml (embedded)",
+        )
+    }
+
     /// Loads a map file and its DBC (relative to the map file; the embedded ISOBUS DBC when
     /// the map names none). `dbc_override` replaces the map's DBC.
     pub fn from_files(

@@ -647,7 +647,7 @@ pub async fn run<B: Bus>(
     node: &mut EcuNode,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunSummary, AdapterError> {
-    run_with(bus, node, false, shutdown).await
+    run_with(bus, node, false, &mut NoOperatorInput, shutdown).await
 }
 
 /// [`run`], first claiming the map's `ecu_address` (J1939-81, [`claim_at_start`]) and
@@ -659,7 +659,7 @@ pub async fn run_claimed<B: Bus>(
     node: &mut EcuNode,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunSummary, AdapterError> {
-    run_with(bus, node, true, shutdown).await
+    run_with(bus, node, true, &mut NoOperatorInput, shutdown).await
 }
 
 /// Receive filters for [`EcuNode::receive_filters`] plus what address management needs:
@@ -695,10 +695,47 @@ pub fn log_events(bus: &str, node: &mut EcuNode) -> Vec<EcuEvent> {
     events
 }
 
-async fn run_with<B: Bus>(
+/// The operator's side of a stand-alone ECU (its HMI): settings changes while it runs, and
+/// the notice that it runs. `hitchbench ecu --operator-stdin` reads them from its standard
+/// input; a bench that runs the ECU as its own process writes them there.
+pub trait OperatorInput {
+    /// The next settings; `None` when the input has ended (the ECU then stops cleanly).
+    /// Must be cancel safe: the run loop polls it in a `select!` with the bus.
+    fn next(&mut self) -> impl Future<Output = Option<OperatorSettings>>;
+
+    /// Called once, when the ECU has claimed its address and starts taking frames.
+    fn ready(&mut self, address: u8) {
+        let _ = address;
+    }
+}
+
+/// No operator input: the settings of the configuration for the whole run.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoOperatorInput;
+
+impl OperatorInput for NoOperatorInput {
+    async fn next(&mut self) -> Option<OperatorSettings> {
+        std::future::pending().await
+    }
+}
+
+/// [`run_claimed`] with an operator input: settings from `input` apply from the next
+/// controller step on (the input is polled before the bus, so a change sent before a lockstep
+/// tick applies to that tick's step); the run ends cleanly when the input ends.
+pub async fn run_claimed_with_input<B: Bus, I: OperatorInput>(
+    bus: &B,
+    node: &mut EcuNode,
+    input: &mut I,
+    shutdown: impl Future<Output = ()>,
+) -> Result<RunSummary, AdapterError> {
+    run_with(bus, node, true, input, shutdown).await
+}
+
+async fn run_with<B: Bus, I: OperatorInput>(
     bus: &B,
     node: &mut EcuNode,
     claim: bool,
+    input: &mut I,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunSummary, AdapterError> {
     if !bus.tx_policy().is_allowed() {
@@ -744,6 +781,7 @@ async fn run_with<B: Bus>(
         address = format!("{:#04X}", node.address()),
         "emulated hitch ECU running"
     );
+    input.ready(node.address());
     loop {
         let timer_s = node.next_timer_s();
         let deadline = timer_s.map(|t| start + Duration::from_secs_f64(t.max(0.0)));
@@ -752,6 +790,19 @@ async fn run_with<B: Bus>(
             None => tokio::select! {
                 biased;
                 () = &mut shutdown => break,
+                op = input.next() => {
+                    match op {
+                        Some(o) => {
+                            tracing::info!(operator = ?o, "operator settings changed");
+                            node.set_operator(o);
+                        }
+                        None => {
+                            tracing::info!("operator input ended: stopping");
+                            break;
+                        }
+                    }
+                    continue;
+                }
                 event = bus.recv() => Some(event),
                 () = sleep_until(deadline) => None,
             },

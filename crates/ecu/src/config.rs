@@ -244,9 +244,35 @@ impl EcuConfig {
         Ok(())
     }
 
-    /// The configuration as TOML in the format of `bench-configs/ecu/default.toml` (for tuned
-    /// presets); [`EcuConfig::from_toml_str`] reads it back to the same values.
-    pub fn to_toml_string(&self) -> String {
+    /// The operator settings as one line, `operator = { mode = "draft", ... }`: what
+    /// `hitchbench ecu --operator-stdin` reads ([`EcuConfig::apply_operator_line`]), and the
+    /// same keys as the `[operator]` table.
+    pub fn operator_line(&self) -> String {
+        format!("operator = {{ {} }}", self.operator_pairs().join(", "))
+    }
+
+    /// Applies one line of [`EcuConfig::operator_line`]'s form (any subset of its keys) on
+    /// top of the current operator settings, checked as the file's `[operator]` table is;
+    /// `origin` names the line in errors (e.g. `stdin:3`).
+    pub fn apply_operator_line(&mut self, line: &str, origin: &str) -> Result<(), ConfigError> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Line {
+            operator: OperatorToml,
+        }
+        let at = |span: Option<Range<usize>>| locate(line, origin, span);
+        let raw: Line = toml::from_str(line).map_err(|e| ConfigError::Parse {
+            at: at(e.span()),
+            message: e.message().trim_end().to_owned(),
+        })?;
+        let mut next = *self;
+        next.apply_operator(&raw.operator, line, origin, None)?;
+        *self = next;
+        Ok(())
+    }
+
+    /// `key = value` of each operator setting, in the `[operator]` table's order.
+    fn operator_pairs(&self) -> [String; 6] {
         let op = &self.operator;
         let mode = match op.mode {
             ControlMode::Position => "position",
@@ -263,12 +289,23 @@ impl EcuConfig {
             DraftSetpoint::Learned => "\"learned\"".to_owned(),
         };
         let slip = op.slip_limit.map_or_else(|| "\"off\"".to_owned(), fmt_f64);
+        [
+            format!("mode = \"{mode}\""),
+            format!("position_setpoint = {}", fmt_f64(op.position_setpoint)),
+            format!("draft_setpoint = {draft}"),
+            format!("mix = {}", fmt_f64(op.mix)),
+            format!("slip_limit = {slip}"),
+            format!("request = \"{request}\""),
+        ]
+    }
+
+    /// The configuration as TOML in the format of `bench-configs/ecu/default.toml` (for tuned
+    /// presets); [`EcuConfig::from_toml_str`] reads it back to the same values.
+    pub fn to_toml_string(&self) -> String {
         format!(
-            "{}\n[operator]\nmode = \"{mode}\"\nposition_setpoint = {}\ndraft_setpoint = {draft}\n\
-             mix = {}\nslip_limit = {slip}\nrequest = \"{request}\"\n",
+            "{}\n[operator]\n{}\n",
             self.params.to_toml_string(),
-            fmt_f64(op.position_setpoint),
-            fmt_f64(op.mix),
+            self.operator_pairs().join("\n")
         )
     }
 }

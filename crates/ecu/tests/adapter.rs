@@ -401,3 +401,85 @@ mod robustness {
         }
     }
 }
+
+/// An operator input on the claimed driver (what `hitchbench ecu --operator-stdin` feeds):
+/// `ready` comes once the address is claimed (before the first command frame), settings apply
+/// to the node, and the run ends cleanly when the input ends.
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn operator_input_applies_settings_and_its_end_stops_the_ecu() {
+    struct Input {
+        rx: tokio::sync::mpsc::UnboundedReceiver<OperatorSettings>,
+        ready: std::rc::Rc<std::cell::Cell<Option<(u8, tokio::time::Instant)>>>,
+    }
+    impl adapter::OperatorInput for Input {
+        async fn next(&mut self) -> Option<OperatorSettings> {
+            self.rx.recv().await
+        }
+        fn ready(&mut self, address: u8) {
+            self.ready.set(Some((address, tokio::time::Instant::now())));
+        }
+    }
+    let bus = MemoryBus::new();
+    let plant = bus.node("plant");
+    let ecu_bus = bus.node("ecu");
+    let mut node = EcuNode::new(
+        config(ControlMode::Position, 0.5, None),
+        MappedCodec::isobus(),
+        ClockMode::RealTime,
+    )
+    .unwrap();
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    let ready = std::rc::Rc::new(std::cell::Cell::new(None));
+    let mut input = Input {
+        rx,
+        ready: ready.clone(),
+    };
+    let local = tokio::task::LocalSet::new();
+    let ecu = local.spawn_local(async move {
+        let s = adapter::run_claimed_with_input(&ecu_bus, &mut node, &mut input, async {
+            std::future::pending::<()>().await
+        })
+        .await;
+        (s, node)
+    });
+    let changed = OperatorSettings {
+        mode: ControlMode::Draft,
+        position_setpoint: 0.2,
+        draft_setpoint: DraftSetpoint::Learned,
+        mix: 0.25,
+        slip_limit: Some(0.2),
+        request: HitchRequest::Transport,
+    };
+    let (first_command, summary, node) = local
+        .run_until(async move {
+            let start = tokio::time::Instant::now();
+            let mut first_command = None;
+            while start.elapsed() < std::time::Duration::from_secs(1) {
+                tokio::select! {
+                    () = tokio::time::sleep(std::time::Duration::from_millis(100)) => {
+                        plant.send(&frame(HITCH_STATUS_ID, HITCH_STATUS_40)).await.unwrap();
+                    }
+                    ev = plant.recv() => {
+                        if let Ok(BusEvent::Frame { frame, .. }) = ev
+                            && frame.id() == COMMAND_ID
+                        {
+                            first_command.get_or_insert_with(tokio::time::Instant::now);
+                        }
+                    }
+                }
+            }
+            tx.send(changed).unwrap();
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            drop(tx);
+            let (summary, node) = ecu.await.unwrap();
+            (first_command, summary, node)
+        })
+        .await;
+    let summary = summary.expect("a clean stop when the input ends");
+    let (address, ready_at) = ready.get().expect("ready was called");
+    assert_eq!(address, 0x80);
+    let first_command = first_command.expect("the ECU sent commands");
+    assert!(ready_at <= first_command);
+    assert_eq!(*node.operator(), changed);
+    assert!(summary.node.commands_sent > 0);
+}

@@ -186,6 +186,53 @@ fn written_preset_reads_back_identically() {
 }
 
 #[test]
+fn operator_line_carries_every_setting_and_is_checked() {
+    let mut c = EcuConfig::default();
+    c.operator.mode = ControlMode::Mixed;
+    c.operator.mix = 0.35;
+    c.operator.position_setpoint = 0.125;
+    c.operator.draft_setpoint = DraftSetpoint::Learned;
+    c.operator.slip_limit = None;
+    c.operator.request = HitchRequest::Transport;
+    let line = c.operator_line();
+    assert!(!line.contains('\n'), "{line}");
+    let mut d = EcuConfig::default();
+    d.apply_operator_line(&line, "stdin:1").unwrap();
+    assert_eq!(d, c);
+    // A subset changes only what it names.
+    d.apply_operator_line("operator = { request = \"work\" }", "stdin:2")
+        .unwrap();
+    assert_eq!(d.operator.request, HitchRequest::Work);
+    assert_eq!(d.operator.mix, 0.35);
+    // Out of range and unknown keys are refused with the line's origin and column; the
+    // settings stay as they were.
+    let before = d;
+    let e = d
+        .apply_operator_line("operator = { mix = 1.5 }", "stdin:3")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("stdin:3:1:20: `operator.mix` = 1.5 is out of range"),
+        "{e}"
+    );
+    let e = d
+        .apply_operator_line("operator = { speed = 2 }", "stdin:4")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("stdin:4:1:") && e.contains("unknown field `speed`"),
+        "{e}"
+    );
+    assert_eq!(d, before);
+    // The slip limit is checked against the hysteresis as in a file.
+    let e = d
+        .apply_operator_line("operator = { slip_limit = 0.025 }", "stdin:5")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("must exceed slip_hysteresis"), "{e}");
+}
+
+#[test]
 fn missing_file_names_the_path() {
     let e = EcuConfig::from_file(std::path::Path::new("/nonexistent/ecu.toml")).unwrap_err();
     assert!(matches!(e, ConfigError::Io { .. }));

@@ -170,6 +170,9 @@ pub struct RunConfig {
     pub codec: MappedCodec,
     /// Where the map came from and its bytes.
     pub map_source: Source,
+    /// `[can] map` and `dbc` as paths (`None`: embedded), for a process that must load the
+    /// same codec (`hitchbench ecu` run by `--ecu-process`).
+    pub can_files: CanFiles,
     /// Where the plant configuration came from.
     pub plant_source: Source,
     /// The run file, if one was given.
@@ -180,6 +183,13 @@ pub struct RunConfig {
     /// `[record] encoding`: message encoding of the recording's high-rate channels
     /// (`"protobuf"`, the default, or `"json"`).
     pub record_encoding: hitchbench_record::Encoding,
+}
+
+/// The signal map's files: `None` is the embedded ISOBUS map / its DBC.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CanFiles {
+    pub map: Option<PathBuf>,
+    pub dbc: Option<PathBuf>,
 }
 
 /// Where a part of the configuration came from.
@@ -517,6 +527,10 @@ impl RunConfig {
 
         // [can]
         let can = raw.can.unwrap_or_default();
+        let can_files = CanFiles {
+            map: can.map.as_ref().map(|m| base.join(m)),
+            dbc: can.dbc.as_ref().map(|d| base.join(d)),
+        };
         let (codec, map_source) = match (&can.map, &can.dbc) {
             (None, None) => (
                 MappedCodec::isobus(),
@@ -554,20 +568,11 @@ impl RunConfig {
                     }
                     None => {
                         let dbc = dbc.unwrap_or_default();
-                        let db = hitchbench_can::Database::from_file(&dbc).map_err(|e| {
+                        let codec = MappedCodec::isobus_with_dbc(&dbc).map_err(|source| {
                             ConfigError::Map {
                                 at: section("can"),
-                                source: Box::new(MapError::Dbc(e)),
+                                source: Box::new(source),
                             }
-                        })?;
-                        let codec = MappedCodec::new(
-                            db,
-                            &hitchbench_can::SignalMap::isobus(),
-                            "isobus-map.toml (embedded)",
-                        )
-                        .map_err(|source| ConfigError::Map {
-                            at: section("can"),
-                            source: Box::new(source),
                         })?;
                         (
                             codec,
@@ -591,6 +596,7 @@ impl RunConfig {
             ecu_config,
             codec,
             map_source,
+            can_files,
             plant_source: Source {
                 label: plant_label,
                 bytes: plant_text.into_bytes(),

@@ -43,8 +43,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 mod driver;
+mod ecu_process;
 
 use driver::{EcuCommand, LocalEcu, PlantDriver, RemoteEcu};
+use ecu_process::{EcuProcess, Running};
 
 /// Which clock drives the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,9 +103,11 @@ pub struct RunOptions {
     pub stop: Arc<AtomicBool>,
     /// Called about every 0.1 s of wall time.
     pub progress: Option<ProgressFn>,
-    /// A scenario's timeline, node faults and signal and frame faults ([`crate::hooks`]): in
-    /// virtual lockstep; on a bus (`iface`) the faults only.
+    /// A scenario's timeline, node faults and signal and frame faults ([`crate::hooks`]).
     pub hooks: RunHooks,
+    /// Run the emulated ECU as its own process, this `hitchbench` executable's `ecu`
+    /// subcommand, on `iface` ([`ecu_process`]); `None`: a task in this process.
+    pub ecu_process: Option<PathBuf>,
 }
 
 impl std::fmt::Debug for RunOptions {
@@ -190,6 +194,17 @@ pub enum ServiceError {
         /// The entry.
         name: String,
     },
+    /// The emulated ECU's own process (`--ecu-process`) could not be started or failed.
+    #[error("{detail}")]
+    EcuProcess {
+        /// What happened, naming the process and interface.
+        detail: String,
+    },
+    /// `--ecu-process` needs a CAN interface and an emulated ECU.
+    #[error(
+        "the emulated ECU runs as its own process only on a CAN interface (--iface) with [ecu] emulated = true"
+    )]
+    EcuProcessNeedsInterface,
     /// A scenario's faults do not fit the run's signal map.
     #[error("faults: {0}")]
     Faults(#[from] crate::faults::FaultError),
@@ -594,15 +609,41 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
             name: a.name.clone(),
         });
     }
+    let (ecu, process_exe) = match (&opts.ecu_process, &opts.iface, ecu) {
+        (None, _, ecu) => (ecu, None),
+        (Some(exe), Some(_), Some(_)) => (None, Some(exe.as_path())),
+        (Some(_), _, _) => {
+            drop(ctx);
+            if let Some(r) = recorder {
+                let _ = r.finish();
+            }
+            return Err(ServiceError::EcuProcessNeedsInterface);
+        }
+    };
     let result = match (opts.clock, &opts.iface) {
         (ClockMode::Lockstep, None) => {
             pump_in_process(&mut node, ecu, &mut ctx, &opts.hooks).map(|r| (r, None, Vec::new()))
         }
         (ClockMode::Lockstep, Some(iface)) => {
-            lockstep_process(&mut node, ecu, &mut ctx, iface, opts.allow_tx, &opts.hooks)
-                .map(|r| (r, None, Vec::new()))
+            let process =
+                process_exe.map(|exe| ecu_process_of(&ctx, exe, iface, opts.allow_tx, "lockstep"));
+            lockstep_process(
+                &mut node,
+                ecu,
+                process,
+                &mut ctx,
+                iface,
+                opts.allow_tx,
+                &opts.hooks,
+            )
+            .map(|r| (r, None, Vec::new()))
         }
-        (ClockMode::Realtime, iface) => realtime(node, ecu, &mut ctx, iface.as_deref(), opts),
+        (ClockMode::Realtime, iface) => {
+            let process = process_exe
+                .zip(iface.as_deref())
+                .map(|(exe, i)| ecu_process_of(&ctx, exe, i, opts.allow_tx, "realtime"));
+            realtime(node, ecu, process, &mut ctx, iface.as_deref(), opts)
+        }
     };
     let wall_s = wall.elapsed().as_secs_f64();
     let (end, timing, rt_warnings) = match result {
@@ -791,6 +832,7 @@ fn check_tx(bus: &impl Bus) -> Result<(), ServiceError> {
 fn lockstep_process(
     node: &mut PlantNode,
     ecu: Option<EcuNode>,
+    process: Option<EcuProcess>,
     ctx: &mut Ctx<'_>,
     iface: &str,
     allow_tx: bool,
@@ -806,17 +848,21 @@ fn lockstep_process(
             None => None,
         };
         let log0 = ctx.log_ns(0.0);
-        let (plant_claim, ecu_claim) = claim_both(
-            &bus,
-            ebus.as_ref().zip(ecu.as_ref()),
-            &node.codec().plant_addresses(),
-            &ctx.ch,
-            log0,
-        )
-        .await?;
+        let plant_addresses = node.codec().plant_addresses();
+        let (claimed, child) = tokio::join!(
+            claim_both(
+                &bus,
+                ebus.as_ref().zip(ecu.as_ref()),
+                &plant_addresses,
+                &ctx.ch,
+                log0,
+            ),
+            spawn_first(process.as_ref())
+        );
+        let ((plant_claim, ecu_claim), child) = (claimed?, child?);
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let (cmd_tx, cmd_rx) = tokio::sync::mpsc::unbounded_channel();
-        let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some());
+        let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some() || process.is_some());
         let open_iface = iface.to_string();
         let sup = EcuSupervisor {
             open: Box::new(move || open_bus(&open_iface, allow_tx)),
@@ -826,7 +872,14 @@ fn lockstep_process(
             codec: ctx.cfg.codec.clone(),
             ch: ctx.ch.clone(),
         };
-        let ecu_fut = sup.run(ecu.zip(ebus), ecu_claim, stop_rx, cmd_rx);
+        let ecu_fut = ecu_host(
+            sup,
+            ecu.zip(ebus),
+            ecu_claim,
+            process.zip(Some(child)),
+            stop_rx,
+            cmd_rx,
+        );
         let watch = Watch::new(Claimant::Plant, &plant_claim, iface);
         let plant_fut = async {
             let r = lockstep_on_bus(&bus, node, ctx, Some(watch), &mut driver, &mut remote).await;
@@ -839,6 +892,53 @@ fn lockstep_process(
         }
         p
     })
+}
+
+/// The emulated ECU as its own process ([`ecu_process`]) for this run.
+fn ecu_process_of(
+    ctx: &Ctx<'_>,
+    exe: &std::path::Path,
+    iface: &str,
+    allow_tx: bool,
+    clock: &'static str,
+) -> EcuProcess {
+    EcuProcess {
+        exe: exe.to_path_buf(),
+        iface: iface.to_string(),
+        clock,
+        config: ctx.cfg.ecu.unwrap_or(ctx.cfg.ecu_config),
+        can: ctx.cfg.can_files.clone(),
+        allow_tx,
+        ch: ctx.ch.clone(),
+    }
+}
+
+/// The first ECU process, ready (its address claimed), when the ECU runs as one.
+async fn spawn_first(process: Option<&EcuProcess>) -> Result<Option<Running>, ServiceError> {
+    match process {
+        Some(p) => p.spawn(p.config.operator).await.map(Some),
+        None => Ok(None),
+    }
+}
+
+/// The emulated ECU's side of a run on a bus: its own process when `process` is given
+/// (the first child already running), else a task of this process ([`EcuSupervisor`]).
+/// Returns the task's counters (none for a process: it logs its own).
+async fn ecu_host(
+    sup: EcuSupervisor,
+    first: Option<(EcuNode, AnyBus)>,
+    claim: Option<Started>,
+    process: Option<(EcuProcess, Option<Running>)>,
+    stop: tokio::sync::watch::Receiver<bool>,
+    commands: tokio::sync::mpsc::UnboundedReceiver<EcuCommand>,
+) -> Result<Option<hitchbench_ecu::NodeStats>, ServiceError> {
+    match process {
+        Some((p, child)) => {
+            let operator = p.config.operator;
+            p.run(child, operator, stop, commands).await.map(|()| None)
+        }
+        None => sup.run(first, claim, stop, commands).await,
+    }
 }
 
 /// The emulated ECU's life on a bus: runs [`ecu_task`] and carries out the timeline's commands
@@ -987,6 +1087,10 @@ async fn lockstep_on_bus<B: Bus>(
         // A scenario's faults: the plant's frames go on the bus as the faults leave them, the
         // ECU's reach the node through them (frames held back are sent or delivered when due).
         let begin = driver.begin(node, &ctx.rec(), ecu)?;
+        if ecu.take_sent() {
+            // The ECU's task (or process supervisor) takes the command before the tick.
+            tokio::task::yield_now().await;
+        }
         bus_faults(
             &mut third,
             &begin,
@@ -1359,6 +1463,7 @@ struct Received {
 fn realtime(
     mut node: PlantNode,
     ecu: Option<EcuNode>,
+    process: Option<EcuProcess>,
     ctx: &mut Ctx<'_>,
     iface: Option<&str>,
     opts: &RunOptions,
@@ -1384,19 +1489,26 @@ fn realtime(
     };
     check_tx(&plant_bus)?;
     // On a CAN interface both nodes claim their addresses before the loop starts.
-    let (mut plant_watch, ecu_claim) = match iface {
+    let (mut plant_watch, ecu_claim, child) = match iface {
         Some(i) => {
             let log0 = unix_ns(SystemTime::now());
-            let (p, e) = rt.block_on(claim_both(
-                &plant_bus,
-                ecu_bus.as_ref().zip(ecu.as_ref()),
-                &node.codec().plant_addresses(),
-                &ctx.ch,
-                log0,
-            ))?;
-            (Some(Watch::new(Claimant::Plant, &p, i)), e)
+            let plant_addresses = node.codec().plant_addresses();
+            let (claimed, child) = rt.block_on(async {
+                tokio::join!(
+                    claim_both(
+                        &plant_bus,
+                        ecu_bus.as_ref().zip(ecu.as_ref()),
+                        &plant_addresses,
+                        &ctx.ch,
+                        log0,
+                    ),
+                    spawn_first(process.as_ref())
+                )
+            });
+            let ((p, e), child) = (claimed?, child?);
+            (Some(Watch::new(Claimant::Plant, &p, i)), e, child)
         }
-        None => (None, None),
+        None => (None, None, None),
     };
     let (rx_tx, rx_rx) = std::sync::mpsc::channel::<Received>();
     let (tx_tx, mut tx_rx) = tokio::sync::mpsc::unbounded_channel::<Frame>();
@@ -1418,7 +1530,7 @@ fn realtime(
     // entries to its task, the bus faults on the interface.
     let mut driver = PlantDriver::new(&node, &opts.hooks, &ctx.cfg.codec, false, iface.is_some())?;
     let (cmd_tx, cmd_rx) = tokio::sync::mpsc::unbounded_channel();
-    let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some());
+    let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some() || process.is_some());
     let fault_iface = iface.map(str::to_string);
     let loop_thread = std::thread::Builder::new()
         .name("hitchbench-plant-rt".into())
@@ -1638,7 +1750,14 @@ fn realtime(
             codec: ctx.cfg.codec.clone(),
             ch: ctx.ch.clone(),
         };
-        let ecu_task_fut = sup.run(ecu.zip(ecu_bus), ecu_claim, ecu_stop, cmd_rx);
+        let ecu_task_fut = ecu_host(
+            sup,
+            ecu.zip(ecu_bus),
+            ecu_claim,
+            process.zip(Some(child)),
+            ecu_stop,
+            cmd_rx,
+        );
         // Consume step outputs on a blocking-friendly poll (the loop thread sends every step).
         let stats_bus = plant_bus.clone();
         let consume = async {

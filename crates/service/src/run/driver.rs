@@ -153,6 +153,8 @@ pub(crate) struct RemoteEcu {
     tx: tokio::sync::mpsc::UnboundedSender<EcuCommand>,
     running: bool,
     configured: bool,
+    /// A command went out since [`RemoteEcu::take_sent`] last looked.
+    sent: bool,
 }
 
 impl RemoteEcu {
@@ -161,7 +163,15 @@ impl RemoteEcu {
             tx,
             running: configured,
             configured,
+            sent: false,
         }
+    }
+
+    /// Whether a command was sent since the last call: the loop then lets the ECU's task
+    /// act on it before the step's frames go out (a kill before the tick, an operator line
+    /// on an ECU process's input before the tick).
+    pub fn take_sent(&mut self) -> bool {
+        std::mem::take(&mut self.sent)
     }
 
     /// Whether an answer can come: not from the emulated ECU while a scenario has killed it
@@ -182,6 +192,7 @@ impl EcuControl for RemoteEcu {
             }
             // A task that has ended (its bus closed) takes no more commands: nothing to do.
             let _ = self.tx.send(c);
+            self.sent = true;
         }
         Ok(event)
     }

@@ -97,3 +97,50 @@ fn resim_of_a_field_file_run_checks_the_field_hash() {
         "{err}"
     );
 }
+
+/// A scenario's hard spot is part of the recorded configuration, so resim drives over it too:
+/// bit-identical, where a resim of the plain field would differ from the spot on.
+#[test]
+fn resim_of_a_hard_spot_scenario_is_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("spot.toml");
+    let run_file =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs/runs/default.toml");
+    std::fs::write(
+        &scenario,
+        format!(
+            "[scenario]\nrun = {:?}\ndistance_m = 40.0\n\n\
+             [[fault]]\nname = \"spot\"\nkind = \"hard_spot\"\nfactor = 3.0\nfrom_m = 20.0\nto_m = 26.0\n\n\
+             [[check]]\nkind = \"event\"\nevent = \"fault_injected\"\n",
+            run_file.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out_dir = dir.path().join("rec");
+    let out = run(&[
+        "test",
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+        scenario.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rec = out_dir.join("spot.mcap");
+    let same = resim_json(&["resim", rec.to_str().unwrap(), "--json"]);
+    assert_eq!(same["bit_identical"], true, "{same}");
+    // Without the recorded spot resim would drive the plain field: the recorded `config.toml`
+    // names it (the factor the scenario set, on its window).
+    let r = hitchbench_record::RecordingReader::open(&rec).unwrap();
+    let cfg = r.config_toml().expect("config.toml attached");
+    let cfg: toml::Table = cfg.parse().unwrap();
+    let spots = cfg["field"]["hard_spots"]
+        .as_array()
+        .expect("[field] hard_spots");
+    assert_eq!(spots.len(), 1);
+    assert_eq!(spots[0]["factor"].as_float(), Some(3.0));
+    assert_eq!(spots[0]["from_m"].as_float(), Some(20.0));
+    assert_eq!(spots[0]["to_m"].as_float(), Some(26.0));
+}

@@ -183,6 +183,26 @@ pub struct RunConfig {
     /// `[record] encoding`: message encoding of the recording's high-rate channels
     /// (`"protobuf"`, the default, or `"json"`).
     pub record_encoding: hitchbench_record::Encoding,
+    /// Hard spots a scenario laid on the field ([`RunConfig::add_hard_spot`]), recorded in
+    /// `config.toml` as `[field] hard_spots` so that resim drives over them too.
+    pub hard_spots: Vec<HardSpot>,
+}
+
+/// A patch of compacted soil on `[from_m, to_m)`: cone index, cohesion and adhesion times
+/// `factor` ([`FieldProfile::with_hard_spot`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HardSpot {
+    pub from_m: f64,
+    pub to_m: f64,
+    pub factor: f64,
+}
+
+impl HardSpot {
+    /// `field` with this spot.
+    pub fn apply(&self, field: FieldProfile) -> FieldProfile {
+        field.with_hard_spot(self.from_m, self.to_m, self.factor)
+    }
 }
 
 /// The signal map's files: `None` is the embedded ISOBUS map / its DBC.
@@ -604,6 +624,7 @@ impl RunConfig {
             run_file: path.map(Path::to_path_buf),
             input_files,
             record_encoding,
+            hard_spots: Vec::new(),
         })
     }
 
@@ -655,6 +676,12 @@ impl RunConfig {
         Ok(())
     }
 
+    /// Lays a hard spot on the run's field (a scenario's plant-side fault) and records it.
+    pub fn add_hard_spot(&mut self, spot: HardSpot) {
+        self.field = spot.apply(self.field.clone());
+        self.hard_spots.push(spot);
+    }
+
     /// The resolved configuration as one TOML document (the recording's `config.toml`): run
     /// settings, the full plant, the ECU parameters, and the sources of field and map (whose
     /// bytes are attached separately and hashed in the metadata).
@@ -672,6 +699,11 @@ impl RunConfig {
         let mut field = toml::Table::new();
         field.insert("source".into(), self.field_source.label.clone().into());
         field.insert("length_m".into(), self.field.length_m().into());
+        if !self.hard_spots.is_empty()
+            && let Ok(v) = toml::Value::try_from(&self.hard_spots)
+        {
+            field.insert("hard_spots".into(), v);
+        }
         doc.insert("field".into(), field.into());
         let mut sources = toml::Table::new();
         sources.insert("plant".into(), self.plant_source.label.clone().into());

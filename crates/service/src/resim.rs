@@ -55,6 +55,15 @@ pub enum ResimError {
         #[source]
         source: Box<toml::de::Error>,
     },
+    /// The attachment's `[field] hard_spots` is not a list of `{ from_m, to_m, factor }`.
+    #[error("{}: attachment config.toml: [field] hard_spots: expected a list of {{ from_m, to_m, factor }}", recording.display())]
+    BadHardSpots {
+        /// The recording.
+        recording: PathBuf,
+        /// The parser's error.
+        #[source]
+        source: Box<toml::de::Error>,
+    },
     /// The overrides file cannot be read.
     #[error("reading {}", path.display())]
     ReadOverrides {
@@ -283,6 +292,23 @@ fn recorded_field(
     })
 }
 
+/// `[field] hard_spots` of the recorded configuration (none in recordings made without).
+fn recorded_hard_spots(
+    cfg: &toml::Table,
+    recording: &Path,
+) -> Result<Vec<crate::config::HardSpot>, ResimError> {
+    match cfg.get("field").and_then(|f| f.get("hard_spots")) {
+        None => Ok(Vec::new()),
+        Some(v) => v
+            .clone()
+            .try_into()
+            .map_err(|source| ResimError::BadHardSpots {
+                recording: recording.to_path_buf(),
+                source: Box::new(source),
+            }),
+    }
+}
+
 /// Numeric leaves of a JSON value as `path -> value`.
 fn numbers(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<String, f64>) {
     match v {
@@ -475,6 +501,10 @@ pub fn resim(
         (None, Some(f)) => f,
         (None, None) => recorded_field(r, &cfg, &plant_cfg)?,
     };
+    // A scenario's hard spots were laid on the run's field: on whichever field resim drives.
+    let field = recorded_hard_spots(&cfg, recording)?
+        .iter()
+        .fold(field, |f, spot| spot.apply(f));
     let mut plant =
         Plant::new(plant_cfg, field).map_err(|e| ResimError::BuildPlant(Box::new(e)))?;
 

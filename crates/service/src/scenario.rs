@@ -596,7 +596,11 @@ impl Scenario {
                 Some(Trigger::DistanceM(to_m)),
             ) = (&f.kind, f.start, f.end)
             {
-                cfg.field = cfg.field.clone().with_hard_spot(from_m, to_m, *factor);
+                cfg.add_hard_spot(crate::config::HardSpot {
+                    from_m,
+                    to_m,
+                    factor: *factor,
+                });
             }
         }
         // Checks.

@@ -21,7 +21,7 @@ if [ ${#need_pkgs[@]} -gt 0 ]; then
 fi
 
 venv="$root/.venv"
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import cantools, can, mcap, jsonschema' 2>/dev/null; then
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import cantools, can, mcap, jsonschema, websockets' 2>/dev/null; then
   echo "setup: creating Python venv with the test peers in $venv" >&2
   python3 -m venv "$venv"
   "$venv/bin/pip" install -q --disable-pip-version-check -r "$here/requirements.txt"

@@ -43,6 +43,10 @@ pub struct Args {
     /// Print the summary (with loop timing and ECU-to-plant latency) as JSON.
     #[arg(long, alias = "bench-report")]
     pub json: bool,
+    /// Live view in Foxglove: serve the recording's channels over a Foxglove WebSocket server
+    /// (`foxglove.websocket.v1`) on ADDR (default 127.0.0.1:8765; port 0 picks a free one).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = hitchbench_service::live::DEFAULT_LIVE_ADDR)]
+    pub live: Option<std::net::SocketAddr>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -68,6 +72,7 @@ pub fn run(args: Args) -> Result<()> {
             mlockall: args.mlockall,
         },
         force: args.force,
+        live: args.live,
     };
     run_and_report(&cfg, live, out, args.json, "plant service failed")
 }

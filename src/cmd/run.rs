@@ -1,6 +1,7 @@
 //! `hitchbench run`: one virtual field test (plant + bus + emulated ECU + recording).
 use anyhow::{Context, Result};
 use hitchbench_service::clock::RtOptions;
+use hitchbench_service::live::{LiveOptions, LiveServer};
 use hitchbench_service::run::{ClockMode, ProgressFn, RunOptions, RunReport};
 use hitchbench_service::{Overrides, RunConfig};
 use std::io::IsTerminal;
@@ -55,6 +56,10 @@ pub struct Args {
     /// No emulated ECU (an external one answers on --iface).
     #[arg(long)]
     pub no_ecu: bool,
+    /// Live view in Foxglove: serve the recording's channels over a Foxglove WebSocket server
+    /// (`foxglove.websocket.v1`) on ADDR (default 127.0.0.1:8765; port 0 picks a free one).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = hitchbench_service::live::DEFAULT_LIVE_ADDR)]
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// Loads the configuration with the overrides.
@@ -167,6 +172,7 @@ pub fn run(args: Args) -> Result<()> {
             mlockall: args.mlockall,
         },
         force: args.force,
+        live: args.live,
     };
     run_and_report(&cfg, live, out, args.json, "run failed")
 }
@@ -179,6 +185,8 @@ pub struct Live {
     pub rt: RtOptions,
     /// Replace an existing recording (`--force`).
     pub force: bool,
+    /// Live view address (`--live`).
+    pub live: Option<std::net::SocketAddr>,
 }
 
 /// Runs `cfg` recorded to `out` with a progress bar, stopped by SIGINT/SIGTERM, and prints the
@@ -190,6 +198,10 @@ pub fn run_and_report(
     json: bool,
     failed: &'static str,
 ) -> Result<()> {
+    let live_server = live
+        .live
+        .map(start_live)
+        .transpose()?;
     let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
     let opts = RunOptions {
         clock: live.clock,
@@ -206,12 +218,27 @@ pub fn run_and_report(
         stop: stop_flag()?,
         progress: bar.as_ref().map(|(f, _)| f.clone()),
         hooks: Default::default(),
+        live: live_server,
     };
     let report = hitchbench_service::run(cfg, &opts).context(failed)?;
     if let Some((_, b)) = bar {
         b.finish_and_clear();
     }
     print_report(&report, json)
+}
+
+/// Starts the live view's server on `addr` and says where on stderr.
+fn start_live(addr: std::net::SocketAddr) -> Result<Arc<LiveServer>> {
+    let server = LiveServer::start(&LiveOptions {
+        addr,
+        ..LiveOptions::default()
+    })
+    .with_context(|| format!("--live {addr}"))?;
+    eprintln!(
+        "live: Foxglove WebSocket server on ws://{} (open it in Foxglove with bench-configs/foxglove/hitchbench.json)",
+        server.addr()
+    );
+    Ok(Arc::new(server))
 }
 
 /// Prints the summary (text on stdout, or one JSON object).
@@ -309,6 +336,12 @@ pub fn print_report(r: &RunReport, json: bool) -> Result<()> {
     }
     for w in &r.rt_warnings {
         println!("  warning: {w}");
+    }
+    if let Some(l) = &r.live {
+        println!(
+            "  live view: {} channels, {} messages forwarded, {} dropped (queue full)",
+            l.channels, l.forwarded, l.dropped
+        );
     }
     println!(
         "  recording {} ({} messages)",

@@ -147,6 +147,7 @@ pub fn run(args: Args) -> Result<()> {
         stop: super::run::stop_flag()?,
         progress: None,
         hooks: Default::default(),
+        live: None,
     };
     // One bus: one scenario at a time on it.
     let threads = if args.iface.is_some() {

@@ -72,5 +72,5 @@ pub use recover::{METADATA_RECOVER, RecoverStats, recover};
 pub use writer::{
     CONFIG_ATTACHMENT_NAME, CanInterfaceId, ChannelId, DECODED_PROTO_PACKAGE, DecodedChannel,
     METADATA_FIELD_FILES, METADATA_RECORDING, METADATA_RUN, METADATA_USER, PROTO_PACKAGE,
-    RecordingStats, RecordingWriter, RunInfo, WriterOptions,
+    RecordTap, RecordingStats, RecordingWriter, RunInfo, TapChannel, WriterOptions,
 };

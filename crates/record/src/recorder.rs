@@ -32,8 +32,8 @@ use crate::records::{
     TOPIC_DECODED_PREFIX, TOPIC_RUN_EVENTS, TOPIC_RUN_TIMING,
 };
 use crate::writer::{
-    CanInterfaceId, ChannelId, DecodedChannel, FIRST_USER_CHANNEL, RecordingStats, RecordingWriter,
-    RunInfo, WriterOptions,
+    CanInterfaceId, ChannelId, DecodedChannel, FIRST_USER_CHANNEL, RecordTap, RecordingStats,
+    RecordingWriter, RunInfo, WriterOptions,
 };
 use hitchbench_files::LockedPartial;
 
@@ -677,13 +677,26 @@ impl Recorder {
         options: &RecorderOptions,
         info: &RunInfo,
     ) -> Result<Recorder, RecordError> {
+        Self::create_tapped(path, options, info, None)
+    }
+
+    /// [`Recorder::create`] with a [`RecordTap`] on the writer: it sees every channel and
+    /// every message as written (on the writer thread, or inline on the recording threads).
+    /// Records the queue drops never reach it.
+    pub fn create_tapped(
+        path: &Path,
+        options: &RecorderOptions,
+        info: &RunInfo,
+        tap: Option<Box<dyn RecordTap>>,
+    ) -> Result<Recorder, RecordError> {
         let partial = LockedPartial::create(path, options.overwrite)?;
         let file = partial.file()?;
-        let writer = RecordingWriter::new(
+        let writer = RecordingWriter::new_tapped(
             BufWriter::with_capacity(1 << 20, file),
             path,
             &options.writer,
             info,
+            tap,
         )?;
         let shared = Arc::new(Shared {
             path: path.to_path_buf(),

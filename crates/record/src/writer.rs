@@ -57,6 +57,34 @@ pub struct DecodedChannel(pub(crate) u16);
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CanInterfaceId(pub(crate) u16);
 
+/// A channel as the recording registers it: what a [`RecordTap`] needs to advertise the same
+/// channel elsewhere (e.g. a live view).
+#[derive(Debug, Clone, Copy)]
+pub struct TapChannel<'a> {
+    /// The recording's channel id (the `channel` of [`RecordTap::message`]).
+    pub id: u16,
+    /// Topic.
+    pub topic: &'a str,
+    /// Schema name.
+    pub schema_name: &'a str,
+    /// Schema encoding (`jsonschema` or `protobuf`).
+    pub schema_encoding: &'a str,
+    /// Schema data (a JSON schema, or a `FileDescriptorSet`).
+    pub schema: &'a [u8],
+    /// Message encoding (`json` or `protobuf`).
+    pub message_encoding: &'a str,
+}
+
+/// Sees every channel registration and every message a [`RecordingWriter`] writes, in order,
+/// with the recorded bytes and log time. Called on the writing thread (the recorder's writer
+/// thread, or the recording thread when inline): an implementation must not block.
+pub trait RecordTap: Send {
+    /// A channel was registered (before any of its messages).
+    fn channel(&mut self, channel: &TapChannel<'_>);
+    /// A message was written to `channel` at `log_time_ns` with `payload`.
+    fn message(&mut self, channel: u16, log_time_ns: u64, payload: &[u8]);
+}
+
 /// MCAP writer tuning.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WriterOptions {
@@ -168,6 +196,8 @@ pub struct RecordingWriter<W: Write + Seek> {
     scratch: Vec<u8>,
     max_log_time_ns: u64,
     dropped_reported: u64,
+    /// Sees what is written ([`RecordingWriter::new_tapped`]).
+    tap: Option<Box<dyn RecordTap>>,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for RecordingWriter<W> {
@@ -175,6 +205,7 @@ impl<W: Write + Seek> std::fmt::Debug for RecordingWriter<W> {
         f.debug_struct("RecordingWriter")
             .field("path", &self.path)
             .field("channels", &self.channels.iter().flatten().count())
+            .field("tapped", &self.tap.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -187,6 +218,18 @@ impl<W: Write + Seek> RecordingWriter<W> {
         path: &Path,
         options: &WriterOptions,
         info: &RunInfo,
+    ) -> Result<Self, RecordError> {
+        Self::new_tapped(w, path, options, info, None)
+    }
+
+    /// [`RecordingWriter::new`] with a `tap` that sees every channel (the built-in ones
+    /// included) and every message as written.
+    pub fn new_tapped(
+        w: W,
+        path: &Path,
+        options: &WriterOptions,
+        info: &RunInfo,
+        tap: Option<Box<dyn RecordTap>>,
     ) -> Result<Self, RecordError> {
         let path = path.to_path_buf();
         let mcap = WriteOptions::new()
@@ -212,6 +255,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             scratch: Vec::with_capacity(256),
             max_log_time_ns: 0,
             dropped_reported: 0,
+            tap,
         };
         me.write_metadata(METADATA_RUN, info.run_metadata())?;
         me.write_metadata(METADATA_FIELD_FILES, info.field_files.clone())?;
@@ -337,6 +381,16 @@ impl<W: Write + Seek> RecordingWriter<W> {
             });
         }
         self.next_channel = self.next_channel.max(id.saturating_add(1));
+        if let Some(tap) = self.tap.as_mut() {
+            tap.channel(&TapChannel {
+                id,
+                topic,
+                schema_name,
+                schema_encoding,
+                schema,
+                message_encoding,
+            });
+        }
         Ok(())
     }
 
@@ -497,6 +551,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
         state.count += 1;
         self.max_log_time_ns = self.max_log_time_ns.max(log_time_ns);
         let res = self.mcap.write_to_known_channel(&header, &self.scratch);
+        if res.is_ok()
+            && let Some(tap) = self.tap.as_mut()
+        {
+            tap.message(channel, log_time_ns, &self.scratch);
+        }
         res.map_err(|e| self.mcap_err(e))
     }
 

@@ -37,6 +37,7 @@ fn main() {
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
             hooks: Default::default(),
+            live: None,
         };
         let t = std::time::Instant::now();
         let r = hitchbench_service::run(&cfg, &opts).expect("run");

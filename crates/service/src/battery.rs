@@ -1000,6 +1000,7 @@ fn run_job(
         stop: opts.stop.clone(),
         progress: None,
         hooks: Default::default(),
+        live: None,
     };
     let report = run(&cfg, &ropts).map_err(|e| BatteryError::Run {
         field: field.name.clone(),

@@ -9,6 +9,7 @@
 //! * [`clock`]: absolute-deadline schedule, lateness statistics, real-time thread set-up.
 //! * [`faults`]: signal and frame faults on a window (sans-IO), and their `[[fault]]` tables.
 //! * [`recording`], [`summary`]: what a run records and reports.
+//! * [`live`]: the live view, a Foxglove WebSocket server fed by the recorder (`--live`).
 
 pub mod battery;
 pub mod bus_monitor;
@@ -17,6 +18,7 @@ pub mod clock;
 pub mod config;
 pub mod faults;
 pub mod hooks;
+pub mod live;
 pub mod node;
 pub mod recording;
 pub mod replay;

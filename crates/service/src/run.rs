@@ -27,6 +27,7 @@ use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
 use crate::recording::{EcuState, PlantState, RunChannels};
 use crate::scores::{ScoreAcc, ScoreSample, ScoreSettings, Scores};
 use crate::summary::{RunSummary, SummaryAcc};
+use crate::live::{LiveError, LiveServer, LiveStats};
 use hdrhistogram::Histogram;
 use hitchbench_can::address_claim::{ECU_NAME, PLANT_NAME, Started, plant_secondary_name};
 use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};
@@ -104,6 +105,9 @@ pub struct RunOptions {
     /// A scenario's timeline, node faults and signal and frame faults ([`crate::hooks`]): in
     /// virtual lockstep; on a bus (`iface`) the faults only.
     pub hooks: RunHooks,
+    /// Live view ([`crate::live`]): the recording's channels and messages also go to this
+    /// Foxglove WebSocket server (dropped there, never in the recording, when it lags).
+    pub live: Option<Arc<LiveServer>>,
 }
 
 impl std::fmt::Debug for RunOptions {
@@ -143,6 +147,9 @@ pub struct RunReport {
     pub rt_warnings: Vec<String>,
     /// The run's scores ([`crate::scores`]).
     pub scores: Scores,
+    /// What the live view passed on and dropped (runs with [`RunOptions::live`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveStats>,
 }
 
 /// A run that could not be carried out.
@@ -163,6 +170,9 @@ pub enum ServiceError {
     /// The recorder failed.
     #[error(transparent)]
     Record(#[from] RecordError),
+    /// The live view could not be started.
+    #[error(transparent)]
+    Live(LiveError),
     /// The runtime or a thread could not be started.
     #[error("{what}: {source}")]
     Io {
@@ -484,10 +494,17 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
                 ..RecorderOptions::default()
             };
             ropts.writer.encoding = cfg.record_encoding;
-            Some(Recorder::create(
+            let tap = opts
+                .live
+                .as_ref()
+                .map(|l| l.tap())
+                .transpose()
+                .map_err(ServiceError::Live)?;
+            Some(Recorder::create_tapped(
                 path,
                 &ropts,
                 &run_info(cfg, opts, &interface),
+                tap,
             )?)
         }
         None => None,
@@ -649,6 +666,8 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         .map(Recorder::finish)
         .transpose()?
         .unwrap_or_default();
+    // The recording is finished (its tap dropped): what the live view still queues goes out.
+    let live = opts.live.as_ref().map(|l| l.drain());
     summary.name = cfg.name.clone();
     summary.clock_mode = opts.clock.as_str().to_string();
     summary.interface = interface;
@@ -671,6 +690,7 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
         ecu_to_plant_latency: latency,
         rt_warnings,
         scores,
+        live,
     })
 }
 

@@ -1,0 +1,285 @@
+//! `--live`: the Foxglove WebSocket live view of a real-time run, checked with an independent
+//! `foxglove.websocket.v1` client (Python `websockets`, tests/py/live_client.py) against the
+//! recording as Python's `mcap` reads it.
+//!
+//! Python: `$HITCHBENCH_PYTHON`, else `<workspace>/.venv/bin/python` (made by tests/setup.sh).
+
+use anyhow::{Context, Result, bail, ensure};
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python() -> Result<PathBuf> {
+    let p = std::env::var_os("HITCHBENCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    let ok = Command::new(&p)
+        .args(["-c", "import mcap, websockets"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    ensure!(
+        ok,
+        "no Python with `mcap` and `websockets` at {} (set HITCHBENCH_PYTHON, or run `bash tests/setup.sh`)",
+        p.display()
+    );
+    Ok(p)
+}
+
+fn client() -> PathBuf {
+    root().join("tests/py/live_client.py")
+}
+
+/// A real-time run on the in-memory bus, its summary as JSON on stdout.
+fn spawn_run(out: &Path, duration_s: &str, live: bool) -> Result<Child> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_hitchbench"));
+    cmd.args(["run", "--realtime", "--json", "--duration-s", duration_s, "--out"])
+        .arg(out);
+    if live {
+        cmd.args(["--live", "127.0.0.1:0"]);
+    }
+    Ok(cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn()?)
+}
+
+/// Reads the child's stderr on a thread until it says where the live server listens; the rest
+/// of stderr is collected and returned by the join handle.
+fn live_uri(child: &mut Child) -> Result<(String, std::thread::JoinHandle<String>)> {
+    let stderr = child.stderr.take().context("stderr not piped")?;
+    let (tx, rx) = mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(rest) = line.split("server on ").nth(1)
+                && line.starts_with("live: ")
+            {
+                let uri = rest.split_whitespace().next().unwrap_or("").to_string();
+                let _ = tx.send(uri);
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    match rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(uri) => Ok((uri, reader)),
+        Err(_) => {
+            let _ = child.kill();
+            let _ = child.wait();
+            let err = reader.join().unwrap_or_default();
+            bail!("the run never announced its live server; stderr:\n{err}")
+        }
+    }
+}
+
+/// Waits for the run, returns its JSON summary.
+fn finish_run(child: Child, stderr: std::thread::JoinHandle<String>) -> Result<Value> {
+    let out = child.wait_with_output()?;
+    let err = stderr.join().unwrap_or_default();
+    ensure!(out.status.success(), "run failed: {err}");
+    serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("summary not JSON: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+/// Python `mcap`'s full read of a recording (crates/record/tests/py/check_recording.py).
+fn check_full(file: &Path) -> Result<Value> {
+    let out = Command::new(python()?)
+        .arg(root().join("crates/record/tests/py/check_recording.py"))
+        .arg("full")
+        .arg(file)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "check_recording.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(serde_json::from_slice(&out.stdout)?)
+}
+
+#[test]
+fn live_view_streams_the_recordings_messages_with_their_log_times() -> Result<()> {
+    let py = python()?;
+    let dir = tempfile::tempdir()?;
+    let rec = dir.path().join("live.mcap");
+    let got = dir.path().join("received.json");
+    let mut run = spawn_run(&rec, "8", true)?;
+    let (uri, stderr) = live_uri(&mut run)?;
+    ensure!(uri.starts_with("ws://127.0.0.1:"), "announced {uri:?}");
+    let listener = Command::new(&py)
+        .arg(client())
+        .args(["listen", &uri])
+        .arg(&got)
+        .args(["/plant/state", "/can/rx"])
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let summary = finish_run(run, stderr)?;
+    // The server closes the connection when the run ends; the client then writes its file.
+    let l = listener.wait_with_output()?;
+    ensure!(
+        l.status.success(),
+        "live client failed: {}",
+        String::from_utf8_lossy(&l.stderr)
+    );
+    let cmp = Command::new(&py)
+        .arg(client())
+        .arg("compare")
+        .arg(&got)
+        .arg(&rec)
+        .output()?;
+    ensure!(
+        cmp.status.success(),
+        "compare failed: {}",
+        String::from_utf8_lossy(&cmp.stderr)
+    );
+    let r: Value = serde_json::from_slice(&cmp.stdout)?;
+    eprintln!("live view: {}", r["topics"]);
+    eprintln!("run's live figures: {}", summary["live"]);
+    for t in ["/plant/state", "/can/rx"] {
+        let s = &r["topics"][t];
+        let received = s["received"].as_u64().unwrap_or(0);
+        // 8 s at 100 Hz: hundreds of /plant/state messages once subscribed.
+        ensure!(received >= 100, "{t}: only {received} messages received: {s}");
+        ensure!(
+            s["matched"] == s["received"] && s["mismatched"] == 0,
+            "{t}: payloads differ from the recording's at the same log time: {s}"
+        );
+        ensure!(s["in_order"] == true, "{t}: log times out of order: {s}");
+        ensure!(
+            r["channels"][t]["equal"] == true,
+            "{t}: advertised channel differs from the recording's: {}",
+            r["channels"][t]
+        );
+    }
+    ensure!(summary["dropped_records"] == 0, "{summary}");
+    ensure!(
+        summary["live"]["forwarded"].as_u64().unwrap_or(0) > 0,
+        "{}",
+        summary["live"]
+    );
+    Ok(())
+}
+
+#[test]
+fn a_client_that_never_reads_leaves_the_recording_whole() -> Result<()> {
+    let py = python()?;
+    let dir = tempfile::tempdir()?;
+    // The same run without --live, for the counts the recording must hold.
+    let base_rec = dir.path().join("base.mcap");
+    let b = spawn_run(&base_rec, "6", false)?.wait_with_output()?;
+    ensure!(
+        b.status.success(),
+        "run without --live failed: {}",
+        String::from_utf8_lossy(&b.stderr)
+    );
+    let base: Value = serde_json::from_slice(&b.stdout)?;
+
+    let rec = dir.path().join("stalled.mcap");
+    let ready = dir.path().join("ready");
+    let mut run = spawn_run(&rec, "6", true)?;
+    let (uri, stderr) = live_uri(&mut run)?;
+    let mut stalled = Command::new(&py)
+        .arg(client())
+        .args(["stall", &uri])
+        .arg(&ready)
+        .args(["/plant/state", "/can/rx", "/can/tx", "/ecu/state"])
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let t = Instant::now();
+    while !ready.exists() {
+        if let Some(s) = stalled.try_wait()? {
+            bail!("stalled client exited early: {s}");
+        }
+        ensure!(t.elapsed() < Duration::from_secs(20), "client never subscribed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let summary = finish_run(run, stderr)?;
+    let _ = stalled.kill();
+    let _ = stalled.wait();
+
+    eprintln!(
+        "overruns: without --live {}, with a stalled client {}; dropped records {} / {}; live {}",
+        base["overruns"], summary["overruns"], base["dropped_records"], summary["dropped_records"],
+        summary["live"]
+    );
+    ensure!(summary["dropped_records"] == 0, "{summary}");
+    // The client stayed connected (and subscribed) to the end of the run.
+    ensure!(
+        summary["live"]["clients"].as_u64().unwrap_or(0) >= 1,
+        "{}",
+        summary["live"]
+    );
+    ensure!(
+        summary["live"]["forwarded"].as_u64().unwrap_or(0) > 0,
+        "{}",
+        summary["live"]
+    );
+    let (b, s) = (check_full(&base_rec)?, check_full(&rec)?);
+    ensure!(s["invalid_count"] == 0, "{}", s["invalid"]);
+    ensure!(s["statistics"]["channel_message_counts"] == s["messages_per_topic"]);
+    // Simulated time is the same: the same steps, so the same state and timing records.
+    for t in ["/plant/state", "/ecu/state", "/run/timing"] {
+        ensure!(
+            s["messages_per_topic"][t] == b["messages_per_topic"][t],
+            "{t}: {} with a stalled client, {} without --live",
+            s["messages_per_topic"][t],
+            b["messages_per_topic"][t]
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn the_foxglove_layout_plots_fields_the_recording_has() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let rec = dir.path().join("lockstep.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_hitchbench"))
+        .args(["run", "--duration-s", "1", "--out"])
+        .arg(&rec)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let layout = root().join("bench-configs/foxglove/hitchbench.json");
+    let r = Command::new(python()?)
+        .arg(client())
+        .arg("layout")
+        .arg(&layout)
+        .arg(&rec)
+        .output()?;
+    ensure!(
+        r.status.success(),
+        "layout check failed: {}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    let v: Value = serde_json::from_slice(&r.stdout)?;
+    let paths: Vec<&str> = v["paths"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    for want in [
+        "mean_depth_m",
+        "hitch_position",
+        "draft_n",
+        "slip",
+        "ground_speed_mps",
+        "wheel_speed_mps",
+    ] {
+        ensure!(
+            paths.iter().any(|p| p.ends_with(&format!(".{want}"))),
+            "the layout plots no {want}: {paths:?}"
+        );
+    }
+    ensure!(
+        v["missing"].as_array().is_some_and(Vec::is_empty),
+        "the layout plots paths the recording lacks: {}",
+        v["missing"]
+    );
+    Ok(())
+}

@@ -39,8 +39,15 @@ fn client() -> PathBuf {
 /// A real-time run on the in-memory bus, its summary as JSON on stdout.
 fn spawn_run(out: &Path, duration_s: &str, live: bool) -> Result<Child> {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_hitchbench"));
-    cmd.args(["run", "--realtime", "--json", "--duration-s", duration_s, "--out"])
-        .arg(out);
+    cmd.args([
+        "run",
+        "--realtime",
+        "--json",
+        "--duration-s",
+        duration_s,
+        "--out",
+    ])
+    .arg(out);
     if live {
         cmd.args(["--live", "127.0.0.1:0"]);
     }
@@ -137,13 +144,22 @@ fn live_view_streams_the_recordings_messages_with_their_log_times() -> Result<()
         String::from_utf8_lossy(&cmp.stderr)
     );
     let r: Value = serde_json::from_slice(&cmp.stdout)?;
-    eprintln!("live view: {}", r["topics"]);
+    eprintln!("live view ({}): {}", r["subprotocol"], r["topics"]);
     eprintln!("run's live figures: {}", summary["live"]);
     for t in ["/plant/state", "/can/rx"] {
         let s = &r["topics"][t];
         let received = s["received"].as_u64().unwrap_or(0);
-        // 8 s at 100 Hz: hundreds of /plant/state messages once subscribed.
-        ensure!(received >= 100, "{t}: only {received} messages received: {s}");
+        // 8 s: /plant/state at 100 Hz, the received CAN frames at 10 Hz, once subscribed.
+        let least = if t == "/plant/state" { 200 } else { 20 };
+        ensure!(
+            received >= least,
+            "{t}: only {received} messages received: {s}"
+        );
+        // Nothing lost between the first and the last message received.
+        ensure!(
+            s["recorded_in_window"] == s["received"],
+            "{t}: the recording holds other messages in the received window: {s}"
+        );
         ensure!(
             s["matched"] == s["received"] && s["mismatched"] == 0,
             "{t}: payloads differ from the recording's at the same log time: {s}"
@@ -194,7 +210,10 @@ fn a_client_that_never_reads_leaves_the_recording_whole() -> Result<()> {
         if let Some(s) = stalled.try_wait()? {
             bail!("stalled client exited early: {s}");
         }
-        ensure!(t.elapsed() < Duration::from_secs(20), "client never subscribed");
+        ensure!(
+            t.elapsed() < Duration::from_secs(20),
+            "client never subscribed"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let summary = finish_run(run, stderr)?;
@@ -203,7 +222,10 @@ fn a_client_that_never_reads_leaves_the_recording_whole() -> Result<()> {
 
     eprintln!(
         "overruns: without --live {}, with a stalled client {}; dropped records {} / {}; live {}",
-        base["overruns"], summary["overruns"], base["dropped_records"], summary["dropped_records"],
+        base["overruns"],
+        summary["overruns"],
+        base["dropped_records"],
+        summary["dropped_records"],
         summary["live"]
     );
     ensure!(summary["dropped_records"] == 0, "{summary}");
@@ -221,16 +243,59 @@ fn a_client_that_never_reads_leaves_the_recording_whole() -> Result<()> {
     let (b, s) = (check_full(&base_rec)?, check_full(&rec)?);
     ensure!(s["invalid_count"] == 0, "{}", s["invalid"]);
     ensure!(s["statistics"]["channel_message_counts"] == s["messages_per_topic"]);
-    // Simulated time is the same: the same steps, so the same state and timing records.
-    for t in ["/plant/state", "/ecu/state", "/run/timing"] {
+    ensure!(b["invalid_count"] == 0, "{}", b["invalid"]);
+    // Every step the run executed is recorded, with or without the stalled client: the steps
+    // in /plant/state, plus the cycles the real-time loop skipped, are every step index.
+    for (name, rec, summary, full) in [
+        ("without --live", &base_rec, &base, &b),
+        ("stalled", &rec, &summary, &s),
+    ] {
+        let st = steps(rec)?;
+        let skipped = summary["timing"]["skipped"]
+            .as_u64()
+            .context("timing.skipped")?;
+        let (count, first, last) = (
+            st["count"].as_u64().unwrap_or(0),
+            st["first"].as_u64().unwrap_or(0),
+            st["last"].as_u64().unwrap_or(0),
+        );
+        ensure!(st["unique"] == true, "{name}: a step recorded twice: {st}");
         ensure!(
-            s["messages_per_topic"][t] == b["messages_per_topic"][t],
-            "{t}: {} with a stalled client, {} without --live",
-            s["messages_per_topic"][t],
-            b["messages_per_topic"][t]
+            count > 0 && count + skipped == last - first + 1,
+            "{name}: {count} steps recorded, {skipped} skipped, steps {first}..={last}"
+        );
+        ensure!(
+            full["messages_per_topic"]["/ecu/state"].as_u64() == Some(count),
+            "{name}: /ecu/state and /plant/state counts differ: {}",
+            full["messages_per_topic"]
         );
     }
     Ok(())
+}
+
+/// The `step` values of a recording's `/plant/state` (either encoding), read by Python.
+fn steps(rec: &Path) -> Result<Value> {
+    let script = concat!(
+        "import json, sys\n",
+        "sys.path.insert(0, sys.argv[1])\n",
+        "from payload import payload\n",
+        "from mcap.reader import make_reader\n",
+        "with open(sys.argv[2], 'rb') as f:\n",
+        "    st = [payload(s, c, m)['step'] for s, c, m in make_reader(f).iter_messages(topics=['/plant/state'])]\n",
+        "print(json.dumps({'count': len(st), 'first': min(st, default=0), 'last': max(st, default=0), 'unique': len(set(st)) == len(st)}))\n",
+    );
+    let out = Command::new(python()?)
+        .arg("-c")
+        .arg(script)
+        .arg(root().join("tests/py"))
+        .arg(rec)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "reading the steps failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(serde_json::from_slice(&out.stdout)?)
 }
 
 #[test]

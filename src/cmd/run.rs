@@ -198,10 +198,7 @@ pub fn run_and_report(
     json: bool,
     failed: &'static str,
 ) -> Result<()> {
-    let live_server = live
-        .live
-        .map(start_live)
-        .transpose()?;
+    let live_server = live.live.map(start_live).transpose()?;
     let bar = progress(cfg.run.distance_m.or(Some(cfg.field.length_m())));
     let opts = RunOptions {
         clock: live.clock,

@@ -22,21 +22,35 @@ message data frames: opcode 0x01, u32 LE subscription id, u64 LE log time [ns], 
 
 import base64
 import json
+import socket
 import struct
 import sys
 import time
+from urllib.parse import urlparse
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-SUBPROTOCOL = "foxglove.websocket.v1"
+# The v1 protocol's subprotocol names: `foxglove.websocket.v1` (the spec's original name) and
+# `foxglove.sdk.v1` (what the `foxglove` crate's server negotiates since the SDK renamed it;
+# the same messages). `foxglove.sdk.v1.1` (schema tables) is not offered.
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 OP_MESSAGE_DATA = 0x01
 
 
-def open_ws(uri, max_queue):
+def open_ws(uri, max_queue, rcvbuf=None):
+    sock = None
+    if rcvbuf is not None:
+        # A small receive buffer, set before connecting (the TCP window follows it): the
+        # kernel holds little for a client that does not read.
+        host, port = urlparse(uri).hostname, urlparse(uri).port
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        sock.connect((host, port))
     ws = connect(
         uri,
-        subprotocols=[SUBPROTOCOL],
+        sock=sock,
+        subprotocols=SUBPROTOCOLS,
         proxy=None,
         compression=None,
         max_size=None,
@@ -44,8 +58,8 @@ def open_ws(uri, max_queue):
         open_timeout=20,
         ping_interval=None,
     )
-    if ws.subprotocol != SUBPROTOCOL:
-        raise SystemExit(f"server chose subprotocol {ws.subprotocol!r}, not {SUBPROTOCOL}")
+    if ws.subprotocol not in SUBPROTOCOLS:
+        raise SystemExit(f"server chose subprotocol {ws.subprotocol!r}, not one of {SUBPROTOCOLS}")
     return ws
 
 
@@ -109,6 +123,7 @@ def listen(uri, out, topics):
     with open(out, "w") as f:
         json.dump(
             {
+                "subprotocol": ws.subprotocol,
                 "channels": [c for c in channels.values() if c["topic"] in topics],
                 "received": received,
                 "other_binary": other_binary,
@@ -120,7 +135,7 @@ def listen(uri, out, topics):
 def stall(uri, ready, topics):
     # max_queue=1: once one frame waits unread, websockets stops reading the socket, so the
     # kernel buffers fill and the server's sends to this client back up.
-    ws = open_ws(uri, max_queue=1)
+    ws = open_ws(uri, max_queue=1, rcvbuf=4096)
     subscribe(ws, topics)
     with open(ready, "w") as f:
         f.write("subscribed\n")
@@ -149,7 +164,7 @@ def compare(out, rec):
                 "schemaEncoding": schema.encoding if schema else "",
                 "schema": schema.data if schema else b"",
             }
-    result = {"topics": {}, "channels": {}}
+    result = {"topics": {}, "channels": {}, "subprotocol": got["subprotocol"]}
     for t in topics:
         recs = by_topic[t]
         matched = mismatched = 0
@@ -220,8 +235,23 @@ def layout(path, rec):
         summary = make_reader(f).get_summary()
     for ch in summary.channels.values():
         schema = summary.schemas.get(ch.schema_id)
-        if schema is not None and schema.encoding == "jsonschema":
+        if schema is None:
+            props[ch.topic] = set()
+        elif schema.encoding == "jsonschema":
             props[ch.topic] = set(json.loads(schema.data).get("properties", {}).keys())
+        elif schema.encoding == "protobuf":
+            from google.protobuf import descriptor_pb2
+
+            fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+            package, _, name = schema.name.rpartition(".")
+            props[ch.topic] = {
+                f.name
+                for fd in fds.file
+                if fd.package == package
+                for m in fd.message_type
+                if m.name == name
+                for f in m.field
+            }
         else:
             props[ch.topic] = set()
     missing = []

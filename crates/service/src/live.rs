@@ -1,5 +1,6 @@
 //! Live view (`--live`): the recording's channels, schemas and messages streamed to Foxglove
-//! over its WebSocket protocol (`foxglove.websocket.v1`, the `foxglove` crate's server).
+//! over its WebSocket protocol (`foxglove.websocket.v1`, the `foxglove` crate's server; the crate
+//! negotiates it under the subprotocol name `foxglove.sdk.v1`, the same messages).
 //!
 //! The recorder's writer hands every channel registration and every written message to a
 //! [`RecordTap`] ([`LiveServer::tap`]). The tap copies the message into a bounded queue with
@@ -64,7 +65,7 @@ impl Default for LiveOptions {
         LiveOptions {
             addr: SocketAddr::from(([127, 0, 0, 1], 8765)),
             queue_capacity: 8192,
-            message_backlog: 4096,
+            message_backlog: 1024,
         }
     }
 }
@@ -256,7 +257,10 @@ impl RecordTap for LiveTap {
             message_encoding: c.message_encoding.to_string(),
         };
         if self.tx.send(item).is_err() {
-            tracing::warn!("live view: forwarder gone; channel {} not advertised", c.topic);
+            tracing::warn!(
+                "live view: forwarder gone; channel {} not advertised",
+                c.topic
+            );
         }
     }
 

@@ -23,11 +23,11 @@ use crate::clock::{
 };
 use crate::config::RunConfig;
 use crate::hooks::RunHooks;
+use crate::live::{LiveError, LiveServer, LiveStats};
 use crate::node::{NodeError, NodeEvent, NodeSettings, PlantNode, StepOutput};
 use crate::recording::{EcuState, PlantState, RunChannels};
 use crate::scores::{ScoreAcc, ScoreSample, ScoreSettings, Scores};
 use crate::summary::{RunSummary, SummaryAcc};
-use crate::live::{LiveError, LiveServer, LiveStats};
 use hdrhistogram::Histogram;
 use hitchbench_can::address_claim::{ECU_NAME, PLANT_NAME, Started, plant_secondary_name};
 use hitchbench_can::bus::{MemoryBus, SocketCanBus, SocketCanOptions};

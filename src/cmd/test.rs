@@ -155,6 +155,7 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             None
         },
+        live: None,
     };
     // One bus: one scenario at a time on it.
     let threads = if args.iface.is_some() {

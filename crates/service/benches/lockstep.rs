@@ -38,6 +38,7 @@ fn main() {
             progress: None,
             hooks: Default::default(),
             ecu_process: None,
+            live: None,
         };
         let t = std::time::Instant::now();
         let r = hitchbench_service::run(&cfg, &opts).expect("run");

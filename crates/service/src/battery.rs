@@ -1001,6 +1001,7 @@ fn run_job(
         progress: None,
         hooks: Default::default(),
         ecu_process: None,
+        live: None,
     };
     let report = run(&cfg, &ropts).map_err(|e| BatteryError::Run {
         field: field.name.clone(),

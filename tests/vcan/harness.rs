@@ -719,11 +719,7 @@ fn run_native(case: Case, iface: NativeIface) -> Result<()> {
         .with_context(|| format!("create work dir {}", work_dir.display()))?;
     let env = Env {
         iface: iface.name().to_owned(),
-        // HITCHBENCH_VCAN_BIN: another build of the CLI to test (e.g. a release build for the
-        // long cases); default the one built for this test run.
-        hitchbench: std::env::var_os("HITCHBENCH_VCAN_BIN")
-            .filter(|p| !p.is_empty())
-            .map_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_hitchbench")), PathBuf::from),
+        hitchbench: PathBuf::from(env!("CARGO_BIN_EXE_hitchbench")),
         python: python_path(),
         work_dir: work_dir.clone(),
         created: Mutex::new(Vec::new()),

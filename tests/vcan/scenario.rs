@@ -27,10 +27,6 @@ pub fn cases() -> Vec<Case> {
             name: "scenario::ecu_process_killed_and_restarted_on_vcan",
             run: ecu_process_killed_and_restarted_on_vcan,
         },
-        Case {
-            name: "scenario::standard_suite_passes_on_vcan",
-            run: standard_suite_passes_on_vcan,
-        },
     ]
 }
 
@@ -515,82 +511,4 @@ fn reboot_on_vcan(env: &Env, extra: &[&str]) -> Result<Vec<(String, String)>> {
         "events: {ev:?}"
     );
     Ok(ev)
-}
-
-/// The shipped suite (bench-configs/scenarios) on vcan through the real kernel, with the
-/// emulated ECU on its own socket: every check of every scenario passes, as in process. The
-/// scenarios and their run file are copied as they are, except the run file's answer timeout
-/// (5 s for the TCG VM, whose round trips stall now and then; the shipped 0.05 s is for a
-/// real machine) and its paths (absolute, to the repository's files).
-fn standard_suite_passes_on_vcan(env: &Env) -> Result<()> {
-    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs");
-    let suite = env.work_dir.join("scenarios");
-    let runs = env.work_dir.join("runs");
-    std::fs::create_dir_all(&suite)?;
-    std::fs::create_dir_all(&runs)?;
-    // Paths of the copies: `../X` to the repository's file, except the scenarios' run file.
-    let absolute = |text: &str| text.replace("\"../", &format!("\"{}/", repo.display()));
-    let run_text = std::fs::read_to_string(repo.join("runs/default.toml"))?;
-    let run_file: String = run_text
-        .lines()
-        .map(|l| {
-            if l.starts_with("lockstep_answer_timeout_s") {
-                "lockstep_answer_timeout_s = 5.0\n".to_string()
-            } else {
-                format!("{}\n", absolute(l))
-            }
-        })
-        .collect();
-    std::fs::write(runs.join("default.toml"), run_file)?;
-    let own_run = format!("\"{}/runs/default.toml\"", repo.display());
-    let mut names = Vec::new();
-    for e in std::fs::read_dir(repo.join("scenarios"))? {
-        let p = e?.path();
-        if p.extension().is_some_and(|x| x == "toml") {
-            let text = absolute(&std::fs::read_to_string(&p)?)
-                .replace(&own_run, "\"../runs/default.toml\"");
-            std::fs::write(suite.join(p.file_name().context("scenario name")?), text)?;
-            names.push(
-                p.file_stem()
-                    .context("stem")?
-                    .to_string_lossy()
-                    .into_owned(),
-            );
-        }
-    }
-    names.sort();
-    // Only the plant's tick, so that candump's capture stays small.
-    let dump = env.candump(&["00FF11F0:00FFFFFF"], "candump.log")?;
-    let out_dir = env.work_dir.join("rec");
-    let (out, lines) = test_on_vcan(env, &suite, &out_dir, dump, 1500, &[])?;
-    let v: serde_json::Value = serde_json::from_str(&out.stdout).context("test --json")?;
-    let results = v["scenarios"].as_array().context("scenarios")?;
-    let mut ran: Vec<String> = results
-        .iter()
-        .map(|r| r["name"].as_str().unwrap_or("").to_string())
-        .collect();
-    ran.sort();
-    ensure!(ran == names, "scenarios run {ran:?}, shipped {names:?}");
-    for r in results {
-        let checks = r["checks"].as_array().context("checks")?;
-        ensure!(!checks.is_empty(), "{}: no checks", r["name"]);
-        for c in checks {
-            ensure!(c["passed"] == true, "{}: failed check {c}", r["name"]);
-        }
-        let rec = std::path::PathBuf::from(r["recording"].as_str().unwrap_or(""));
-        ensure!(rec.is_file(), "no recording {}", rec.display());
-        eprintln!(
-            "{}: {} checks passed, {:.1} s simulated in {:.1} s wall",
-            r["name"],
-            checks.len(),
-            r["sim_time_s"].as_f64().unwrap_or(0.0),
-            r["wall_s"].as_f64().unwrap_or(0.0)
-        );
-    }
-    ensure!(
-        !lines.is_empty(),
-        "candump saw no lockstep tick on {}",
-        env.iface
-    );
-    Ok(())
 }

@@ -442,6 +442,36 @@ pub fn build_node(cfg: &RunConfig, lockstep: bool) -> Result<PlantNode, ServiceE
     )?)
 }
 
+/// Name of the metadata record holding the run's summary and scores (written at the end of a
+/// recorded run; a killed run has none).
+pub const METADATA_SUMMARY: &str = "hitchbench.summary";
+
+/// The `hitchbench.summary` metadata: `summary` (the [`RunSummary`] as JSON, without
+/// `recorded_messages`, `dropped_records` and `recording`, which are not known yet),
+/// `scores` and `score_settings` (JSON), `timing` (JSON, real time only).
+fn summary_metadata(
+    summary: &RunSummary,
+    scores: &Scores,
+    settings: &ScoreSettings,
+    timing: Option<&TimingSummary>,
+) -> std::collections::BTreeMap<String, String> {
+    let json = |v: serde_json::Result<String>| v.unwrap_or_else(|e| format!("null /* {e} */"));
+    let mut m = std::collections::BTreeMap::new();
+    let mut s = serde_json::to_value(summary).unwrap_or_default();
+    if let Some(o) = s.as_object_mut() {
+        for k in ["recorded_messages", "dropped_records", "recording"] {
+            o.remove(k);
+        }
+    }
+    m.insert("summary".into(), s.to_string());
+    m.insert("scores".into(), json(serde_json::to_string(scores)));
+    m.insert("score_settings".into(), json(serde_json::to_string(settings)));
+    if let Some(t) = timing {
+        m.insert("timing".into(), json(serde_json::to_string(t)));
+    }
+    m
+}
+
 /// The recording's run metadata: build, interface, clock, the resolved configuration and the
 /// field files' hashes (built only for a recorded run).
 fn run_info(cfg: &RunConfig, opts: &RunOptions, interface: &str) -> RunInfo {
@@ -645,10 +675,6 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     let (invalid, ecu_invalid) = (ctx.invalid, ctx.ecu_invalid);
     let scores = ctx.scores.finish();
     drop(ctx);
-    let stats = recorder
-        .map(Recorder::finish)
-        .transpose()?
-        .unwrap_or_default();
     summary.name = cfg.name.clone();
     summary.clock_mode = opts.clock.as_str().to_string();
     summary.interface = interface;
@@ -657,6 +683,18 @@ pub fn run(cfg: &RunConfig, opts: &RunOptions) -> Result<RunReport, ServiceError
     summary.invalid_frames = invalid;
     summary.ecu_invalid_frames = ecu_invalid;
     summary.overruns = timing.map_or(0, |t| t.overruns);
+    if let Some(r) = &recorder {
+        // What `run --json` prints, for `hitchbench report` (the counts the recorder knows
+        // only when finished are in its own `hitchbench.recording` record).
+        r.write_metadata(
+            METADATA_SUMMARY,
+            summary_metadata(&summary, &scores, &score_settings, timing.as_ref()),
+        )?;
+    }
+    let stats = recorder
+        .map(Recorder::finish)
+        .transpose()?
+        .unwrap_or_default();
     summary.dropped_records = stats.dropped_records;
     summary.bus = bus_summary;
     summary.recorded_messages = stats.messages_total;

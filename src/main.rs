@@ -58,6 +58,9 @@ enum Command {
     Tune(cmd::tune::Args),
     /// Combine the result files of battery slices (`battery --shard I/N --results F`).
     Merge(cmd::battery::MergeArgs),
+    /// One self-contained HTML report of recordings (overlaid), battery results or a tuning
+    /// history.
+    Report(cmd::report::Args),
     /// Run test scenarios (operator timeline, faults, checks): a verdict per check, JUnit XML,
     /// exit 1 on any failure.
     Test(cmd::test::Args),
@@ -121,5 +124,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Tune(args) => cmd::tune::run(args),
         Command::Merge(args) => cmd::battery::run_merge(args),
         Command::Test(args) => cmd::test::run(args),
+        Command::Report(args) => cmd::report::run(args),
     }
 }

@@ -1,5 +1,5 @@
 //! Readers stream: on a 20 km recording made by `hitchbench run` (about 220 MB), CSV and
-//! candump export, resim, replay --dry-run, inspect and `run --field-from` each stay under
+//! candump export, resim, replay --dry-run, inspect, `report` and `run --field-from` each stay under
 //! 100 MB peak RSS. The peak is the child's own `ru_maxrss` from `wait4(2)`; what each command
 //! printed is counted against the message counts of the file's statistics, read by Python's
 //! `mcap` package. One test, so the recording is made once per test binary.
@@ -175,6 +175,17 @@ fn a_20_km_recording_is_read_within_100_mb_by_every_reader() {
 
     let inspect = measured(&["inspect", r]);
     assert_under_limit("inspect", &inspect);
+
+    let html = dir.path().join("20km.html");
+    let report = measured(&["report", r, "--out", html.to_str().unwrap()]);
+    assert_under_limit("report", &report);
+    assert!(report.ok, "report: {}", report.stderr);
+    let html_size = std::fs::metadata(&html).unwrap().len();
+    eprintln!("report of the 20 km recording: {html_size} bytes");
+    assert!(
+        html_size < 5 * 1024 * 1024,
+        "a {html_size}-byte report: decimated to pixel columns, it does not grow with the distance"
+    );
 
     let again = dir.path().join("again.mcap");
     let field_from = measured(&[

@@ -6,7 +6,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/.." && pwd)"
 
 need_pkgs=()
-for p in qemu-system-x86 busybox-static cpio can-utils iproute2; do
+for p in qemu-system-x86 busybox-static cpio can-utils iproute2 chromium; do
   dpkg -s "$p" >/dev/null 2>&1 || need_pkgs+=("$p")
 done
 if [ ${#need_pkgs[@]} -gt 0 ]; then

@@ -72,6 +72,10 @@ pub struct Args {
     /// A parameter grid: NAME=LO..HI:N,... (N values per parameter; every field at every point).
     #[arg(long, value_name = "SPEC")]
     pub grid: Option<String>,
+    /// Write an HTML report of the results at the end (default: report.html in the
+    /// recordings' folder, or --results with `.html`) and print its path.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<Option<PathBuf>>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -168,6 +172,16 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(p) = &args.results {
         hitchbench_files::check_output(p, &inputs, args.force)?;
     }
+    let report = args.report.clone().map(|r| {
+        r.unwrap_or_else(|| match (&out_dir, &args.results) {
+            (_, Some(p)) => p.with_extension("html"),
+            (Some(d), None) => d.join("report.html"),
+            (None, None) => PathBuf::from(format!("battery-{}-report.html", battery.name)),
+        })
+    });
+    if let Some(r) = &report {
+        hitchbench_files::check_output(r, &inputs, args.force)?;
+    }
     let bar = job_bar(jobs.len(), "runs");
     let b = bar.clone();
     let opts = JobOptions {
@@ -200,6 +214,10 @@ pub fn run(args: Args) -> Result<()> {
         write_json(p, &res, &inputs, args.force)?;
     }
     print_results(&res, args.json, args.csv)?;
+    if let Some(r) = &report {
+        let source = args.results.clone().unwrap_or_else(|| battery.path.clone());
+        super::report::after_battery(&res, &source, r, args.force, args.json || args.csv)?;
+    }
     if !args.json && !args.csv {
         println!(
             "{} runs in {wall_s:.2} s wall on {} threads{}",

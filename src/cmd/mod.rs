@@ -8,6 +8,7 @@ pub mod operating_point;
 pub mod plant;
 pub mod recover;
 pub mod replay;
+pub mod report;
 pub mod resim;
 pub mod run;
 pub mod test;

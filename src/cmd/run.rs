@@ -55,6 +55,10 @@ pub struct Args {
     /// No emulated ECU (an external one answers on --iface).
     #[arg(long)]
     pub no_ecu: bool,
+    /// Write an HTML report of the recording at the end (default: the recording with
+    /// `.html`) and print its path.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<Option<PathBuf>>,
 }
 
 /// Loads the configuration with the overrides.
@@ -154,6 +158,12 @@ pub fn run(args: Args) -> Result<()> {
     let out = out_path(args.out, &cfg.name);
     let field_from: Vec<&std::path::Path> = args.field_from.iter().map(PathBuf::as_path).collect();
     check_recording_out(&out, &cfg, &field_from, args.force)?;
+    let report = args
+        .report
+        .map(|r| r.unwrap_or_else(|| super::report::default_report_path(&out)));
+    if let Some(r) = &report {
+        hitchbench_files::check_output(r, &[], args.force)?;
+    }
     let live = Live {
         clock: if args.realtime {
             ClockMode::Realtime
@@ -168,7 +178,11 @@ pub fn run(args: Args) -> Result<()> {
         },
         force: args.force,
     };
-    run_and_report(&cfg, live, out, args.json, "run failed")
+    run_and_report(&cfg, live, out.clone(), args.json, "run failed")?;
+    match report {
+        Some(r) => super::report::after_run(&out, Some(r), args.force, args.json),
+        None => Ok(()),
+    }
 }
 
 /// How a recorded run meets the outside world: its clock, CAN interface and thread options.

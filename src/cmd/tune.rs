@@ -35,6 +35,10 @@ pub struct Args {
     /// Replace existing files in --out-dir.
     #[arg(long)]
     pub force: bool,
+    /// Write an HTML report (the convergence plot) at the end (default: report.html in
+    /// --out-dir) and print its path.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<Option<PathBuf>>,
 }
 
 const OUTPUT_FILES: [&str; 4] = ["tuned.toml", "history.json", "history.csv", "outcome.json"];
@@ -63,6 +67,13 @@ pub fn run(args: Args) -> Result<()> {
     let outputs: Vec<PathBuf> = OUTPUT_FILES.iter().map(|f| out_dir.join(f)).collect();
     let output_refs: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
     hitchbench_files::check_outputs(&output_refs, &inputs, args.force)?;
+    let report = args
+        .report
+        .clone()
+        .map(|r| r.unwrap_or_else(|| out_dir.join("report.html")));
+    if let Some(r) = &report {
+        hitchbench_files::check_output(r, &inputs, args.force)?;
+    }
     let write = |path: &Path, bytes: &[u8]| -> Result<()> {
         hitchbench_files::AtomicFile::write_all(path, &inputs, args.force, bytes)?;
         Ok(())
@@ -146,8 +157,14 @@ pub fn run(args: Args) -> Result<()> {
         (serde_json::to_string_pretty(&outcome)? + "\n").as_bytes(),
     )?;
 
+    if let Some(r) = &report {
+        super::report::tune_report(&hist_json, r, args.force)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string(&outcome)?);
+        if let Some(r) = &report {
+            super::report::print_path(r, true);
+        }
         return Ok(());
     }
     let mut out = std::io::stdout().lock();
@@ -197,6 +214,10 @@ pub fn run(args: Args) -> Result<()> {
         hist_csv.display(),
         outcome_json.display()
     )?;
+    drop(out);
+    if let Some(r) = &report {
+        super::report::print_path(r, false);
+    }
     Ok(())
 }
 

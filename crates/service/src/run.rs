@@ -465,7 +465,10 @@ fn summary_metadata(
     }
     m.insert("summary".into(), s.to_string());
     m.insert("scores".into(), json(serde_json::to_string(scores)));
-    m.insert("score_settings".into(), json(serde_json::to_string(settings)));
+    m.insert(
+        "score_settings".into(),
+        json(serde_json::to_string(settings)),
+    );
     if let Some(t) = timing {
         m.insert("timing".into(), json(serde_json::to_string(t)));
     }

@@ -197,15 +197,13 @@ fn run_plots(runs: &[RunData], out: &mut String) {
             let mut markers: Vec<Marker> = Vec::new();
             for (ri, r) in runs.iter().enumerate() {
                 let dash = DASHES[ri % DASHES.len()];
-                let mut k = 0usize;
-                for s in r.acc.signals.iter().filter(|s| s.plot == plot) {
+                for (k, s) in r.acc.signals.iter().filter(|s| s.plot == plot).enumerate() {
                     let env: &Envelope = if time_axis {
                         &s.by_time
                     } else {
                         &s.by_distance
                     };
                     let color = PALETTE[k % PALETTE.len()];
-                    k += 1;
                     if env.samples() == 0 {
                         continue;
                     }

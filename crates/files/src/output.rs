@@ -273,9 +273,12 @@ impl AtomicFile {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
+        // The mode a plain `File::create` gives (0o666 less the umask), not the temporary
+        // file's private 0o600: the output is the user's file, like any other they write.
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
+            .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666))
             .tempfile_in(dir)
             .map_err(io_err(
                 dir,
@@ -444,6 +447,18 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use std::os::unix::fs::symlink;
+
+    #[test]
+    fn output_gets_the_mode_of_a_plainly_created_file() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let d = tempfile::tempdir().unwrap();
+        let plain = d.path().join("plain");
+        std::fs::File::create(&plain).unwrap();
+        let target = d.path().join("out.txt");
+        AtomicFile::write_all(&target, &[], false, b"x").unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&target), mode(&plain));
+    }
 
     #[test]
     fn symlink_and_hard_link_of_an_input_are_refused_even_with_force() {

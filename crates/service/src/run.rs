@@ -909,18 +909,15 @@ fn lockstep_process(
             None => None,
         };
         let log0 = ctx.log_ns(0.0);
-        let plant_addresses = node.codec().plant_addresses();
-        let (claimed, child) = tokio::join!(
-            claim_both(
-                &bus,
-                ebus.as_ref().zip(ecu.as_ref()),
-                &plant_addresses,
-                &ctx.ch,
-                log0,
-            ),
-            spawn_first(process.as_ref())
-        );
-        let ((plant_claim, ecu_claim), child) = (claimed?, child?);
+        let (plant_claim, ecu_claim, child) = claim_all(
+            &bus,
+            ebus.as_ref().zip(ecu.as_ref()),
+            &node.codec().plant_addresses(),
+            &ctx.ch,
+            log0,
+            process.as_ref(),
+        )
+        .await?;
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let (cmd_tx, cmd_rx) = tokio::sync::mpsc::unbounded_channel();
         let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some() || process.is_some());
@@ -974,12 +971,28 @@ fn ecu_process_of(
     }
 }
 
-/// The first ECU process, ready (its address claimed), when the ECU runs as one.
-async fn spawn_first(process: Option<&EcuProcess>) -> Result<Option<Running>, ServiceError> {
-    match process {
-        Some(p) => p.spawn(p.config.operator).await.map(Some),
-        None => Ok(None),
-    }
+/// [`claim_both`] and, at the same time, the first ECU process started and ready (its address
+/// claimed) when the ECU runs as one.
+async fn claim_all<B: Bus>(
+    plant: &B,
+    ecu: Option<(&B, &EcuNode)>,
+    plant_addresses: &[u8],
+    ch: &RunChannels,
+    log_ns: u64,
+    process: Option<&EcuProcess>,
+) -> Result<(Vec<Started>, Option<Started>, Option<Running>), ServiceError> {
+    let child = async {
+        match process {
+            Some(p) => p.spawn(p.config.operator).await.map(Some),
+            None => Ok(None),
+        }
+    };
+    let (claimed, child) = tokio::join!(
+        claim_both(plant, ecu, plant_addresses, ch, log_ns),
+        child
+    );
+    let (p, e) = claimed?;
+    Ok((p, e, child?))
 }
 
 /// The emulated ECU's side of a run on a bus: its own process when `process` is given
@@ -1553,20 +1566,14 @@ fn realtime(
     let (mut plant_watch, ecu_claim, child) = match iface {
         Some(i) => {
             let log0 = unix_ns(SystemTime::now());
-            let plant_addresses = node.codec().plant_addresses();
-            let (claimed, child) = rt.block_on(async {
-                tokio::join!(
-                    claim_both(
-                        &plant_bus,
-                        ecu_bus.as_ref().zip(ecu.as_ref()),
-                        &plant_addresses,
-                        &ctx.ch,
-                        log0,
-                    ),
-                    spawn_first(process.as_ref())
-                )
-            });
-            let ((p, e), child) = (claimed?, child?);
+            let (p, e, child) = rt.block_on(claim_all(
+                &plant_bus,
+                ecu_bus.as_ref().zip(ecu.as_ref()),
+                &node.codec().plant_addresses(),
+                &ctx.ch,
+                log0,
+                process.as_ref(),
+            ))?;
             (Some(Watch::new(Claimant::Plant, &p, i)), e, child)
         }
         None => (None, None, None),

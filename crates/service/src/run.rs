@@ -987,10 +987,7 @@ async fn claim_all<B: Bus>(
             None => Ok(None),
         }
     };
-    let (claimed, child) = tokio::join!(
-        claim_both(plant, ecu, plant_addresses, ch, log_ns),
-        child
-    );
+    let (claimed, child) = tokio::join!(claim_both(plant, ecu, plant_addresses, ch, log_ns), child);
     let (p, e) = claimed?;
     Ok((p, e, child?))
 }

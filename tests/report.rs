@@ -536,3 +536,58 @@ fn a_truncated_recording_gives_the_readable_part_with_a_warning_and_garbage_an_e
     let again = run(&["report", cut.to_str().unwrap()]);
     assert_eq!(again.status.code(), Some(1));
 }
+
+/// `battery --report FILE` ends with the report's path (on stderr under `--json`, so stdout
+/// stays one JSON object), and the report has a section per field of that battery and its
+/// totals.
+#[test]
+fn battery_report_flag_writes_the_report_and_prints_its_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let html = dir.path().join("b.html");
+    let out = run(&[
+        "battery",
+        "--battery",
+        root()
+            .join("tests/data/battery-short.toml")
+            .to_str()
+            .unwrap(),
+        "--no-record",
+        "--json",
+        "--report",
+        html.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: Value = serde_json::from_slice(&out.stdout).expect("stdout is the battery JSON");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.lines().last(),
+        Some(format!("report {}", html.display()).as_str()),
+        "{stderr}"
+    );
+    let dom = py("dom", &html);
+    let fields: Vec<&str> = json["fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert!(fields.len() >= 2, "{fields:?}");
+    let sections = dom["sections"].as_array().unwrap();
+    let per_field: Vec<&str> = sections
+        .iter()
+        .filter(|s| s["class"] == "battery-field")
+        .map(|s| s["field"].as_str().unwrap())
+        .collect();
+    assert_eq!(per_field, fields);
+    assert_eq!(
+        sections
+            .iter()
+            .filter(|s| s["class"] == "battery-totals")
+            .count(),
+        1
+    );
+}

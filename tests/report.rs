@@ -15,6 +15,20 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `hitchbench battery` of tests/data/battery-short.toml, unrecorded, `--json`, plus `extra`.
+fn short_battery(extra: &[&str]) -> std::process::Output {
+    let battery = root().join("tests/data/battery-short.toml");
+    let mut args = vec![
+        "battery",
+        "--battery",
+        battery.to_str().unwrap(),
+        "--no-record",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 fn py(what: &str, file: &Path) -> Value {
     let out = Command::new(python())
         .arg(root().join("tests/py/report_dom.py"))
@@ -374,19 +388,13 @@ fn a_report_of_two_recordings_overlays_both_with_their_labels() {
 fn a_battery_report_has_a_section_per_field_the_totals_of_battery_json_and_differences() {
     let dir = tempfile::tempdir().unwrap();
     let res = dir.path().join("results.json");
-    let out = run_ok(&[
-        "battery",
-        "--battery",
-        root()
-            .join("tests/data/battery-short.toml")
-            .to_str()
-            .unwrap(),
-        "--no-record",
-        "--json",
-        "--results",
-        res.to_str().unwrap(),
-    ]);
-    let json: Value = serde_json::from_str(&out).unwrap();
+    let out = short_battery(&["--results", res.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: Value = serde_json::from_slice(&out.stdout).unwrap();
     // A second result: every cost doubled (as if another preset had run).
     let mut other = json.clone();
     for j in other["results"].as_array_mut().unwrap() {
@@ -544,18 +552,7 @@ fn a_truncated_recording_gives_the_readable_part_with_a_warning_and_garbage_an_e
 fn battery_report_flag_writes_the_report_and_prints_its_path() {
     let dir = tempfile::tempdir().unwrap();
     let html = dir.path().join("b.html");
-    let out = run(&[
-        "battery",
-        "--battery",
-        root()
-            .join("tests/data/battery-short.toml")
-            .to_str()
-            .unwrap(),
-        "--no-record",
-        "--json",
-        "--report",
-        html.to_str().unwrap(),
-    ]);
+    let out = short_battery(&["--report", html.to_str().unwrap()]);
     assert!(
         out.status.success(),
         "{}",

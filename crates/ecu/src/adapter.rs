@@ -344,6 +344,13 @@ impl EcuNode {
         self.lockstep
     }
 
+    /// The simulated time of the last lockstep tick answered [s] (the tick's time, or counted
+    /// on by the control period when the tick carries none); `None` in real time and before
+    /// the first tick.
+    pub fn lockstep_time_s(&self) -> Option<f64> {
+        self.last_tick_time_s.filter(|_| self.lockstep)
+    }
+
     /// Receive filters for the plant-to-ECU messages the node decodes (one per message: its
     /// PGN from any source for J1939 messages, else the exact identifier).
     pub fn receive_filters(&self) -> Vec<IdFilter> {

@@ -929,6 +929,7 @@ fn lockstep_process(
             config: ctx.cfg.ecu,
             codec: ctx.cfg.codec.clone(),
             ch: ctx.ch.clone(),
+            lockstep_log0_ns: Some(ctx.wall_start_ns),
         };
         let ecu_fut = ecu_host(
             sup,
@@ -1025,6 +1026,9 @@ struct EcuSupervisor {
     config: Option<hitchbench_ecu::EcuConfig>,
     codec: hitchbench_can::MappedCodec,
     ch: RunChannels,
+    /// Log time of simulated time 0 in a lockstep run, where the ECU's records take the
+    /// simulated time of the tick they answer ([`ecu_task`]); `None` in real time.
+    lockstep_log0_ns: Option<u64>,
 }
 
 impl EcuSupervisor {
@@ -1043,7 +1047,7 @@ impl EcuSupervisor {
                 let end = ecu_task(
                     &bus,
                     &mut e,
-                    Some(self.ch.clone()),
+                    Some((self.ch.clone(), self.lockstep_log0_ns)),
                     stop.clone(),
                     claim.take(),
                     Some(&mut commands),
@@ -1377,10 +1381,14 @@ async fn send_frame<B: Bus>(bus: &B, f: &Frame) -> Result<Result<(), BusError>, 
 /// in `/run/events`. With `claim` (its address claimed on this bus, see [`claim_both`]) the
 /// frames received during the claim are handled first and every frame is checked against the
 /// claim. Ends when `stop` turns true or the bus closes; returns the node's counters.
+///
+/// `ch` is where it records, with the log time of simulated time 0 in a lockstep run: there a
+/// record takes the simulated time of the tick the node answered (the plant's log clock, so
+/// that a scenario's windows see the ECU's state at the plant's times); else it takes now.
 pub(crate) async fn ecu_task<B: Bus>(
     bus: &B,
     node: &mut EcuNode,
-    ch: Option<RunChannels>,
+    ch: Option<(RunChannels, Option<u64>)>,
     mut stop: tokio::sync::watch::Receiver<bool>,
     claim: Option<Started>,
     mut commands: Option<&mut tokio::sync::mpsc::UnboundedReceiver<EcuCommand>>,
@@ -1411,6 +1419,15 @@ pub(crate) async fn ecu_task<B: Bus>(
     let mut deferred = deferred.into_iter();
     let start = tokio::time::Instant::now();
     let since = |t: tokio::time::Instant| t.saturating_duration_since(start).as_secs_f64();
+    let (ch, log0_ns) = ch.map_or((None, None), |(c, l)| (Some(c), l));
+    // (log time, time) of a record now.
+    let stamp = |node: &EcuNode| match (log0_ns, node.lockstep_time_s()) {
+        (Some(log0), Some(t)) => (driver::lockstep_log_ns(log0, t), t),
+        _ => (
+            unix_ns(SystemTime::now()),
+            since(tokio::time::Instant::now()),
+        ),
+    };
     let mut steps = node.stats().steps;
     loop {
         if *stop.borrow() {
@@ -1477,8 +1494,8 @@ pub(crate) async fn ecu_task<B: Bus>(
         if let Some(ch) = &ch
             && !events.is_empty()
         {
-            let t = since(tokio::time::Instant::now());
-            record_ecu_events(ch, unix_ns(SystemTime::now()), t, events);
+            let (log, t) = stamp(node);
+            record_ecu_events(ch, log, t, events);
         }
         let ack = node.take_ack();
         for f in out.into_iter().chain(ack) {
@@ -1492,8 +1509,8 @@ pub(crate) async fn ecu_task<B: Bus>(
         if s != steps {
             steps = s;
             if let (Some(ch), Some(o)) = (&ch, node.last_outputs()) {
-                let t = since(tokio::time::Instant::now());
-                ch.ecu_state(unix_ns(SystemTime::now()), &EcuState::new(t, o));
+                let (log, t) = stamp(node);
+                ch.ecu_state(log, &EcuState::new(t, o));
             }
         }
     }
@@ -1814,6 +1831,7 @@ fn realtime(
             config: ctx.cfg.ecu,
             codec: ctx.cfg.codec.clone(),
             ch: ctx.ch.clone(),
+            lockstep_log0_ns: None,
         };
         let ecu_task_fut = ecu_host(
             sup,

@@ -372,11 +372,17 @@ pub(crate) struct Rec<'a> {
     pub wall_start_ns: u64,
 }
 
+/// Log time of simulated time `t_s` in a lockstep run whose time 0 is logged at
+/// `wall_start_ns`.
+pub fn lockstep_log_ns(wall_start_ns: u64, t_s: f64) -> u64 {
+    wall_start_ns + (t_s.max(0.0) * 1e9).round() as u64
+}
+
 impl Rec<'_> {
     /// Log time of simulated time `t_s` (lockstep) or now (real time).
     pub fn log_ns(&self, t_s: f64) -> u64 {
         if self.lockstep {
-            self.wall_start_ns + (t_s.max(0.0) * 1e9).round() as u64
+            lockstep_log_ns(self.wall_start_ns, t_s)
         } else {
             super::unix_ns(std::time::SystemTime::now())
         }

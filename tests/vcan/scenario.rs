@@ -28,6 +28,9 @@ pub fn cases() -> Vec<Case> {
             run: ecu_process_killed_and_restarted_on_vcan,
         },
     ]
+    .into_iter()
+    .chain(standard_suite_cases())
+    .collect()
 }
 
 fn frame_faults_on_vcan_show_in_candump(env: &Env) -> Result<()> {
@@ -511,4 +514,137 @@ fn reboot_on_vcan(env: &Env, extra: &[&str]) -> Result<Vec<(String, String)>> {
         "events: {ev:?}"
     );
     Ok(ev)
+}
+
+/// The standard suite (bench-configs/scenarios) on vcan: one case per shipped scenario, so that
+/// each stays within nextest's limit in the TCG VM (the whole suite in one run did not).
+/// Each case first checks that every shipped scenario has its case here.
+macro_rules! standard_suite {
+    ($($f:ident => $stem:literal),* $(,)?) => {
+        $(fn $f(env: &Env) -> Result<()> {
+            shipped_scenario_on_vcan(env, $stem)
+        })*
+        fn standard_suite_cases() -> Vec<Case> {
+            vec![$(Case {
+                name: concat!("scenario::standard_suite_", stringify!($f), "_on_vcan"),
+                run: $f,
+            }),*]
+        }
+        /// The scenarios of the standard suite that have a vcan case.
+        const STANDARD_SUITE: &[&str] = &[$($stem),*];
+    };
+}
+
+standard_suite! {
+    bus_down_up => "bus-down-up",
+    draft_sensor_offset_drift => "draft-sensor-offset-drift",
+    ecu_reboot => "ecu-reboot",
+    hard_spot => "hard-spot",
+    headland_cycle => "headland-cycle",
+    hitch_status_loss => "hitch-status-loss",
+    radar_loss => "radar-loss",
+    stone_strike => "stone-strike",
+    wheel_speed_freeze => "wheel-speed-freeze",
+}
+
+/// A shipped scenario (`stem`.toml of bench-configs/scenarios) run by `hitchbench test --iface`
+/// through the real kernel, the emulated ECU on its own socket: every check passes, as in
+/// process. The scenario and its run file are copied as they are, except the run file's
+/// answer timeout (5 s for the TCG VM, whose round trips stall now and then; the shipped
+/// 0.05 s is for a real machine) and the paths (absolute, to the repository's files).
+fn shipped_scenario_on_vcan(env: &Env, stem: &str) -> Result<()> {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("bench-configs");
+    let suite = env.work_dir.join("scenarios");
+    let runs = env.work_dir.join("runs");
+    let mut shipped: Vec<String> = std::fs::read_dir(repo.join("scenarios"))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .filter_map(|p| Some(p.file_stem()?.to_string_lossy().into_owned()))
+        .collect();
+    shipped.sort();
+    ensure!(
+        shipped == STANDARD_SUITE,
+        "shipped scenarios {shipped:?}, vcan cases for {STANDARD_SUITE:?}"
+    );
+    std::fs::create_dir_all(&suite)?;
+    std::fs::create_dir_all(&runs)?;
+    // Paths of the copies: `../X` to the repository's file, except the scenario's run file.
+    let absolute = |text: &str| text.replace("\"../", &format!("\"{}/", repo.display()));
+    let run_text = std::fs::read_to_string(repo.join("runs/default.toml"))?;
+    let mut replaced = 0;
+    let run_file: String = run_text
+        .lines()
+        .map(|l| {
+            if l.starts_with("lockstep_answer_timeout_s") {
+                replaced += 1;
+                "lockstep_answer_timeout_s = 5.0\n".to_string()
+            } else {
+                format!("{}\n", absolute(l))
+            }
+        })
+        .collect();
+    ensure!(
+        replaced == 1,
+        "runs/default.toml has no lockstep_answer_timeout_s line"
+    );
+    std::fs::write(runs.join("default.toml"), run_file)?;
+    let own_run = format!("\"{}/runs/default.toml\"", repo.display());
+    let file = format!("{stem}.toml");
+    let text = absolute(&std::fs::read_to_string(
+        repo.join("scenarios").join(&file),
+    )?);
+    ensure!(text.contains(&own_run), "{file}: not on runs/default.toml");
+    let scenario = suite.join(&file);
+    std::fs::write(
+        &scenario,
+        text.replace(&own_run, "\"../runs/default.toml\""),
+    )?;
+    // Only the plant's tick, so that candump's capture stays small; counting its drops (a
+    // default receive buffer overflowed in the loaded VM: 717 of 7133 ticks lost) and going on
+    // through a link outage.
+    let dump = env.candump_through_outages(&["00FF11F0:00FFFFFF"], "candump.log")?;
+    let out_dir = env.work_dir.join("rec");
+    let (out, lines) = test_on_vcan(env, &scenario, &out_dir, dump, 540, &[])?;
+    let v: serde_json::Value = serde_json::from_str(&out.stdout).context("test --json")?;
+    let results = v["scenarios"].as_array().context("scenarios")?;
+    ensure!(results.len() == 1, "one scenario expected: {}", out.stdout);
+    let r = &results[0];
+    ensure!(r["name"] == stem, "ran {}, not {stem}", r["name"]);
+    let checks = r["checks"].as_array().context("checks")?;
+    ensure!(!checks.is_empty(), "{stem}: no checks");
+    for c in checks {
+        ensure!(c["passed"] == true, "{stem}: failed check {c}");
+    }
+    let rec = std::path::PathBuf::from(r["recording"].as_str().unwrap_or(""));
+    ensure!(rec.is_file(), "no recording {}", rec.display());
+    ensure!(r["passed"] == true, "{stem}: not passed: {r}");
+    // The run went over the bus: candump (no frame dropped, see test_on_vcan) saw the plant's
+    // lockstep tick of every 10 ms step, in order; steps only go missing while a scenario
+    // holds the link down (the plant's frames are not sent then).
+    let (_, ticks) = by_step(&lines);
+    let sim_s = r["sim_time_s"].as_f64().unwrap_or(0.0);
+    let steps = (sim_s / 0.01).round() as u32;
+    let link_down = events_of(&rec)?
+        .iter()
+        .any(|(k, d)| k == "fault_injected" && d.contains("set down"));
+    let gaps = ticks.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    eprintln!(
+        "{stem}: {} checks passed, {sim_s:.1} s simulated in {:.1} s wall, {} ticks seen \
+         ({gaps} gaps, link down: {link_down})",
+        checks.len(),
+        r["wall_s"].as_f64().unwrap_or(0.0),
+        ticks.len()
+    );
+    ensure!(
+        ticks.windows(2).all(|w| w[1] > w[0]) && ticks.last().is_some_and(|k| k + 1 >= steps),
+        "candump's ticks on {} not in order up to step {steps}: {} ticks, last {:?}",
+        env.iface,
+        ticks.len(),
+        ticks.last()
+    );
+    ensure!(
+        link_down || gaps == 0,
+        "candump missed {gaps} runs of ticks with the link up",
+    );
+    Ok(())
 }

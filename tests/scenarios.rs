@@ -306,3 +306,52 @@ fn a_misspelt_signal_is_refused_with_file_line_column_and_the_names() -> Result<
     ensure!(!stderr.contains("panicked"), "{stderr}");
     Ok(())
 }
+
+/// `test --realtime` takes the scenario's time in wall time (a real ECU on an interface cannot
+/// answer the bench's lockstep tick): a 3 s timeline takes at least 3 s, the recording (read by
+/// Python's mcap) says real time, and its raise comes about 1 s after the start in wall time.
+#[test]
+fn a_scenario_runs_on_the_real_time_clock_with_realtime() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let file = dir.path().join("rt.toml");
+    std::fs::write(
+        &file,
+        "[scenario]\nduration_s = 3.0\n\n\
+         [[timeline]]\nname = \"work\"\nat_s = 0.0\noperator = { request = \"work\" }\n\n\
+         [[timeline]]\nname = \"raise\"\nat_s = 1.0\noperator = { request = \"transport\" }\n\n\
+         [[check]]\nkind = \"reach\"\nsignal = \"hitch_command\"\nop = \">=\"\nvalue = 0.95\n\
+         within_s = 1.5\nafter = \"raise\"\n",
+    )?;
+    let out = hitchbench()
+        .args(["test", "--realtime", "--json", "--out-dir"])
+        .arg(dir.path().join("rec"))
+        .arg(&file)
+        .output()?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    ensure!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_str(&stdout)?;
+    let r = &v["scenarios"][0];
+    ensure!(r["passed"] == true, "{r}");
+    ensure!(
+        r["wall_s"].as_f64().is_some_and(|w| w >= 2.95),
+        "3 s in {} s wall",
+        r["wall_s"]
+    );
+    let rec = py(RECORDING, &dir.path().join("rec/rt.mcap"))?;
+    let events = rec["events"].as_array().cloned().unwrap_or_default();
+    ensure!(
+        events.iter().any(|e| e["kind"] == "start"
+            && e["detail"]
+                .as_str()
+                .is_some_and(|d| d.contains("realtime clock"))),
+        "{events:?}"
+    );
+    // Event times are log times (wall clock in real time) since the first event.
+    let raise = rec["raise_t"].as_f64().unwrap_or(f64::NAN);
+    ensure!((0.9..1.5).contains(&raise), "raise at {raise} s wall");
+    Ok(())
+}

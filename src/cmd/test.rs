@@ -24,6 +24,10 @@ pub struct Args {
     /// started by the bench), so an ECU reboot is SIGKILL and a new process.
     #[arg(long, requires = "iface")]
     pub ecu_process: bool,
+    /// Real-time clock instead of virtual lockstep: a scenario takes its simulated time in wall
+    /// time, as a real ECU on --iface (which does not answer the bench's lockstep tick) needs.
+    #[arg(long)]
+    pub realtime: bool,
     /// Write the verdicts as JUnit XML here (one test suite per scenario, a test case per check).
     #[arg(long)]
     pub junit: Option<PathBuf>,
@@ -136,7 +140,11 @@ pub fn run(args: Args) -> Result<()> {
         .with_context(|| format!("creating the recordings folder {}", out_dir.display()))?;
 
     let base = RunOptions {
-        clock: ClockMode::Lockstep,
+        clock: if args.realtime {
+            ClockMode::Realtime
+        } else {
+            ClockMode::Lockstep
+        },
         iface: args.iface.clone(),
         allow_tx: false,
         out: None,

@@ -27,6 +27,10 @@ pub fn cases() -> Vec<Case> {
             name: "scenario::ecu_process_killed_and_restarted_on_vcan",
             run: ecu_process_killed_and_restarted_on_vcan,
         },
+        Case {
+            name: "scenario::ecu_process_killed_and_restarted_in_real_time_on_vcan",
+            run: ecu_process_killed_and_restarted_in_real_time_on_vcan,
+        },
     ]
     .into_iter()
     .chain(standard_suite_cases())
@@ -232,17 +236,10 @@ fn byte_of(data: &str, i: usize) -> Option<u8> {
 }
 
 fn events_of(rec: &std::path::Path) -> Result<Vec<(String, String)>> {
-    let r = hitchbench_record::RecordingReader::open(rec)?;
-    let mut out = Vec::new();
-    r.for_each_message(&["/run/events"], |m| {
-        if let Ok(e) = serde_json::from_slice::<serde_json::Value>(&m.data) {
-            out.push((
-                e["kind"].as_str().unwrap_or("").to_string(),
-                e["detail"].as_str().unwrap_or("").to_string(),
-            ));
-        }
-    });
-    Ok(out)
+    Ok(events_at(rec)?
+        .into_iter()
+        .map(|(_, k, d)| (k, d))
+        .collect())
 }
 
 /// Bus faults through the real kernel (issue 16 item 3): the link set down and up over
@@ -414,6 +411,12 @@ fn ecu_reboot_and_operator_timeline_on_vcan(env: &Env) -> Result<()> {
 /// restart independently.
 fn ecu_process_killed_and_restarted_on_vcan(env: &Env) -> Result<()> {
     let ev = reboot_on_vcan(env, &["--ecu-process"])?;
+    check_process_events(&ev)
+}
+
+/// The bench's record of its ECU processes (`ev`: the recording's events): two with different
+/// pids, the first killed by signal 9, the second stopped cleanly at the end, none died alone.
+fn check_process_events(ev: &[(String, String)]) -> Result<()> {
     let info: Vec<&str> = ev
         .iter()
         .filter(|(k, _)| k == "info")
@@ -458,21 +461,22 @@ fn ecu_process_killed_and_restarted_on_vcan(env: &Env) -> Result<()> {
     Ok(())
 }
 
+/// Work at 0 s, the ECU killed at 1 s and started at 2 s, a raise at 3 s: an `ecu_timeout`
+/// after the kill, and the raised hitch commanded within 1.5 s of the raise.
+const REBOOT_SCENARIO: &str = "[scenario]\nduration_s = 5.0\n\n\
+     [[timeline]]\nname = \"work\"\nat_s = 0.0\noperator = { request = \"work\" }\n\n\
+     [[timeline]]\nname = \"kill\"\nat_s = 1.0\necu = \"kill\"\n\n\
+     [[timeline]]\nname = \"start\"\nat_s = 2.0\necu = \"start\"\n\n\
+     [[timeline]]\nname = \"raise\"\nat_s = 3.0\noperator = { request = \"transport\" }\n\n\
+     [[check]]\nkind = \"event\"\nevent = \"ecu_timeout\"\nafter = \"kill\"\nfor_s = 1.0\n\n\
+     [[check]]\nkind = \"reach\"\nsignal = \"hitch_command\"\nop = \">=\"\nvalue = 0.95\n\
+     within_s = 1.5\nafter = \"raise\"\n";
+
 /// An ECU reboot and an operator raise on vcan (`extra`: more `hitchbench test` arguments);
 /// returns the recording's events.
 fn reboot_on_vcan(env: &Env, extra: &[&str]) -> Result<Vec<(String, String)>> {
     let scenario = env.work_dir.join("reboot.toml");
-    std::fs::write(
-        &scenario,
-        "[scenario]\nduration_s = 5.0\n\n\
-         [[timeline]]\nname = \"work\"\nat_s = 0.0\noperator = { request = \"work\" }\n\n\
-         [[timeline]]\nname = \"kill\"\nat_s = 1.0\necu = \"kill\"\n\n\
-         [[timeline]]\nname = \"start\"\nat_s = 2.0\necu = \"start\"\n\n\
-         [[timeline]]\nname = \"raise\"\nat_s = 3.0\noperator = { request = \"transport\" }\n\n\
-         [[check]]\nkind = \"event\"\nevent = \"ecu_timeout\"\nafter = \"kill\"\nfor_s = 1.0\n\n\
-         [[check]]\nkind = \"reach\"\nsignal = \"hitch_command\"\nop = \">=\"\nvalue = 0.95\n\
-         within_s = 1.5\nafter = \"raise\"\n",
-    )?;
+    std::fs::write(&scenario, REBOOT_SCENARIO)?;
     // Everything the ECU (0x80) sends, and the plant's tick.
     let dump = env.candump(&["00000080:000000FF", "00FF11F0:00FFFFFF"], "candump.log")?;
     let out_dir = env.work_dir.join("rec");
@@ -514,6 +518,108 @@ fn reboot_on_vcan(env: &Env, extra: &[&str]) -> Result<Vec<(String, String)>> {
         "events: {ev:?}"
     );
     Ok(ev)
+}
+
+/// The reboot timeline in real time (`--realtime --ecu-process`): the ECU process answers at
+/// its own period, not to a tick. candump's wall-clock stamps are set against the bench's
+/// events (same clock in the VM): 0x80 claims its address at the start and again after the
+/// start, sends nothing from its SIGKILL until the start, and commands before the kill and
+/// after the restart; the scenario's checks pass and the processes are recorded as in
+/// lockstep.
+fn ecu_process_killed_and_restarted_in_real_time_on_vcan(env: &Env) -> Result<()> {
+    let scenario = env.work_dir.join("reboot.toml");
+    std::fs::write(&scenario, REBOOT_SCENARIO)?;
+    let dump = env.candump_counting_drops(&["00000080:000000FF"], "candump.log")?;
+    let out_dir = env.work_dir.join("rec");
+    let (out, lines) = test_on_vcan(
+        env,
+        &scenario,
+        &out_dir,
+        dump,
+        240,
+        &["--ecu-process", "--realtime"],
+    )?;
+    let v: serde_json::Value = serde_json::from_str(&out.stdout).context("test --json")?;
+    let r = &v["scenarios"][0];
+    ensure!(
+        r["passed"] == true && r["checks"].as_array().is_some_and(|c| c.len() == 2),
+        "scenario: {r}"
+    );
+    // Real time: 5 s of simulated time took at least as much wall time.
+    ensure!(
+        r["wall_s"].as_f64().is_some_and(|w| w >= 4.9),
+        "5 s scenario in {} s wall",
+        r["wall_s"]
+    );
+    let ev = events_at(&out_dir.join("reboot.mcap"))?;
+    let at = |kind: &str, pat: &str| {
+        ev.iter()
+            .find(|(_, k, d)| k == kind && d.contains(pat))
+            .map(|(t, _, _)| *t)
+            .with_context(|| format!("no {kind} event with {pat:?}: {ev:?}"))
+    };
+    at("start", "realtime clock")?;
+    let (t_kill, t_start) = (
+        at("fault_injected", "kill started")?,
+        at("fault_injected", "start ended")?,
+    );
+    // The supervisor's SIGKILL, shortly after the timeline's kill.
+    let t_killed = at("info", "killed with SIGKILL")?;
+    let wall = |a: f64, b: f64| (b - a - 1.0).abs() < 0.5;
+    ensure!(
+        wall(t_kill, t_start),
+        "kill at {t_kill:.3} s, start at {t_start:.3} s (unix): not 1 s of wall time apart"
+    );
+    // (time, PGN) of 0x80's frames.
+    let ecu: Vec<(f64, u32)> = lines
+        .iter()
+        .filter_map(|l| sa_pgn(&l.frame).map(|(_, pgn)| (l.timestamp_s, pgn)))
+        .collect();
+    let claims: Vec<f64> = ecu.iter().filter(|f| f.1 == 60928).map(|f| f.0).collect();
+    let cmds = |a: f64, b: f64| {
+        ecu.iter()
+            .filter(|f| f.1 != 60928 && f.0 > a && f.0 < b)
+            .count()
+    };
+    ensure!(
+        claims.iter().any(|t| *t < t_kill) && claims.iter().any(|t| *t >= t_start),
+        "0x80 claims at {claims:?}, kill at {t_kill:.3}, start at {t_start:.3}"
+    );
+    let dead = cmds(t_killed, t_start);
+    ensure!(
+        t_killed >= t_kill && t_killed < t_start && dead == 0,
+        "{dead} ECU frames between the SIGKILL at {t_killed:.3} s and the start at {t_start:.3} s"
+    );
+    let first = ecu.first().map_or(t_kill, |f| f.0);
+    let last = ecu.last().map_or(t_start, |f| f.0);
+    ensure!(
+        cmds(first, t_kill) >= 5 && cmds(t_start, last + 1.0) >= 5,
+        "ECU commands: {} before the kill, {} after the restart",
+        cmds(first, t_kill),
+        cmds(t_start, last + 1.0)
+    );
+    let kinds: Vec<(String, String)> = ev.into_iter().map(|(_, k, d)| (k, d)).collect();
+    ensure!(
+        kinds.iter().any(|(k, _)| k == "ecu_timeout"),
+        "no ecu_timeout: {kinds:?}"
+    );
+    check_process_events(&kinds)
+}
+
+/// The recording's events with their log times (unix seconds).
+fn events_at(rec: &std::path::Path) -> Result<Vec<(f64, String, String)>> {
+    let r = hitchbench_record::RecordingReader::open(rec)?;
+    let mut out = Vec::new();
+    r.for_each_message(&["/run/events"], |m| {
+        if let Ok(e) = serde_json::from_slice::<serde_json::Value>(&m.data) {
+            out.push((
+                m.log_time_ns as f64 * 1e-9,
+                e["kind"].as_str().unwrap_or("").to_string(),
+                e["detail"].as_str().unwrap_or("").to_string(),
+            ));
+        }
+    });
+    Ok(out)
 }
 
 /// The standard suite (bench-configs/scenarios) on vcan: one case per shipped scenario, so that

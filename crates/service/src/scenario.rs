@@ -89,7 +89,7 @@
 use crate::config::{ConfigError, Overrides, RunConfig};
 use crate::hooks::{Action, RunHooks, TimedAction, Trigger};
 use crate::recording::{EcuState, PlantState};
-use crate::run::{ClockMode, RunOptions, RunReport, ServiceError, run};
+use crate::run::{RunOptions, RunReport, ServiceError, run};
 use crate::scores::Scores;
 use hitchbench_ecu::config::{ConfigError as EcuConfigError, OperatorToml, locate};
 use hitchbench_ecu::{ControllerInputs, HitchController};
@@ -837,8 +837,8 @@ impl Scenario {
         })
     }
 
-    /// Runs the scenario in virtual lockstep (in process, or on `base.iface`), recorded to
-    /// `out`, and evaluates its checks on the recording.
+    /// Runs the scenario on `base`'s clock (virtual lockstep, or real time) in process or on
+    /// `base.iface`, recorded to `out`, and evaluates its checks on the recording.
     pub fn run(&self, out: &Path, base: &RunOptions) -> ScenarioResult {
         let start = std::time::Instant::now();
         let mut result = ScenarioResult {
@@ -854,7 +854,6 @@ impl Scenario {
             wall_s: 0.0,
         };
         let opts = RunOptions {
-            clock: ClockMode::Lockstep,
             out: Some(out.to_path_buf()),
             hooks: self.hooks.clone(),
             ..base.clone()

@@ -207,9 +207,17 @@ fn auto_mode_switches_to_lockstep_on_the_first_tick() {
         .unwrap();
     assert!(node.on_timer(0.0).unwrap().is_some());
     assert!(!node.is_lockstep());
+    assert_eq!(
+        node.lockstep_time_s(),
+        None,
+        "no simulated time in real time"
+    );
     let f = node.on_frame(&tick(&codec, 7, 12.5), 0.05).unwrap();
     assert!(f.is_some());
     assert!(node.is_lockstep());
+    // The tick's simulated time (what the bench records the ECU's state at), not the 0.05 s
+    // of wall time handed in.
+    assert_eq!(node.lockstep_time_s(), Some(12.5));
     assert_eq!(node.next_timer_s(), None);
     // The frame received before the switch counts as fresh at the tick.
     assert_eq!(node.last_outputs().unwrap().state, ControllerState::InWork);
@@ -232,6 +240,7 @@ fn auto_mode_switches_to_lockstep_on_the_first_tick() {
     .unwrap();
     assert_eq!(rt.on_frame(&tick(&codec, 0, 0.0), 0.0).unwrap(), None);
     assert!(!rt.is_lockstep());
+    assert_eq!(rt.lockstep_time_s(), None);
 }
 
 #[test]

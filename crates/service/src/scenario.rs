@@ -964,7 +964,12 @@ impl Recorded {
             events: Vec::new(),
             end_s: 0.0,
         };
-        let mut t0_ns: Option<u64> = None;
+        // The log time of the plant's time 0: from its first record (log time less t_s). In
+        // lockstep that is the run's first log time; in real time the start event and the
+        // address claims come before it (and an ECU's records have their own clock), so events
+        // and `/ecu/state` are put on the plant's time axis through their log times.
+        let mut origin_ns: Option<u64> = None;
+        let mut events_ns: Vec<(u64, String, String)> = Vec::new();
         let mut failure: Option<ScenarioError> = None;
         reader.for_each_message_by_time(&["/plant/state", "/ecu/state", "/run/events"], |m| {
             if failure.is_some() {
@@ -982,21 +987,27 @@ impl Recorded {
                 }
             };
             match &*m.topic {
-                "/run/events" => {
-                    let t0 = *t0_ns.get_or_insert(m.log_time_ns);
-                    let t = m.log_time_ns.saturating_sub(t0) as f64 * 1e-9;
-                    rec.events.push((
-                        t,
-                        v["kind"].as_str().unwrap_or("").to_string(),
-                        v["detail"].as_str().unwrap_or("").to_string(),
-                    ));
-                }
+                "/run/events" => events_ns.push((
+                    m.log_time_ns,
+                    v["kind"].as_str().unwrap_or("").to_string(),
+                    v["detail"].as_str().unwrap_or("").to_string(),
+                )),
                 topic => {
-                    let Some(t) = v["t_s"].as_f64() else {
+                    let Some(own_t) = v["t_s"].as_f64() else {
                         failure = Some(bad(format!("{topic} message {} has no t_s", m.sequence)));
                         return;
                     };
                     let plant = topic == "/plant/state";
+                    if plant && origin_ns.is_none() {
+                        origin_ns = Some(
+                            m.log_time_ns
+                                .saturating_sub((own_t.max(0.0) * 1e9).round() as u64),
+                        );
+                    }
+                    let t = match origin_ns {
+                        Some(o) if !plant => m.log_time_ns.saturating_sub(o) as f64 * 1e-9,
+                        _ => own_t,
+                    };
                     if plant {
                         rec.plant_t
                             .push((t, v["distance_m"].as_f64().unwrap_or(0.0)));
@@ -1026,6 +1037,11 @@ impl Recorded {
         if let Some(e) = failure {
             return Err(e);
         }
+        let origin = origin_ns.or(events_ns.first().map(|e| e.0)).unwrap_or(0);
+        rec.events = events_ns
+            .into_iter()
+            .map(|(ns, k, d)| (ns.saturating_sub(origin) as f64 * 1e-9, k, d))
+            .collect();
         Ok(rec)
     }
 

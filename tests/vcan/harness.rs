@@ -702,8 +702,19 @@ fn env_secs(var: &str, default_s: u64) -> u64 {
         .unwrap_or(default_s)
 }
 
+/// The watchdog's default for a case: 120 s, except the standard suite's cases
+/// (`scenario::standard_suite_*`: a whole shipped scenario of 60-110 s simulated in lockstep,
+/// 20-110 s of wall time in the TCG VM depending on the load), 420 s.
+fn default_case_timeout_s(name: &str) -> u64 {
+    if name.starts_with("scenario::standard_suite_") {
+        420
+    } else {
+        120
+    }
+}
+
 /// Runs the case here, with a watchdog: a case that hangs past `HITCHBENCH_VCAN_CASE_TIMEOUT_S`
-/// (default 120 s) ends the process with a message naming it.
+/// (default [`default_case_timeout_s`]) ends the process with a message naming it.
 fn run_native(case: Case, iface: NativeIface) -> Result<()> {
     let (work_dir, owned_tmp) = match std::env::var_os("HITCHBENCH_VCAN_WORK_DIR") {
         Some(dir) if !dir.is_empty() => (PathBuf::from(dir), None),
@@ -725,7 +736,10 @@ fn run_native(case: Case, iface: NativeIface) -> Result<()> {
         created: Mutex::new(Vec::new()),
     };
 
-    let timeout = Duration::from_secs(env_secs("HITCHBENCH_VCAN_CASE_TIMEOUT_S", 120));
+    let timeout = Duration::from_secs(env_secs(
+        "HITCHBENCH_VCAN_CASE_TIMEOUT_S",
+        default_case_timeout_s(case.name),
+    ));
     let (done_tx, done_rx) = mpsc::channel::<()>();
     let name = case.name;
     let watchdog = thread::spawn(move || {
@@ -779,7 +793,11 @@ fn run_in_vm(case: Case, why_not_native: &str) -> Result<()> {
         .prefix("hitchbench-vcan-vm-")
         .tempdir()
         .context("create the case's work dir")?;
-    let vm_timeout_s = env_secs("HITCHBENCH_VCAN_VM_TIMEOUT_S", 240);
+    // The VM's boot and shutdown on top of the case's own watchdog.
+    let vm_timeout_s = env_secs(
+        "HITCHBENCH_VCAN_VM_TIMEOUT_S",
+        240.max(default_case_timeout_s(case.name) + 60),
+    );
 
     let started = Instant::now();
     let mut child = Command::new("bash")

@@ -50,6 +50,7 @@ mod error;
 pub mod fields;
 pub mod json;
 mod path;
+pub mod pick;
 pub mod proto;
 mod reader;
 mod recorder;

@@ -394,6 +394,11 @@ impl ProtoDecoder {
         Ok(ProtoDecoder { message })
     }
 
+    /// The message's descriptor (for [`crate::pick::ProtoPicker`]).
+    pub fn descriptor(&self) -> &MessageDescriptor {
+        &self.message
+    }
+
     /// Decodes `bytes` and appends the JSON payload of the same record to `out`: fields in
     /// declaration order, numbers as the `json` encoding writes them (shortest round trip;
     /// non-finite as `null`), an absent `optional` as `null`, `bytes` as base64.

@@ -938,6 +938,15 @@ impl RecordingReader {
         }
     }
 
+    /// The protobuf decoder of a channel: `None` for a channel whose messages are not
+    /// protobuf (their payload is JSON as recorded); `Some(Err)` when its schema does not
+    /// decode (every message of it then fails [`Self::json_payload`]).
+    pub fn proto_decoder(&self, channel_id: u16) -> Option<Result<&ProtoDecoder, &str>> {
+        self.decoders
+            .get(&channel_id)
+            .map(|d| d.as_ref().map_err(String::as_str))
+    }
+
     /// The message encoding of `topic`'s channel (`json`, `protobuf`), if it exists.
     pub fn message_encoding(&self, topic: &str) -> Option<&str> {
         self.channel(topic).map(|c| c.message_encoding.as_str())

@@ -9,7 +9,8 @@
 
 use crate::ReportError;
 use crate::envelope::Envelope;
-use hitchbench_record::RecordingReader;
+use hitchbench_record::pick::{Picked, ProtoPicker};
+use hitchbench_record::{RecordedMessage, RecordingReader};
 use serde::Deserialize;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -20,6 +21,8 @@ use std::path::{Path, PathBuf};
 pub const BUCKETS: usize = 2048;
 /// Events kept per recording (the rest are counted).
 pub const MAX_EVENTS: usize = 1000;
+/// Messages per batch handed from the reading thread to the parsing one.
+const BATCH: usize = 1024;
 /// Depth bodies plotted at most.
 pub const MAX_BODIES: usize = 8;
 
@@ -209,18 +212,168 @@ struct PlantRow {
     field: FieldRow,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Default)]
 struct EcuRow {
     state: Option<String>,
     #[serde(default)]
     exit_code: Option<u64>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Default)]
 struct EventRow {
     kind: String,
     #[serde(default)]
     detail: String,
+}
+
+/// One message of a topic the report reads, read into what the report takes of it.
+enum Row {
+    Plant(Box<PlantRow>),
+    Ecu(EcuRow),
+    Event(EventRow),
+}
+
+/// `/plant/state` fields the report takes: the keys of [`PlantRow`] (nested: `field.*`).
+const PLANT_PATHS: [&str; 18] = [
+    "t_s",
+    "distance_m",
+    "hitch_command",
+    "hitch_position",
+    "draft_n",
+    "implement_draught_n",
+    "depths_m",
+    "wheel_speed_mps",
+    "ground_speed_mps",
+    "slip",
+    "engine_speed_rad_s",
+    "field.cone_index_kpa",
+    "field.bulk_unit_weight_n_m3",
+    "field.cohesion_pa",
+    "field.friction_angle_deg",
+    "field.soil_metal_friction_deg",
+    "field.adhesion_pa",
+    "field.surface_height_m",
+];
+const ECU_PATHS: [&str; 2] = ["state", "exit_code"];
+const EVENT_PATHS: [&str; 2] = ["kind", "detail"];
+
+/// A picked number as its JSON payload holds it: a non-finite double is JSON `null`.
+fn number(v: Picked<'_>) -> Option<f64> {
+    match v {
+        Picked::F64(x) => x.is_finite().then_some(x),
+        Picked::U64(x) => Some(x as f64),
+        _ => None,
+    }
+}
+
+fn text(v: Picked<'_>) -> Option<String> {
+    match v {
+        Picked::Str(s) => Some(s.to_string()),
+        _ => None,
+    }
+}
+
+/// How one channel's payloads are read.
+enum ChannelRead {
+    /// JSON as recorded.
+    Json,
+    /// Protobuf, its fields picked from the wire form (no JSON in between).
+    Proto(ProtoPicker),
+    /// Protobuf whose schema cannot be read: every message is counted as not read.
+    Unreadable(String),
+}
+
+impl ChannelRead {
+    fn of(reader: &RecordingReader, channel: &hitchbench_record::ChannelInfo) -> Self {
+        let paths: &[&str] = match channel.topic.as_str() {
+            "/plant/state" => &PLANT_PATHS,
+            "/ecu/state" => &ECU_PATHS,
+            "/run/events" => &EVENT_PATHS,
+            _ => &[],
+        };
+        match reader.proto_decoder(channel.id) {
+            None => ChannelRead::Json,
+            Some(Err(e)) => ChannelRead::Unreadable(e.to_string()),
+            Some(Ok(d)) => match ProtoPicker::new(d.descriptor(), paths) {
+                Ok(p) => ChannelRead::Proto(p),
+                Err(e) => ChannelRead::Unreadable(format!("schema {}: {e}", channel.schema_name)),
+            },
+        }
+    }
+
+    /// Reads one message of `topic` into its row.
+    fn row(&self, topic: &str, bytes: &[u8]) -> Result<Option<Row>, String> {
+        let p = match self {
+            ChannelRead::Json => {
+                let row = match topic {
+                    "/plant/state" => {
+                        serde_json::from_slice(bytes).map(|r| Row::Plant(Box::new(r)))
+                    }
+                    "/ecu/state" => serde_json::from_slice(bytes).map(Row::Ecu),
+                    "/run/events" => serde_json::from_slice(bytes).map(Row::Event),
+                    _ => return Ok(None),
+                };
+                return row.map(Some).map_err(|e| e.to_string());
+            }
+            ChannelRead::Unreadable(e) => return Err(e.clone()),
+            ChannelRead::Proto(p) => p,
+        };
+        Ok(Some(match topic {
+            "/plant/state" => {
+                let mut r = Box::<PlantRow>::default();
+                p.pick(bytes, &mut |i, v| {
+                    let f = &mut r.field;
+                    let slot = match i {
+                        0 => &mut r.t_s,
+                        1 => &mut r.distance_m,
+                        2 => &mut r.hitch_command,
+                        3 => &mut r.hitch_position,
+                        4 => &mut r.draft_n,
+                        5 => &mut r.implement_draught_n,
+                        6 => {
+                            if let Picked::F64s(xs) = v {
+                                r.depths_m.extend(xs.map(|x| x.is_finite().then_some(x)));
+                            }
+                            return;
+                        }
+                        7 => &mut r.wheel_speed_mps,
+                        8 => &mut r.ground_speed_mps,
+                        9 => &mut r.slip,
+                        10 => &mut r.engine_speed_rad_s,
+                        11 => &mut f.cone_index_kpa,
+                        12 => &mut f.bulk_unit_weight_n_m3,
+                        13 => &mut f.cohesion_pa,
+                        14 => &mut f.friction_angle_deg,
+                        15 => &mut f.soil_metal_friction_deg,
+                        16 => &mut f.adhesion_pa,
+                        17 => &mut f.surface_height_m,
+                        _ => return,
+                    };
+                    *slot = number(v);
+                })?;
+                Row::Plant(r)
+            }
+            "/ecu/state" => {
+                let mut r = EcuRow::default();
+                p.pick(bytes, &mut |i, v| match (i, v) {
+                    (0, v) => r.state = text(v),
+                    (1, Picked::U64(c)) => r.exit_code = Some(c),
+                    _ => {}
+                })?;
+                Row::Ecu(r)
+            }
+            "/run/events" => {
+                let mut r = EventRow::default();
+                p.pick(bytes, &mut |i, v| match i {
+                    0 => r.kind = text(v).unwrap_or_default(),
+                    1 => r.detail = text(v).unwrap_or_default(),
+                    _ => {}
+                })?;
+                Row::Event(r)
+            }
+            _ => return Ok(None),
+        }))
+    }
 }
 
 /// The sans-IO accumulator of one recording's messages (see the module docs).
@@ -343,62 +496,68 @@ impl RunAcc {
         }
     }
 
-    /// Takes one message (in log-time order). A payload that does not parse is counted and
-    /// skipped, never an error.
+    /// Takes one message's JSON payload (in log-time order). A payload that does not parse
+    /// is counted and skipped, never an error.
     pub fn on_message(&mut self, topic: &str, log_time_ns: u64, json: &[u8]) {
+        self.on_read(topic, log_time_ns, ChannelRead::Json.row(topic, json));
+    }
+
+    fn on_read(&mut self, topic: &str, log_time_ns: u64, row: Result<Option<Row>, String>) {
+        match row {
+            Ok(Some(row)) => self.on_row(log_time_ns, row),
+            Ok(None) => {}
+            Err(e) => {
+                self.first_log_ns.get_or_insert(log_time_ns);
+                self.bad(topic, log_time_ns, &e);
+            }
+        }
+    }
+
+    /// Takes one message read into its row (in log-time order).
+    fn on_row(&mut self, log_time_ns: u64, row: Row) {
         self.first_log_ns.get_or_insert(log_time_ns);
-        match topic {
-            "/plant/state" => match serde_json::from_slice::<PlantRow>(json) {
-                Ok(r) => self.on_plant(log_time_ns, &r),
-                Err(e) => self.bad(topic, log_time_ns, &e.to_string()),
-            },
-            "/ecu/state" => match serde_json::from_slice::<EcuRow>(json) {
-                Ok(r) => {
-                    let Some(state) = r.state else { return };
-                    let code = r.exit_code.unwrap_or(0);
-                    let changed = match &self.ecu_state {
-                        Some((s, c)) => *s != state || *c != code,
-                        None => true,
-                    };
-                    if changed {
-                        let (t, d) = self.when(log_time_ns);
-                        let detail = match &self.ecu_state {
-                            Some((s, c)) => {
-                                format!("ECU {s} (exit code {c}) -> {state} (exit code {code})")
-                            }
-                            None => format!("ECU {state} (exit code {code})"),
-                        };
-                        self.event(Event {
-                            t_s: t,
-                            distance_m: d,
-                            class: "ecu-state",
-                            kind: "ecu_state".into(),
-                            detail,
-                        });
-                        self.ecu_state = Some((state, code));
-                    }
-                }
-                Err(e) => self.bad(topic, log_time_ns, &e.to_string()),
-            },
-            "/run/events" => match serde_json::from_slice::<EventRow>(json) {
-                Ok(r) => {
+        match row {
+            Row::Plant(r) => self.on_plant(log_time_ns, &r),
+            Row::Ecu(r) => {
+                let Some(state) = r.state else { return };
+                let code = r.exit_code.unwrap_or(0);
+                let changed = match &self.ecu_state {
+                    Some((s, c)) => *s != state || *c != code,
+                    None => true,
+                };
+                if changed {
                     let (t, d) = self.when(log_time_ns);
-                    let class = if FAULT_KINDS.contains(&r.kind.as_str()) {
-                        "fault"
-                    } else {
-                        "event"
+                    let detail = match &self.ecu_state {
+                        Some((s, c)) => {
+                            format!("ECU {s} (exit code {c}) -> {state} (exit code {code})")
+                        }
+                        None => format!("ECU {state} (exit code {code})"),
                     };
                     self.event(Event {
                         t_s: t,
                         distance_m: d,
-                        class,
-                        kind: r.kind,
-                        detail: r.detail,
+                        class: "ecu-state",
+                        kind: "ecu_state".into(),
+                        detail,
                     });
+                    self.ecu_state = Some((state, code));
                 }
-                Err(e) => self.bad(topic, log_time_ns, &e.to_string()),
-            },
-            _ => {}
+            }
+            Row::Event(r) => {
+                let (t, d) = self.when(log_time_ns);
+                let class = if FAULT_KINDS.contains(&r.kind.as_str()) {
+                    "fault"
+                } else {
+                    "event"
+                };
+                self.event(Event {
+                    t_s: t,
+                    distance_m: d,
+                    class,
+                    kind: r.kind,
+                    detail: r.detail,
+                });
+            }
         }
     }
 
@@ -514,26 +673,39 @@ pub fn read_run(path: &Path, label: Option<&str>) -> Result<RunData, ReportError
             path.display()
         ));
     }
-    // Three threads: this one reads and decompresses the chunks (log-time order), one
-    // transcodes and parses the payloads into `acc` (a bounded queue between them: memory
-    // stays bounded), one hashes the file.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<hitchbench_record::RecordedMessage>(256);
+    // Three threads: this one reads and decompresses the chunks (log-time order), one reads
+    // the payloads into `acc` (batches in a bounded queue between them: memory stays
+    // bounded, and the threads meet once per batch, not per message), one hashes the file.
+    let reads: BTreeMap<u16, ChannelRead> = reader
+        .channels()
+        .filter(|c| TOPICS.contains(&c.topic.as_str()))
+        .map(|c| (c.id, ChannelRead::of(&reader, c)))
+        .collect();
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<RecordedMessage>>(4);
     let reader = &reader;
     let (parsed, sha256) = std::thread::scope(|s| {
         let parser = s.spawn(move || {
-            for m in rx {
-                match reader.json_payload(&m) {
-                    Ok(json) => acc.on_message(&m.topic, m.log_time_ns, &json),
-                    Err(e) => acc.bad(&m.topic, m.log_time_ns, &e.to_string()),
+            for batch in rx {
+                for m in batch {
+                    let row = match reads.get(&m.channel_id) {
+                        Some(r) => r.row(&m.topic, &m.data),
+                        None => Ok(None),
+                    };
+                    acc.on_read(&m.topic, m.log_time_ns, row);
                 }
             }
             acc
         });
         let hasher = s.spawn(|| file_sha256(path));
+        let mut batch = Vec::with_capacity(BATCH);
         reader.for_each_message_by_time(&TOPICS, |m| {
-            // A closed queue means the parser ended (it only ends when the queue closes).
-            let _ = tx.send(m);
+            batch.push(m);
+            if batch.len() == BATCH {
+                // A closed queue means the parser ended (it only ends when the queue closes).
+                let _ = tx.send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)));
+            }
         });
+        let _ = tx.send(batch);
         drop(tx);
         (parser.join(), hasher.join())
     });

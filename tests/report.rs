@@ -588,3 +588,198 @@ fn battery_report_flag_writes_the_report_and_prints_its_path() {
         1
     );
 }
+
+/// The report reads protobuf payloads straight from the wire form and JSON payloads with
+/// serde: the same lockstep run recorded in both encodings (a field whose soil changes, so
+/// every soil plot moves) gives the same plots, point for point, the same events and the same
+/// tables (bar the run's wall time).
+#[test]
+fn json_and_protobuf_recordings_of_one_run_give_the_same_plots_and_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let field = root().join("bench-configs/fields/dry-to-wet.toml");
+    let report_of = |encoding: &str| {
+        let cfg = dir.path().join(format!("{encoding}.toml"));
+        std::fs::write(&cfg, format!("[record]\nencoding = \"{encoding}\"\n")).unwrap();
+        let rec = dir.path().join(format!("{encoding}.mcap"));
+        run_ok(&[
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--field",
+            field.to_str().unwrap(),
+            "--distance-m",
+            "100",
+            "--out",
+            rec.to_str().unwrap(),
+        ]);
+        let html = dir.path().join(format!("{encoding}.html"));
+        run_ok(&[
+            "report",
+            rec.to_str().unwrap(),
+            "--label",
+            "run",
+            "--out",
+            html.to_str().unwrap(),
+        ]);
+        py("dom", &html)
+    };
+    let json = report_of("json");
+    let protobuf = report_of("protobuf");
+    let (jp, pp) = (
+        json["plots"].as_array().unwrap(),
+        protobuf["plots"].as_array().unwrap(),
+    );
+    assert_eq!(jp.len(), 2 * SIGNALS.len());
+    assert_eq!(jp.len(), pp.len());
+    let mut series = 0;
+    for (j, p) in jp.iter().zip(pp) {
+        assert_eq!(j["signal"], p["signal"]);
+        assert_eq!(j["references"], p["references"], "{}", j["signal"]);
+        assert_eq!(j["events"], p["events"], "{}", j["signal"]);
+        let (js, ps) = (
+            j["series"].as_array().unwrap(),
+            p["series"].as_array().unwrap(),
+        );
+        assert_eq!(js.len(), ps.len(), "{}", j["signal"]);
+        for (a, b) in js.iter().zip(ps) {
+            assert!(a["samples"].as_u64().unwrap() > 1000, "{a}");
+            assert!(a["points"].as_u64().unwrap() >= 2, "{}", a["label"]);
+            assert_eq!(a, b, "{} {}", j["signal"], j["axis"]);
+            series += 1;
+        }
+    }
+    assert!(series >= 40, "{series} series compared");
+    assert_eq!(json["event_rows"], protobuf["event_rows"]);
+    assert!(json["warnings"].as_array().unwrap().is_empty(), "{json}");
+    assert!(protobuf["warnings"].as_array().unwrap().is_empty());
+    let (jc, pc) = (
+        json["cells"].as_array().unwrap(),
+        protobuf["cells"].as_array().unwrap(),
+    );
+    assert_eq!(jc.len(), pc.len());
+    let mut compared = 0;
+    for (a, b) in jc.iter().zip(pc) {
+        assert_eq!(a["key"], b["key"]);
+        if !matches!(
+            a["key"].as_str().unwrap(),
+            "wall_time_s" | "real_time_factor"
+        ) {
+            assert_eq!(a, b);
+            compared += 1;
+        }
+    }
+    assert!(compared > 40, "{compared} cells compared");
+}
+
+/// The polyline `points` (x ascending) at `x`: linear between vertices (the plot drops the
+/// middle of horizontal runs, which lie on the line between the ends kept).
+fn polyline_at(points: &[Value], x: f64) -> Option<f64> {
+    let p: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| (p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    p.windows(2).find_map(|w| {
+        let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+        if x < x0.min(x1) || x > x0.max(x1) {
+            return None;
+        }
+        Some(if (x1 - x0).abs() < 1e-12 {
+            y0
+        } else {
+            y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+        })
+    })
+}
+
+/// `tune --report FILE --json`: the report's path is the last line on stderr (stdout stays the
+/// outcome JSON), and its convergence plot holds the history: Python maps the plot's vertices
+/// back to (evaluation, objective) through the axes' ticks, and every evaluation of the
+/// outcome (and of history.json) lies on the objective line and on the best-so-far line,
+/// within a pixel; every vertex is at an evaluation.
+#[test]
+fn tune_report_flag_writes_a_convergence_plot_of_the_history() {
+    let dir = tempfile::tempdir().unwrap();
+    let battery = root().join("tests/data/battery-short.toml");
+    let out_dir = dir.path().join("tuned");
+    let html = dir.path().join("tune.html");
+    let out = run(&[
+        "tune",
+        "--battery",
+        battery.to_str().unwrap(),
+        "--params",
+        "draft_gain_per_ref=0.05..2,slip_gain_per_slip=0.5..5",
+        "--budget",
+        "8",
+        "--seed",
+        "3",
+        "--out-dir",
+        out_dir.to_str().unwrap(),
+        "--json",
+        "--report",
+        html.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(
+        stderr.lines().last(),
+        Some(format!("report {}", html.display()).as_str()),
+        "{stderr}"
+    );
+    let outcome: Value = serde_json::from_slice(&out.stdout).expect("stdout is the outcome JSON");
+    let history = outcome["history"].as_array().unwrap();
+    assert_eq!(history.len(), 8);
+    let file: Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("history.json")).unwrap())
+            .unwrap();
+    assert_eq!(&file, &outcome["history"], "history.json");
+    let objectives: Vec<f64> = history
+        .iter()
+        .map(|e| e["objective"].as_f64().unwrap())
+        .collect();
+    assert!(
+        objectives.iter().any(|o| (o - objectives[0]).abs() > 1e-9),
+        "a history whose objective moves: {objectives:?}"
+    );
+
+    let plot = py("tune", &html);
+    let (x_px, y_px) = (
+        plot["x_per_px"].as_f64().unwrap(),
+        plot["y_per_px"].as_f64().unwrap(),
+    );
+    let series = plot["series"].as_array().unwrap();
+    let line = |label: &str| {
+        series
+            .iter()
+            .find(|s| s["label"] == label)
+            .unwrap_or_else(|| panic!("no series {label}: {plot}"))
+    };
+    for (label, key) in [
+        ("objective", "objective"),
+        ("best objective so far", "best_objective"),
+    ] {
+        let s = line(label);
+        assert_eq!(s["samples"].as_u64(), Some(history.len() as u64), "{s}");
+        let points = s["points"].as_array().unwrap();
+        for e in history {
+            let x = e["evaluation"].as_f64().unwrap();
+            let want = e[key].as_f64().unwrap();
+            let got = polyline_at(points, x)
+                .unwrap_or_else(|| panic!("{label}: evaluation {x} is not on the plot: {s}"));
+            assert!(
+                (got - want).abs() <= 1.5 * y_px,
+                "{label} at evaluation {x}: plotted {got}, history {want} (a pixel is {y_px})"
+            );
+        }
+        for p in points {
+            let x = p[0].as_f64().unwrap();
+            let e = history
+                .iter()
+                .find(|e| (e["evaluation"].as_f64().unwrap() - x).abs() <= 1.5 * x_px)
+                .unwrap_or_else(|| panic!("{label}: a vertex at {x}, no evaluation there"));
+            assert!(
+                (p[1].as_f64().unwrap() - e[key].as_f64().unwrap()).abs() <= 1.5 * y_px,
+                "{label}: vertex {p} against {e}"
+            );
+        }
+    }
+}

@@ -6,6 +6,10 @@
     report_dom.py png FILE.png       width, height, pixel variance and non-white share of a PNG
                                      (decoded here with zlib: 8-bit greyscale/RGB/RGBA, no
                                      interlace, which is what Chromium writes)
+    report_dom.py tune FILE.html     the tuning convergence plot's series in data coordinates:
+                                     each path's vertices mapped back through the axes' tick
+                                     marks (pixel position and label of two ticks per axis),
+                                     with the size of a pixel in x and y units
     report_dom.py events FILE.mcap   the /run/events kinds, the /ecu/state changes and the
                                      number of plough bodies (depths_m) of a recording, read
                                      with Python's mcap (+ protobuf support)
@@ -57,6 +61,7 @@ class Dom(HTMLParser):
                 {
                     "label": a.get("data-label"),
                     "points": d.count("L") + d.count("M"),
+                    "d": d,
                     "samples": int(a.get("data-samples") or 0),
                 }
             )
@@ -128,6 +133,76 @@ def dom(path):
         "sections": p.sections,
         "event_rows": p.event_rows,
     }
+
+
+class Figure(HTMLParser):
+    """The ticks and series paths of the figures with a given data-signal."""
+
+    def __init__(self, signal):
+        super().__init__(convert_charrefs=True)
+        self.signal = signal
+        self.inside = 0
+        self.figures = []
+        self.tick = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        cls = (a.get("class") or "").split()
+        if tag == "figure" and a.get("data-signal") == self.signal:
+            self.inside = 1
+            self.figures.append({"x": [], "y": [], "series": []})
+        elif self.inside and tag == "figure":
+            self.inside += 1
+        elif self.inside and tag == "text" and "tick" in cls:
+            axis = "x" if "x" in cls else "y"
+            pos = float(a["x"] if axis == "x" else a["y"])
+            if axis == "y":
+                pos -= 4.0  # the label's baseline sits 4 px below its grid line
+            self.tick = (axis, pos)
+        elif self.inside and tag == "path" and "series" in cls:
+            self.figures[-1]["series"].append(
+                {
+                    "label": a.get("data-label"),
+                    "samples": int(a.get("data-samples") or 0),
+                    "d": a.get("d") or "",
+                }
+            )
+
+    def handle_endtag(self, tag):
+        if self.inside and tag == "figure":
+            self.inside -= 1
+        if tag == "text":
+            self.tick = None
+
+    def handle_data(self, data):
+        if self.tick is not None and data.strip():
+            axis, pos = self.tick
+            self.figures[-1][axis].append((pos, float(data)))
+            self.tick = None
+
+
+def axis_map(ticks):
+    """pixel -> value from the first and last tick."""
+    (p0, v0), (p1, v1) = ticks[0], ticks[-1]
+    assert p0 != p1, ticks
+    per_px = (v1 - v0) / (p1 - p0)
+    return (lambda p: v0 + (p - p0) * per_px), abs(per_px)
+
+
+def tune(path):
+    f = Figure("tune-convergence")
+    with open(path, encoding="utf-8") as fh:
+        f.feed(fh.read())
+    assert len(f.figures) == 1, f"{len(f.figures)} convergence plots"
+    fig = f.figures[0]
+    fx, x_px = axis_map(fig["x"])
+    fy, y_px = axis_map(fig["y"])
+    series = []
+    for s in fig["series"]:
+        nums = [float(t) for t in s["d"].replace("M", " ").replace("L", " ").split()]
+        pts = [[fx(nums[i]), fy(nums[i + 1])] for i in range(0, len(nums) - 1, 2)]
+        series.append({"label": s["label"], "samples": s["samples"], "points": pts})
+    return {"x_per_px": x_px, "y_per_px": y_px, "series": series}
 
 
 def png(path):
@@ -214,4 +289,4 @@ def events(path):
 
 if __name__ == "__main__":
     what, path = sys.argv[1], sys.argv[2]
-    print(json.dumps({"dom": dom, "png": png, "events": events}[what](path)))
+    print(json.dumps({"dom": dom, "png": png, "events": events, "tune": tune}[what](path)))

@@ -783,3 +783,81 @@ fn tune_report_flag_writes_a_convergence_plot_of_the_history() {
         }
     }
 }
+
+/// `battery --report` of a recorded battery: each field's section plots that field's
+/// recording (depth, hitch, draft and slip over distance), and each plotted series holds
+/// every `/plant/state` of that recording (counted by Python's mcap).
+#[test]
+fn a_battery_report_plots_each_fields_recording_in_its_section() {
+    let dir = tempfile::tempdir().unwrap();
+    let recs = dir.path().join("recs");
+    let html = dir.path().join("b.html");
+    let battery = root().join("tests/data/battery-short.toml");
+    let out = run(&[
+        "battery",
+        "--battery",
+        battery.to_str().unwrap(),
+        "--out-dir",
+        recs.to_str().unwrap(),
+        "--json",
+        "--report",
+        html.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let dom = py("dom", &html);
+    let fields: Vec<&str> = json["fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(fields.len(), 3, "{fields:?}");
+    let plots = dom["plots"].as_array().unwrap();
+    assert_eq!(
+        plots
+            .iter()
+            .filter(|p| p["class"] == "plot field-plot")
+            .count(),
+        4 * fields.len(),
+        "four plots per field"
+    );
+    for field in &fields {
+        let job = json["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|j| j["field"] == *field)
+            .unwrap();
+        let rec = PathBuf::from(job["recording"].as_str().unwrap());
+        assert!(rec.is_file(), "{}", rec.display());
+        let ev = py("events", &rec);
+        let states = ev["plant_states"].as_u64().unwrap();
+        assert!(states > 1000, "{field}: {states} states");
+        let mine: Vec<&Value> = plots.iter().filter(|p| p["field"] == *field).collect();
+        let signals: Vec<&str> = mine.iter().map(|p| p["signal"].as_str().unwrap()).collect();
+        assert_eq!(signals, ["depth", "hitch", "draft", "slip"], "{field}");
+        for p in mine {
+            assert_eq!(p["axis"], "distance");
+            assert_eq!(p["x_label"], "distance [m]");
+            let series = p["series"].as_array().unwrap();
+            assert!(!series.is_empty(), "{p}");
+            for s in series {
+                assert!(s["label"].as_str().unwrap().starts_with("point 0: "), "{s}");
+                assert_eq!(s["samples"].as_u64(), Some(states), "{field} {s}");
+                assert!(s["points"].as_u64().unwrap() >= 2, "{s}");
+            }
+            if p["signal"] == "depth" {
+                assert_eq!(
+                    series.len() as u64,
+                    ev["bodies"].as_u64().unwrap(),
+                    "a depth per body"
+                );
+            }
+        }
+    }
+}

@@ -141,11 +141,11 @@ pub fn after_battery(
     let r = Report {
         title: format!("hitchbench battery {}", results.battery),
         generator: generator(),
-        batteries: vec![BatteryData {
-            label: results.battery.clone(),
-            path: source.to_path_buf(),
-            results: results.clone(),
-        }],
+        batteries: vec![BatteryData::new(
+            results.battery.clone(),
+            source.to_path_buf(),
+            results.clone(),
+        )],
         ..Default::default()
     };
     write_report(&r, out, &[], force)?;

@@ -11,7 +11,7 @@
                                      marks (pixel position and label of two ticks per axis),
                                      with the size of a pixel in x and y units
     report_dom.py events FILE.mcap   the /run/events kinds, the /ecu/state changes and the
-                                     number of plough bodies (depths_m) of a recording, read
+                                     number of plough bodies (depths_m) and of /plant/state messages of a recording, read
                                      with Python's mcap (+ protobuf support)
 """
 
@@ -39,9 +39,12 @@ class Dom(HTMLParser):
         cls = (a.get("class") or "").split()
         self.stack.append((tag, a))
         if tag == "figure" and "plot" in cls:
+            sect = [t[1] for t in self.stack if t[0] == "section"]
             self.figure = {
                 "signal": a.get("data-signal"),
                 "axis": a.get("data-axis"),
+                "class": a.get("class"),
+                "field": sect[-1].get("data-field") if sect else None,
                 "x_label": "",
                 "y_label": "",
                 "series": [],
@@ -267,12 +270,13 @@ def events(path):
     from mcap.reader import make_reader
     from payload import payload
 
-    kinds, changes, last, bodies = [], 0, None, None
+    kinds, changes, last, bodies, states = [], 0, None, None, 0
     with open(path, "rb") as f:
         r = make_reader(f)
         topics = ["/run/events", "/ecu/state", "/plant/state"]
         for schema, channel, message in r.iter_messages(topics=topics):
             if channel.topic == "/plant/state":
+                states += 1
                 if bodies is None:
                     bodies = len(payload(schema, channel, message)["depths_m"])
                 continue
@@ -284,7 +288,12 @@ def events(path):
                 if d.get("state") is not None and key != last:
                     changes += 1
                     last = key
-    return {"kinds": kinds, "ecu_state_changes": changes, "bodies": bodies}
+    return {
+        "kinds": kinds,
+        "ecu_state_changes": changes,
+        "bodies": bodies,
+        "plant_states": states,
+    }
 
 
 if __name__ == "__main__":

@@ -15,6 +15,80 @@ pub struct BatteryData {
     pub path: PathBuf,
     /// Its content.
     pub results: BatteryResults,
+    /// The jobs' recordings that could be read (at most [`MAX_BATTERY_RECORDINGS`]), plotted
+    /// in their field's section.
+    pub recordings: Vec<FieldRun>,
+    /// Recordings not plotted, and why (not found, unreadable, over the limit).
+    pub recording_notes: Vec<String>,
+}
+
+/// One battery job's recording, read for its field's plots.
+#[derive(Debug, Clone)]
+pub struct FieldRun {
+    /// The field.
+    pub field: String,
+    /// The grid point.
+    pub point: usize,
+    /// The recording read (labelled `point N`).
+    pub run: crate::RunData,
+}
+
+/// Battery recordings plotted at most (each holds its envelopes in memory, a few MB).
+pub const MAX_BATTERY_RECORDINGS: usize = 16;
+
+impl BatteryData {
+    /// `results` read from `path`, with the jobs' recordings read for the plots: each job's
+    /// `recording` as written (relative to the working directory), else the file of that name
+    /// next to `path`. A recording that is missing or unreadable is noted, not an error.
+    pub fn new(label: String, path: PathBuf, results: BatteryResults) -> Self {
+        let mut recordings = Vec::new();
+        let mut recording_notes = Vec::new();
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        for j in results.results.iter().filter(|j| !j.recording.is_empty()) {
+            if recordings.len() == MAX_BATTERY_RECORDINGS {
+                recording_notes.push(format!(
+                    "{} (field {}, point {}): not plotted, only the first {MAX_BATTERY_RECORDINGS} recordings are",
+                    j.recording, j.field, j.point
+                ));
+                continue;
+            }
+            let given = PathBuf::from(&j.recording);
+            let next_to = given.file_name().map(|n| dir.join(n));
+            let Some(file) = std::iter::once(given.clone())
+                .chain(next_to)
+                .find(|p| p.is_file())
+            else {
+                recording_notes.push(format!(
+                    "{} (field {}, point {}): not found (nor next to {})",
+                    j.recording,
+                    j.field,
+                    j.point,
+                    path.display()
+                ));
+                continue;
+            };
+            match crate::read_run(&file, Some(&format!("point {}", j.point))) {
+                Ok(run) => recordings.push(FieldRun {
+                    field: j.field.clone(),
+                    point: j.point,
+                    run,
+                }),
+                Err(e) => recording_notes.push(format!(
+                    "{} (field {}, point {}): {e}",
+                    file.display(),
+                    j.field,
+                    j.point
+                )),
+            }
+        }
+        BatteryData {
+            label,
+            path,
+            results,
+            recordings,
+            recording_notes,
+        }
+    }
 }
 
 /// One evaluation of a tuning history.
@@ -82,11 +156,7 @@ pub fn read_battery(path: &Path) -> Result<BatteryData, ReportError> {
         &file,
         "a battery results file (`hitchbench battery --results F` or `--json`)",
     )?;
-    Ok(BatteryData {
-        label,
-        path: file,
-        results,
-    })
+    Ok(BatteryData::new(label, file, results))
 }
 
 /// Reads a tuning history (`history.json`), or `history.json` in a `tune` output folder.

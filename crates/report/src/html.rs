@@ -182,106 +182,121 @@ fn run_plots(runs: &[RunData], out: &mut String) {
     );
     out.push_str(r#"<div class="toggle"><label for="axis-distance">over distance</label><label for="axis-time">over time</label> <span class="event-legend meta"><span><i style="background:#c00"></i>fault</span><span><i style="background:#7a4fbf"></i>ECU state change</span><span><i style="background:#2a8a2a"></i>event</span></span></div>"#);
     out.push_str(r#"<div class="plots">"#);
+    let all: Vec<&RunData> = runs.iter().collect();
     for time_axis in [false, true] {
-        let (axis, x_label, span) = if time_axis {
-            ("time", "simulated time [s]", by_time)
+        let (class, span) = if time_axis {
+            ("plot by-time", by_time)
         } else {
-            ("distance", "distance [m]", by_distance)
+            ("plot by-distance", by_distance)
         };
         for plot in PlotId::ALL {
             if plot == PlotId::Engine && !has_engine {
                 continue;
             }
-            let mut lines: Vec<Line> = Vec::new();
-            let mut refs: Vec<Reference> = Vec::new();
-            let mut markers: Vec<Marker> = Vec::new();
-            for (ri, r) in runs.iter().enumerate() {
-                let dash = DASHES[ri % DASHES.len()];
-                for (k, s) in r.acc.signals.iter().filter(|s| s.plot == plot).enumerate() {
-                    let env: &Envelope = if time_axis {
-                        &s.by_time
-                    } else {
-                        &s.by_distance
-                    };
-                    let color = PALETTE[k % PALETTE.len()];
-                    if env.samples() == 0 {
-                        continue;
-                    }
-                    lines.push(Line {
-                        label: format!("{}: {}", r.label, s.label),
-                        color,
-                        dash,
-                        env,
-                    });
-                }
-                match plot {
-                    PlotId::Depth => {
-                        if let Some(d) = r.target_depth_m {
-                            refs.push(Reference {
-                                label: format!(
-                                    "{}: set depth (±{:.0} %)",
-                                    r.label,
-                                    r.depth_band * 100.0
-                                ),
-                                y: d,
-                                band: Some((d * (1.0 - r.depth_band), d * (1.0 + r.depth_band))),
-                                color: "#555",
-                            });
-                        }
-                    }
-                    PlotId::Slip => {
-                        if let Some(l) = r.slip_limit {
-                            refs.push(Reference {
-                                label: format!("{}: slip limit", r.label),
-                                y: l * 100.0,
-                                band: None,
-                                color: "#c00",
-                            });
-                        }
-                    }
-                    _ => {}
-                }
-                for e in r.acc.events.iter().take(MAX_MARKERS) {
-                    markers.push(Marker {
-                        x: if time_axis { e.t_s } else { e.distance_m },
-                        class: e.class,
-                        kind: e.kind.clone(),
-                        text: format!(
-                            "{}: {} at {:.1} m, {:.2} s: {}",
-                            r.label, e.kind, e.distance_m, e.t_s, e.detail
-                        ),
-                    });
-                }
-            }
-            if lines.is_empty() {
-                continue;
-            }
-            let mut items: Vec<(String, &str, &str)> = lines
-                .iter()
-                .map(|l| (l.label.clone(), l.color, l.dash))
-                .collect();
-            items.extend(refs.iter().map(|r| (r.label.clone(), r.color, "4 4")));
-            let p = Plot {
-                title: plot.title().to_string(),
-                x_label: x_label.to_string(),
-                y_label: plot.y_label().to_string(),
-                x_span: span,
-                lines,
-                references: refs,
-                markers,
-            };
-            let _ = write!(
-                out,
-                r#"<figure class="plot by-{axis}" data-signal="{}" data-axis="{axis}"><figcaption>{}</figcaption>"#,
-                plot.key(),
-                esc(plot.title())
-            );
-            out.push_str(&p.to_svg());
-            legend(out, &items);
-            out.push_str("</figure>");
+            plot_figure(&all, plot, time_axis, span, class, out);
         }
     }
     out.push_str("</div>");
+}
+
+/// One plot of `plot` over distance or time (`time_axis`) with `runs` overlaid (their events
+/// marked), as a `<figure class="{class}">`; nothing when no run has data for it.
+fn plot_figure(
+    runs: &[&RunData],
+    plot: PlotId,
+    time_axis: bool,
+    span: f64,
+    class: &str,
+    out: &mut String,
+) {
+    let (axis, x_label) = if time_axis {
+        ("time", "simulated time [s]")
+    } else {
+        ("distance", "distance [m]")
+    };
+    let mut lines: Vec<Line> = Vec::new();
+    let mut refs: Vec<Reference> = Vec::new();
+    let mut markers: Vec<Marker> = Vec::new();
+    for (ri, r) in runs.iter().enumerate() {
+        let dash = DASHES[ri % DASHES.len()];
+        for (k, s) in r.acc.signals.iter().filter(|s| s.plot == plot).enumerate() {
+            let env: &Envelope = if time_axis {
+                &s.by_time
+            } else {
+                &s.by_distance
+            };
+            let color = PALETTE[k % PALETTE.len()];
+            if env.samples() == 0 {
+                continue;
+            }
+            lines.push(Line {
+                label: format!("{}: {}", r.label, s.label),
+                color,
+                dash,
+                env,
+            });
+        }
+        match plot {
+            PlotId::Depth => {
+                if let Some(d) = r.target_depth_m {
+                    refs.push(Reference {
+                        label: format!("{}: set depth (±{:.0} %)", r.label, r.depth_band * 100.0),
+                        y: d,
+                        band: Some((d * (1.0 - r.depth_band), d * (1.0 + r.depth_band))),
+                        color: "#555",
+                    });
+                }
+            }
+            PlotId::Slip => {
+                if let Some(l) = r.slip_limit {
+                    refs.push(Reference {
+                        label: format!("{}: slip limit", r.label),
+                        y: l * 100.0,
+                        band: None,
+                        color: "#c00",
+                    });
+                }
+            }
+            _ => {}
+        }
+        for e in r.acc.events.iter().take(MAX_MARKERS) {
+            markers.push(Marker {
+                x: if time_axis { e.t_s } else { e.distance_m },
+                class: e.class,
+                kind: e.kind.clone(),
+                text: format!(
+                    "{}: {} at {:.1} m, {:.2} s: {}",
+                    r.label, e.kind, e.distance_m, e.t_s, e.detail
+                ),
+            });
+        }
+    }
+    if lines.is_empty() {
+        return;
+    }
+    let mut items: Vec<(String, &str, &str)> = lines
+        .iter()
+        .map(|l| (l.label.clone(), l.color, l.dash))
+        .collect();
+    items.extend(refs.iter().map(|r| (r.label.clone(), r.color, "4 4")));
+    let p = Plot {
+        title: plot.title().to_string(),
+        x_label: x_label.to_string(),
+        y_label: plot.y_label().to_string(),
+        x_span: span,
+        lines,
+        references: refs,
+        markers,
+    };
+    let _ = write!(
+        out,
+        r#"<figure class="{class}" data-signal="{}" data-axis="{axis}"><figcaption>{}</figcaption>"#,
+        plot.key(),
+        esc(plot.title())
+    );
+    out.push_str(&p.to_svg());
+    legend(out, &items);
+    out.push_str("</figure>");
 }
 
 fn run_sections(runs: &[RunData], out: &mut String) {
@@ -504,6 +519,25 @@ fn battery_sections(bs: &[BatteryData], out: &mut String) {
                 esc(field)
             );
             battery_table("battery-scores", &rows, out);
+            // The field's runs: depth, hitch, draft and slip over distance, every recorded
+            // grid point overlaid.
+            let runs: Vec<&RunData> = b
+                .recordings
+                .iter()
+                .filter(|f| &f.field == field)
+                .map(|f| &f.run)
+                .collect();
+            if !runs.is_empty() {
+                let span = runs
+                    .iter()
+                    .map(|r| r.acc.distance_end_m)
+                    .fold(0.0, f64::max);
+                out.push_str(r#"<div class="field-plots">"#);
+                for plot in [PlotId::Depth, PlotId::Hitch, PlotId::Draft, PlotId::Slip] {
+                    plot_figure(&runs, plot, false, span, "plot field-plot", out);
+                }
+                out.push_str("</div>");
+            }
             for j in r.results.iter().filter(|j| &j.field == field) {
                 if !j.recording.is_empty() {
                     let _ = write!(
@@ -528,6 +562,9 @@ fn battery_sections(bs: &[BatteryData], out: &mut String) {
                 }
             }
             out.push_str("</section>");
+        }
+        for n in &b.recording_notes {
+            let _ = write!(out, r#"<p class="meta recording-note">{}</p>"#, esc(n));
         }
         let rows: Vec<(String, bool, Value)> = r
             .totals

@@ -1,4 +1,4 @@
-//! `--live`: the Foxglove WebSocket live view of a real-time run, checked with an independent
+//! `--live`: the Foxglove WebSocket live view of a real-time (and of a lockstep) run, checked with an independent
 //! `foxglove.websocket.v1` client (Python `websockets`, tests/py/live_client.py) against the
 //! recording as Python's `mcap` reads it.
 //!
@@ -346,6 +346,128 @@ fn the_foxglove_layout_plots_fields_the_recording_has() -> Result<()> {
         v["missing"].as_array().is_some_and(Vec::is_empty),
         "the layout plots paths the recording lacks: {}",
         v["missing"]
+    );
+    Ok(())
+}
+
+/// A slow client really loses messages in the server, and only there. A lockstep run (as fast
+/// as the bench goes, ~100x the real-time rate) streams its 1000 m live; the client subscribes
+/// to the high-rate topics and reads nothing for 4 s (4 KiB receive buffer), then reads to the
+/// end. (A real-time run at 100 Hz makes ~60 kB/s on these topics: in 6 s the kernel's socket
+/// buffers take all of it and the server's queue never fills.) The `foxglove` crate's server
+/// drops the oldest messages of a full per-client queue (1024) without a count anyone can
+/// read (its lossy send's result is discarded; it logs "outbox for client ... full" at info,
+/// at most every 30 s), so the drops are counted here: the recorded messages between the
+/// first and the last one the client received that it never got (TCP loses nothing, and the
+/// tap dropped none). Every message it got is the recorded one at its log time, in order, the
+/// server's log says the outbox was full, and the recording holds every step.
+#[test]
+fn a_slow_client_loses_messages_in_the_server_and_the_recording_stays_whole() -> Result<()> {
+    let py = python()?;
+    let dir = tempfile::tempdir()?;
+    let rec = dir.path().join("slow.mcap");
+    let out = dir.path().join("slow.json");
+    let mut run = Command::new(env!("CARGO_BIN_EXE_hitchbench"))
+        .args([
+            "run",
+            "--json",
+            "--distance-m",
+            "1000",
+            "--live",
+            "127.0.0.1:0",
+        ])
+        .arg("--out")
+        .arg(&rec)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let (uri, stderr) = live_uri(&mut run)?;
+    let topics = ["/plant/state", "/ecu/state", "/can/rx", "/can/tx"];
+    let client_run = Command::new(&py)
+        .arg(client())
+        .args(["slow", &uri])
+        .arg(&out)
+        .arg("4")
+        .args(topics)
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let done = run.wait_with_output()?;
+    let log = stderr.join().unwrap_or_default();
+    ensure!(done.status.success(), "run failed: {log}");
+    let summary: Value = serde_json::from_slice(&done.stdout)?;
+    let c = client_run.wait_with_output()?;
+    ensure!(
+        c.status.success(),
+        "slow client failed: {}",
+        String::from_utf8_lossy(&c.stderr)
+    );
+    ensure!(summary["dropped_records"] == 0, "{summary}");
+    ensure!(summary["live"]["dropped"] == 0, "{}", summary["live"]);
+    ensure!(
+        summary["live"]["clients"].as_u64() >= Some(1),
+        "{}",
+        summary["live"]
+    );
+    ensure!(
+        log.contains("outbox for client") && log.contains("full"),
+        "the server never logged a full outbox: {log}"
+    );
+    let cmp = Command::new(&py)
+        .arg(client())
+        .arg("compare")
+        .arg(&out)
+        .arg(&rec)
+        .output()?;
+    ensure!(
+        cmp.status.success(),
+        "compare failed: {}",
+        String::from_utf8_lossy(&cmp.stderr)
+    );
+    let cmp: Value = serde_json::from_slice(&cmp.stdout)?;
+    let mut lost_total = 0;
+    for t in topics {
+        let r = &cmp["topics"][t];
+        let (received, window) = (
+            r["received"].as_u64().unwrap_or(0),
+            r["recorded_in_window"].as_u64().unwrap_or(0),
+        );
+        ensure!(received > 0, "{t}: nothing received: {r}");
+        ensure!(
+            r["mismatched"] == 0 && r["matched"].as_u64() == Some(received),
+            "{t}: {r}"
+        );
+        ensure!(r["in_order"] == true, "{t}: {r}");
+        ensure!(received <= window, "{t}: {r}");
+        eprintln!(
+            "{t}: received {received} of the {window} recorded between the first and the last \
+             received: {} dropped by the server",
+            window - received
+        );
+        lost_total += window - received;
+    }
+    eprintln!("live: {}", summary["live"]);
+    ensure!(
+        lost_total > 0,
+        "the server dropped nothing for the slow client: {cmp}"
+    );
+    // The recording: every step of the run, once, and valid throughout.
+    let st = steps(&rec)?;
+    let (count, first, last) = (
+        st["count"].as_u64().unwrap_or(0),
+        st["first"].as_u64().unwrap_or(0),
+        st["last"].as_u64().unwrap_or(0),
+    );
+    ensure!(st["unique"] == true, "a step recorded twice: {st}");
+    ensure!(
+        count > 10_000 && count == last - first + 1,
+        "{count} steps recorded, steps {first}..={last}"
+    );
+    let full = check_full(&rec)?;
+    ensure!(full["invalid_count"] == 0, "{}", full["invalid"]);
+    ensure!(
+        full["statistics"]["channel_message_counts"] == full["messages_per_topic"],
+        "{full}"
     );
     Ok(())
 }

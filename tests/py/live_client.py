@@ -4,6 +4,10 @@ code), and the comparison of what it received with the recording (Python `mcap`)
     live_client.py listen URI OUT.json TOPIC...   subscribe to TOPICs, read until the server
                                                   closes; OUT.json: advertised channels and
                                                   received messages (log time, base64 payload)
+    live_client.py slow URI OUT.json STALL_S TOPIC...
+                                                  as listen, but reads nothing for STALL_S
+                                                  after subscribing (4 KiB receive buffer),
+                                                  then reads until the server closes
     live_client.py stall URI READY_FILE TOPIC...  subscribe, then never read again (until the
                                                   server closes the connection or 600 s pass)
     live_client.py layout LAYOUT.json REC.mcap    JSON on stdout: the layout's plotted paths
@@ -100,9 +104,16 @@ def subscribe(ws, topics, timeout_s=20.0):
     return channels, subs
 
 
-def listen(uri, out, topics):
-    ws = open_ws(uri, max_queue=None)
+def listen(uri, out, topics, stall_s=0.0):
+    if stall_s > 0:
+        # A slow client: a small receive buffer and a one-frame queue, so the kernel and
+        # websockets hold little, and no read at all for stall_s after subscribing.
+        ws = open_ws(uri, max_queue=1, rcvbuf=4096)
+    else:
+        ws = open_ws(uri, max_queue=None)
     channels, subs = subscribe(ws, topics)
+    if stall_s > 0:
+        time.sleep(stall_s)
     received = {t: [] for t in topics}
     other_binary = 0
     while True:
@@ -266,6 +277,8 @@ def main():
     mode = sys.argv[1]
     if mode == "listen":
         listen(sys.argv[2], sys.argv[3], sys.argv[4:])
+    elif mode == "slow":
+        listen(sys.argv[2], sys.argv[3], sys.argv[5:], stall_s=float(sys.argv[4]))
     elif mode == "stall":
         stall(sys.argv[2], sys.argv[3], sys.argv[4:])
     elif mode == "layout":

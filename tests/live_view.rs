@@ -1,6 +1,6 @@
-//! `--live`: the Foxglove WebSocket live view of a real-time (and of a lockstep) run, checked with an independent
-//! `foxglove.websocket.v1` client (Python `websockets`, tests/py/live_client.py) against the
-//! recording as Python's `mcap` reads it.
+//! `--live`: the Foxglove WebSocket live view of a real-time (and of a lockstep) run, checked
+//! with an independent `foxglove.websocket.v1` client (Python `websockets`,
+//! tests/py/live_client.py) against the recording as Python's `mcap` reads it.
 //!
 //! Python: `$HITCHBENCH_PYTHON`, else `<workspace>/.venv/bin/python` (made by tests/setup.sh).
 

@@ -861,3 +861,79 @@ fn a_battery_report_plots_each_fields_recording_in_its_section() {
         }
     }
 }
+
+/// A battery folder moved elsewhere: its results name the recordings where they were written,
+/// so the report finds each by name next to the results file and still plots every field; a
+/// recording removed from the folder is noted on the page and its field has no plots.
+#[test]
+fn a_moved_battery_folder_is_reported_from_the_recordings_next_to_its_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let recs = dir.path().join("recs");
+    let results = recs.join("results.json");
+    let battery = root().join("tests/data/battery-short.toml");
+    let out = run(&[
+        "battery",
+        "--battery",
+        battery.to_str().unwrap(),
+        "--out-dir",
+        recs.to_str().unwrap(),
+        "--results",
+        results.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let jobs = json["results"].as_array().unwrap();
+    for j in jobs {
+        let rec = PathBuf::from(j["recording"].as_str().unwrap());
+        assert_eq!(rec.parent(), Some(recs.as_path()), "{}", rec.display());
+    }
+    let moved = dir.path().join("moved");
+    std::fs::rename(&recs, &moved).unwrap();
+    let field_plots = |html: &Path, field: Option<&str>| {
+        py("dom", html)["plots"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["class"] == "plot field-plot" && field.is_none_or(|f| p["field"] == f))
+            .count()
+    };
+    let report = |html: &Path| {
+        let out = run(&[
+            "report",
+            "--battery",
+            moved.join("results.json").to_str().unwrap(),
+            "--out",
+            html.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::read_to_string(html).unwrap()
+    };
+    let html = dir.path().join("moved.html");
+    let text = report(&html);
+    assert!(!text.contains("not found"), "a recording was not found");
+    assert_eq!(field_plots(&html, None), 4 * 3, "four plots per field");
+    // One field's recording gone: noted with its name, that field unplotted, the others kept.
+    let gone = &jobs[0];
+    let name = PathBuf::from(gone["recording"].as_str().unwrap());
+    std::fs::remove_file(moved.join(name.file_name().unwrap())).unwrap();
+    let html2 = dir.path().join("missing.html");
+    let text = report(&html2);
+    assert!(
+        text.contains("not found (nor next to"),
+        "no note for the missing recording"
+    );
+    let field = gone["field"].as_str().unwrap();
+    let per_field = jobs.iter().filter(|j| j["field"] == field).count();
+    assert_eq!(per_field, 1, "one recording per field in the short battery");
+    assert_eq!(field_plots(&html2, Some(field)), 0, "{field}");
+    assert_eq!(field_plots(&html2, None), 4 * 2);
+}

@@ -655,6 +655,18 @@ impl HitchConfig {
         )
     }
 
+    /// The lift cylinders' extension y as a function of the lift arms' angle theta relative
+    /// to the tractor (the constant lever r): y = (theta - theta_0) dy/dtheta, returned as
+    /// (theta_0 [rad], dy/dtheta [m/rad]); theta_0 is the lowered angle, where the pistons
+    /// are retracted, and |dy/dtheta| = r.
+    pub fn piston_geometry(&self) -> (f64, f64) {
+        let travel = self.lift_arm_angle_raised_deg - self.lift_arm_angle_lowered_deg;
+        (
+            self.lift_arm_angle_lowered_deg.to_radians(),
+            self.lift_cylinder_lever_m * travel.signum(),
+        )
+    }
+
     /// Lift-arm angle relative to the tractor for a hitch position fraction (0 lowered,
     /// 1 raised), linear in between [rad]; the fraction is clamped to 0..=1.
     pub fn lift_arm_angle_rad(&self, position_fraction: f64) -> f64 {

@@ -37,13 +37,18 @@
 //! linkage's external forces, see [`crate::multibody::Multibody::reactions`]), so the draft
 //! signal shows the bounce (Crolla 1976).
 //!
-//! The lift sees the quasi-static lifting torque (without the implement's inertial forces).
-//! By default the oil column is a static compliance; with `actuator.hydraulic.implement_on_oil`
-//! the lift integrates the implement's inertia about the lift shaft on the oil spring itself
-//! (its own mode, 4.5 Hz for the default plough raised; [`crate::hydraulics`]), and the linkage
-//! follows the position it takes. The inertial torque of the tractor's pitch and bounce does
-//! not load the oil: coupled explicitly, one step late, it is unstable; that needs the
-//! hydraulics solved with the linkage.
+//! By default the oil column is a static compliance: the lift sees the quasi-static lifting
+//! torque (without inertial forces) and the hitch angle is prescribed in the step. With
+//! `actuator.hydraulic.implement_on_oil` the hitch angle is a degree of freedom of the same
+//! Newton system: row 14 becomes the linkage's balance along its own motion with the oil's
+//! force ([`crate::multibody::OilColumn`], [`crate::hydraulics::OilStep`]), so every inertial
+//! force, the tractor's pitch and bounce included, loads the oil, and the oil's spring and
+//! damper act between tractor and implement. Three coupled modes for the default plough raised
+//! to 0.7 on the standing tractor: 1.05 Hz (pitch, damping 0.034), 2.08 Hz (bounce, 0.066)
+//! and 9.4 Hz (the implement on the oil, 0.29), equal to the hand-derived 3-DOF eigenvalues
+//! within 0.2 % (tests/dynamics.rs). The same BDF2 scheme integrates it; the oil volume is
+//! backward Euler (below, "Integration"). The cost: 6.2 -> 8.1 us per step median on the
+//! uniform field, 27.5 -> 43.6 us on the undulating field (km_bench, 2026-12-24).
 //!
 //! `[dynamics] model = "rigid_body"` (the default) turns it on; `"static"` solves the static
 //! equilibrium every step (the paper's model). Known limit, with the quasi-static motion (the

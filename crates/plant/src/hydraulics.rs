@@ -26,7 +26,7 @@
 //! - **Oil compliance** (bulk modulus beta with hose and cylinder dead volume): the chamber
 //!   holds the oil volume V0 compressed by p / beta, so the hitch droops under load and
 //!   springs back when it is unloaded. By default a static compliance; with
-//!   `implement_on_oil` the implement's inertia rides on it (below).
+//!   `implement_on_oil` (dynamic plant) the hitch is a degree of freedom on it (below).
 //! - **Raising** is pumped: flow s Q_raise into the cylinder (the pump's share for the lift
 //!   at full spool opening), none once the load pressure reaches the relief pressure: the
 //!   pump's flow goes over the relief valve, and a load above it pushes oil out through the
@@ -46,44 +46,47 @@
 //!   gives no flow, above it the opening rises from 0 to 1 as |u| goes from the dead band to 1;
 //!   the spool follows the opening with the first-order time constant tau.
 //!
-//! # Implement on the oil (`implement_on_oil`, off by default)
-//! The piston becomes a mass on the oil spring instead of following the oil's static
-//! compliance: M y'' = n A p(y) - T / r - c y', with y the piston extension, the oil pressure
-//! p(y) = beta (1 - (V_dead + n A y) / V0) (never below zero: single-acting, the oil cavitates
-//! rather than pull), V0 the oil volume at zero pressure that the valve's flows change as
-//! before, T the quasi-static lifting torque of the last solve (held over the step), and
-//! M = J / r^2 with J the linkage's and implement's moment of inertia about the lift shaft at
-//! the last pose ([`crate::multibody::Multibody::lift_inertia_kg_m2`]). Linearised, the mode
-//! has omega^2 = (n A)^2 beta (1 - p / beta) / ((V_dead + n A y) M) and the damping ratio
-//! `oil_column_damping_ratio` (c = 2 zeta sqrt(k M), acting on the column's compression rate
-//! Q / (n A) - y', so that a steady raise or drop is not braked); the default plough raised to 0.7 rings
-//! at 4.5 Hz (tests/hydraulics.rs, against that relation with J from finite differences of the
-//! reported poses). At rest it holds where n A p = T / r, the static compliance's position.
-//! Integration: semi-implicit Euler in the substeps, each at most `substep_s` and at most
-//! 0.2 / omega (stable for omega h < 2).
-//! - The relief valve keeps its characteristic (full flow at the override above the cracking
-//!   pressure), so a moving implement can push the pressure into the override band.
-//! - Nothing holds the implement down: where the soil contacts of a held plough lift it
-//!   (T < 0) it floats up at zero pressure; the static compliance holds it.
-//! - The tractor's pitch and bounce do not load the oil (T is quasi-static): fed back
-//!   explicitly, one step late, their inertial torque drove a valve-held plough on a flat field
-//!   to the relief pressure and cavitation within seconds. Iterating lift and linkage to a
-//!   fixed point within the step (tried, either sign of the self part) diverges as well: at
-//!   10 ms the linkage's inertial torque per radian of hitch motion, (c0 / h)^2 J, is ~25
-//!   times the oil column's torsional stiffness (n A)^2 beta r^2 / V. It needs the hitch angle
-//!   as a degree of freedom in the linkage's Newton system, with the oil force. The hitch's own motion does reach the tractor: the linkage's inertial forces
-//!   follow the position it takes (crate::dynamics).
-//! - The tractor's position servo is resonance-limited against this mode: with the default
-//!   gain (30 per stroke fraction) the raised default plough limit-cycles at ~1.8 Hz over
-//!   +-2 % of the stroke with the relief valve opening; at 20 or less it settles (measured with
-//!   the dynamic plant, 2026-12-23). The standard battery with the mode on and the gain at 20
-//!   totals 134.64 against 134.80 (no failed step).
-//! - At the lift's capacity the column gives no damping: a plough beyond the capacity held up
-//!   by the pump against the relief valve swings slowly (~4 s, a tenth of the stroke) about the
-//!   point where the relief pressure holds it, where the static compliance stops there. The
-//!   relief valve's pressure-flow slope is the only damper there (a few per cent).
-//! - Why the mode is off by default: the servo gain, the capacity swing and the tractor's
-//!   motion (above) first.
+//! # Implement on the oil (`implement_on_oil`, off by default; the dynamic plant)
+//! The hitch angle becomes a degree of freedom of the linkage's Newton system instead of a
+//! position the lift prescribes: the oil's force on the pistons balances the linkage along its
+//! own motion, every inertial force included ([`crate::multibody::OilColumn`]), so the
+//! implement's own motion and the tractor's pitch and bounce both load the oil, and the oil's
+//! spring and damper act between tractor and implement. Per step ([`OilStep`]):
+//! - the spool moves over the step's substeps first, the servo reading the position at the
+//!   step's start (the tractor's hitch servo samples once per plant step);
+//! - for a piston extension y the pressure solves the step's oil balance with the flow at the
+//!   step's end pressure (backward Euler, stable for the stiff orifice and relief valve at any
+//!   step): p = beta (1 - (V_dead + n A y) / V0'), V0' = V0 + h Q(p) / (1 - p_n / beta), never
+//!   below zero (single-acting: the oil cavitates rather than pull);
+//! - the force on the pistons is n A p + c (Q / (n A) - y') with c = 2 zeta sqrt(k M), k the
+//!   column's stiffness (n A)^2 beta (1 - p / beta) / V and M = J / r^2 the linkage's and
+//!   implement's inertia about the lift shaft referred to the pistons, both at the step's
+//!   start (`oil_column_damping_ratio`); the damper acts on the column's compression rate, so
+//!   a steady raise or drop is not braked. Stiff end stops (100 k) beyond the stroke.
+//! - The relief valve passes the pump's flow and then the load's over its override band,
+//!   continuously: Q = (1 - o) (s+ Q_raise + s- Q_orifice) - o Q_orifice, o rising from 0 at
+//!   the relief pressure to 1 at the override. So a pressure in the override band is the
+//!   valve's characteristic, not an excess.
+//! - Nothing holds the implement down: where its soil contacts lift a held plough (negative
+//!   lifting torque) it floats up at zero pressure; the static compliance holds it down.
+//!
+//! What it gives (tests/dynamics.rs, tests/hydraulics.rs, 2026-12-24):
+//! - the default plough raised to 0.7 on the standing tractor, valve closed: three coupled
+//!   modes, 1.05 Hz (pitch, damping ratio 0.034), 2.08 Hz (bounce, 0.066) and 9.4 Hz (the
+//!   implement on the oil, 0.29), equal to the eigenvalues of the hand-derived 3-DOF system
+//!   within 0.2 % (damping within 2 %);
+//! - the tractor's position servo settles at the default gain 30 and limit-cycles at 60 (at
+//!   10 ms steps; at 2 ms 60 settles too: the servo's sampling is part of its loop);
+//! - in transport over the rough track at 25 km/h the oil's spring and damper lower the
+//!   pitch-rate RMS from 0.126 to 0.048 rad/s with the hitch held (transport battery), and the
+//!   emulated ECU's ride control, tuned on the static compliance and acting through the servo,
+//!   no longer improves on that (best tuned cost 1.67 against 1.56 without it);
+//! - a plough beyond the lift's capacity swings about the point where the relief valve holds
+//!   it (the gravity torque's slope over the swing's inertia, ~2.4 s, decaying slowly) with the
+//!   pressure in the relief valve's override band, where the static compliance stops there.
+//!
+//! Why the option is off by default: the ride control and the presets tuned on the static
+//! compliance need re-tuning on it first (the note of issue 14).
 //!
 //! # Integration
 //! Fixed substeps of at most `substep_s` inside every step (any step length `dt`, split into
@@ -91,7 +94,7 @@
 //! substeps). The spool's first-order lag is integrated exactly (s += (u - s)(1 - e^(-h/tau))),
 //! which is stable for every h; the oil volume integrates a flow that is bounded and does not
 //! depend on V0 (the load pressure is held over the step), so forward Euler is exact for it and
-//! has no stability bound. The dead time is a record of the demand u at each substep start; the
+//! has no stability bound (on the oil: backward Euler in the pressure, above). The dead time is a record of the demand u at each substep start; the
 //! valve reads the newest demand issued at or before t - T_d. Nothing depends on wall time, so
 //! repeats are bit-identical.
 
@@ -111,8 +114,7 @@ pub struct HydraulicLiftParams {
     /// own position loop. \[E\] 30: the valve opens fully at 3.3 % of stroke error, which gives
     /// the same small-signal time constant as the first-order actuator's 0.1 s at the 3 s
     /// full-raise rate (tau = 1 / (K Q_raise / (A S)) = 0.1 s). With `implement_on_oil` the
-    /// loop is resonance-limited: at 30 the raised default plough limit-cycles at ~1.8 Hz, at
-    /// 20 or less it settles.
+    /// loop is resonance-limited: at 10 ms steps 30 settles, 60 limit-cycles.
     pub servo_gain_per_fraction: f64,
     /// Dead band of the hitch servo [stroke fraction]: no valve demand for a smaller error.
     /// \[T\] 1 % (ECU dead band 1-2 %, plant-model.md), as the first-order actuator's.
@@ -147,10 +149,11 @@ pub struct HydraulicLiftParams {
     /// passes the full lowering flow (its pressure-flow characteristic, linear from the
     /// cracking pressure). \[E\] 5 % (no characteristic of a hitch relief valve found).
     pub relief_override_fraction: f64,
-    /// The implement on the oil column: the piston is a mass (the linkage's and implement's
-    /// inertia about the lift shaft, referred to the piston) on the oil spring, so the hitch
-    /// moves dynamically against its load ("Implement on the oil" below). Off: the oil is a
-    /// static compliance (the hitch droops with the load, no mode of its own): the default.
+    /// The implement on the oil column (the dynamic plant): the hitch angle is a degree of
+    /// freedom of the linkage's solve, balanced by the oil's force, so the implement moves on
+    /// the oil spring against its own and the tractor's inertial forces ("Implement on the
+    /// oil" below). Off: the oil is a static compliance (the hitch droops with the load, no
+    /// mode of its own): the default, and always in the static plant.
     pub implement_on_oil: bool,
     /// Damping ratio of the implement-on-oil mode (valve leakage, seal friction, the oil's
     /// losses). \[E\] 0.15: valve-controlled cylinders are lightly damped, hydraulic damping
@@ -179,15 +182,180 @@ impl Default for HydraulicLiftParams {
     }
 }
 
-/// The load of the implement on the oil column for one step (`implement_on_oil`): what the
-/// last solve found, held over the step.
+/// Stiffness of the cylinders' end stops over the oil column's stiffness (the piston at the
+/// end of its stroke meets steel, not oil).
+pub const END_STOP_STIFFNESS_PER_OIL: f64 = 100.0;
+
+/// One step of the lift with the implement on the oil column solved together with the
+/// linkage (the dynamic plant): the hitch angle is a degree of freedom of the linkage's
+/// Newton system, balanced by the oil's force, so the tractor's pitch and bounce load the
+/// oil as the implement's own motion does ([`crate::multibody`], row 14). Over the step the
+/// spool's mean raise and lower openings are held (the spool moved in
+/// [`HydraulicLift::begin_on_oil`]); the oil volume follows the flow at the step's end
+/// pressure (backward Euler: the orifice and the relief valve, stiff at a 10 ms step, stay
+/// stable), so for a piston extension y the pressure solves
+///
+/// ```text
+/// p = max(0, beta (1 - (V_dead + n A y) / V0'(p))),   V0'(p) = V0 + h Q(p) / (1 - p_n / beta)
+/// Q(p) = (1 - o(p)) (s+ Q_raise + s- Q_ref sqrt(p / p_ref)) - o(p) Q_ref sqrt(p / p_ref)
+/// o(p) = clamp((p - p_relief) / (override p_relief), 0, 1)
+/// ```
+///
+/// (Q falls with p, so the root is unique; the relief valve passes the pump's flow and then
+/// the load's over its override band, continuously.)
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OilLoad {
-    /// Lifting torque the pose needs without the inertial forces of the hitch's own motion
-    /// [N m] (the quasi-static torque, plus the inertial torque of the tractor's motion).
-    pub torque_nm: f64,
-    /// Moment of inertia of linkage and implement about the lift shaft [kg m^2].
-    pub inertia_kg_m2: f64,
+pub struct OilStep {
+    pub dt_s: f64,
+    /// Oil volume at zero pressure at the step's start [m^3].
+    pub oil_volume_m3: f64,
+    /// 1 / (1 - p_n / beta): flows at the cylinder's pressure to volumes at zero pressure.
+    pub to_free: f64,
+    /// Mean raise (>= 0) and lower (<= 0) spool openings over the step.
+    pub spool_raise: f64,
+    pub spool_lower: f64,
+    /// Total piston area n A [m^2] and the piston stroke S [m].
+    pub area_m2: f64,
+    pub stroke_m: f64,
+    pub relief_pa: f64,
+    pub relief_override_fraction: f64,
+    pub raise_flow_m3_s: f64,
+    pub lower_flow_at_reference_m3_s: f64,
+    pub lower_reference_pressure_pa: f64,
+    pub bulk_modulus_pa: f64,
+    pub dead_volume_m3: f64,
+    pub min_oil_volume_m3: f64,
+    /// Damper on the column's compression rate, c = 2 zeta sqrt(k M) at the step's start
+    /// [N s/m].
+    pub damping_n_s_per_m: f64,
+    /// End stops beyond the stroke [N/m].
+    pub stop_stiffness_n_per_m: f64,
+}
+
+/// The oil's state for one piston extension in an [`OilStep`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OilPressure {
+    pub pressure_pa: f64,
+    /// dp / dy [Pa/m] (0 where the oil cavitates).
+    pub dp_dy_pa_per_m: f64,
+    /// Flow into the cylinders over the step [m^3/s] and its slope dQ/dp.
+    pub flow_m3_s: f64,
+    pub dq_dp_m3_s_per_pa: f64,
+    pub relief_open: bool,
+}
+
+impl OilStep {
+    /// Flow into the cylinders at pressure `p` and its derivative dQ/dp (module docs).
+    fn flow(&self, p: f64) -> (f64, f64, bool) {
+        let p = p.max(0.0);
+        let p_ref = self.lower_reference_pressure_pa;
+        let q_ref = self.lower_flow_at_reference_m3_s;
+        let orifice = q_ref * (p / p_ref).sqrt();
+        let d_orifice = if p > 0.0 { 0.5 * orifice / p } else { 0.0 };
+        let band = self.relief_override_fraction * self.relief_pa;
+        let (open, d_open) = if p <= self.relief_pa {
+            (0.0, 0.0)
+        } else if p >= self.relief_pa + band {
+            (1.0, 0.0)
+        } else {
+            ((p - self.relief_pa) / band, 1.0 / band)
+        };
+        let through = self.spool_raise * self.raise_flow_m3_s + self.spool_lower * orifice;
+        let d_through = self.spool_lower * d_orifice;
+        let q = (1.0 - open) * through - open * orifice;
+        let dq = -d_open * through + (1.0 - open) * d_through - d_open * orifice - open * d_orifice;
+        (q, dq, open > 0.0)
+    }
+
+    /// Oil volume at zero pressure after the step with flow `q` [m^3].
+    pub fn oil_volume_after(&self, q_m3_s: f64) -> f64 {
+        (self.oil_volume_m3 + q_m3_s * self.dt_s * self.to_free).max(self.min_oil_volume_m3)
+    }
+
+    /// Pressure, its slope, the flow and the relief valve at piston extension `piston_m`.
+    /// Newton on the scalar balance, bracketed (bisection where a step leaves the bracket).
+    pub fn pressure(&self, piston_m: f64) -> OilPressure {
+        let beta = self.bulk_modulus_pa;
+        let chamber = self.dead_volume_m3 + self.area_m2 * piston_m;
+        // F(p) = p - beta (1 - chamber / V0'(p)) rises with p (Q and V0' fall).
+        let balance = |p: f64| {
+            let (q, dq, open) = self.flow(p);
+            let v = self.oil_volume_after(q);
+            let clamped = v <= self.min_oil_volume_m3;
+            let g = beta * (1.0 - chamber / v);
+            let dg_dv = beta * chamber / (v * v);
+            let dv_dp = if clamped {
+                0.0
+            } else {
+                self.dt_s * self.to_free * dq
+            };
+            (p - g, 1.0 - dg_dv * dv_dp, q, open, v)
+        };
+        let (f0, _, q0, open0, _) = balance(0.0);
+        if !(f0.is_finite()) || f0 >= 0.0 {
+            // Cavitation: the oil does not reach the chamber's volume at zero pressure.
+            return OilPressure {
+                pressure_pa: 0.0,
+                dp_dy_pa_per_m: 0.0,
+                flow_m3_s: if q0.is_finite() { q0 } else { 0.0 },
+                dq_dp_m3_s_per_pa: 0.0,
+                relief_open: open0,
+            };
+        }
+        let (mut lo, mut hi) = (0.0, beta);
+        let mut p = (-f0).min(beta * 0.5);
+        let mut out = (p, 1.0, q0, open0);
+        for _ in 0..60 {
+            let (f, df, q, open, _) = balance(p);
+            out = (p, df, q, open);
+            if !f.is_finite() {
+                break;
+            }
+            if f > 0.0 {
+                hi = p;
+            } else {
+                lo = p;
+            }
+            if f.abs() <= 1e-12 * (1.0 + p) || hi - lo <= 1e-12 * (1.0 + p) {
+                break;
+            }
+            let next = p - f / df;
+            p = if df > 0.0 && next > lo && next < hi {
+                next
+            } else {
+                0.5 * (lo + hi)
+            };
+        }
+        let (p, df, q, open) = out;
+        let v = self.oil_volume_after(q);
+        // dp/dy from the balance: dF/dp dp + dF/dy dy = 0, dF/dy = beta n A / V0'.
+        let dp_dy = -(beta * self.area_m2 / v) / df;
+        OilPressure {
+            pressure_pa: p,
+            dp_dy_pa_per_m: if dp_dy.is_finite() { dp_dy } else { 0.0 },
+            flow_m3_s: q,
+            dq_dp_m3_s_per_pa: self.flow(p).1,
+            relief_open: open,
+        }
+    }
+
+    /// Force of the oil on the pistons, extending, at extension `piston_m` and speed
+    /// `piston_mps` [N]: n A p, the damper c (Q / (n A) - y') and the end stops; with its
+    /// derivatives with respect to y and y'.
+    pub fn piston_force(&self, piston_m: f64, piston_mps: f64) -> (f64, f64, f64) {
+        let o = self.pressure(piston_m);
+        let c = self.damping_n_s_per_m;
+        let mut f = self.area_m2 * o.pressure_pa + c * (o.flow_m3_s / self.area_m2 - piston_mps);
+        let mut df_dy = self.area_m2 * o.dp_dy_pa_per_m
+            + c * o.dq_dp_m3_s_per_pa * o.dp_dy_pa_per_m / self.area_m2;
+        if piston_m < 0.0 {
+            f += -self.stop_stiffness_n_per_m * piston_m;
+            df_dy += -self.stop_stiffness_n_per_m;
+        } else if piston_m > self.stroke_m {
+            f += -self.stop_stiffness_n_per_m * (piston_m - self.stroke_m);
+            df_dy += -self.stop_stiffness_n_per_m;
+        }
+        (f, df_dy, -c)
+    }
 }
 
 /// The cylinder side of the lift, from the hitch configuration.
@@ -274,9 +442,8 @@ pub struct HydraulicLift {
     /// Demands (issue time [s], u), oldest first; the front is the one in effect.
     demands: VecDeque<(f64, f64)>,
     last: LiftState,
-    /// Piston extension [m] and its velocity [m/s] (`implement_on_oil`; else unused).
+    /// Piston extension [m] (the solved one on the oil; else the position's).
     piston_m: f64,
-    piston_mps: f64,
 }
 
 impl HydraulicLift {
@@ -296,7 +463,6 @@ impl HydraulicLift {
             demands: VecDeque::new(),
             last: LiftState::default(),
             piston_m: 0.0,
-            piston_mps: 0.0,
         };
         lift.set_position(clamp01(initial_position_fraction, 0.0), 0.0);
         lift
@@ -333,7 +499,6 @@ impl HydraulicLift {
         self.pressure_pa = p;
         self.oil_volume_m3 = self.oil_volume_for(fraction, p);
         self.piston_m = fraction * self.cylinders.stroke_m;
-        self.piston_mps = 0.0;
         self.last = LiftState {
             position_fraction: fraction,
             cylinder_pressure_pa: p,
@@ -458,85 +623,89 @@ impl HydraulicLift {
         }
     }
 
-    /// The oil pressure in the cylinders with the piston at `piston_m` [Pa]: the oil volume
-    /// (at zero pressure) squeezed into the chamber, never below zero (single-acting: the oil
-    /// does not pull; below zero it would cavitate).
-    fn oil_pressure_pa(&self, piston_m: f64) -> f64 {
-        let chamber = self.params.dead_volume_m3 + self.cylinders.area_m2 * piston_m;
-        let p = self.params.oil_bulk_modulus_pa * (1.0 - chamber / self.oil_volume_m3);
-        if p.is_finite() { p.max(0.0) } else { 0.0 }
-    }
-
-    /// The hitch position after `dt_s` with the implement on the oil column
-    /// (`implement_on_oil`): the piston, of the effective mass M = J / r^2 (J the linkage's
-    /// and implement's inertia about the lift shaft, r the cylinders' lever), moves under the
-    /// oil pressure's force A p against the load T / r and the column's damping, while the
-    /// valve's flows fill or drain the oil (see the module docs). Falls back to [`Self::step`]
-    /// (the static compliance) when the load carries no inertia or is not finite.
-    pub fn step_on_oil(&mut self, demand: LiftDemand, dt_s: f64, load: OilLoad) -> f64 {
+    /// Starts a step of `dt_s` with the implement on the oil solved with the linkage
+    /// ([`OilStep`]): the spool moves over the step's substeps with the servo reading the
+    /// position at the step's start (the tractor's hitch servo samples once per plant step);
+    /// the oil volume is left for [`HydraulicLift::end_on_oil`] once the solve has found the
+    /// piston's position. `inertia_kg_m2` (the linkage's and implement's about the lift
+    /// shaft, at the last pose) sets the column's damper. None for a step the lift cannot
+    /// take this way (no time step, a non-finite or non-positive inertia).
+    pub fn begin_on_oil(
+        &mut self,
+        demand: LiftDemand,
+        dt_s: f64,
+        inertia_kg_m2: f64,
+    ) -> Option<OilStep> {
         let r = self.cylinders.lever_m;
         let a = self.cylinders.area_m2;
-        let mass = load.inertia_kg_m2 / (r * r);
-        if !(dt_s > 0.0
-            && dt_s.is_finite()
-            && mass.is_finite()
-            && mass > 0.0
-            && load.torque_nm.is_finite())
-        {
-            let x = self.step(demand, dt_s, load.torque_nm);
-            self.piston_m = x * self.cylinders.stroke_m;
-            self.piston_mps = 0.0;
-            return x;
+        let mass = inertia_kg_m2 / (r * r);
+        if !(dt_s > 0.0 && dt_s.is_finite() && mass.is_finite() && mass > 0.0) {
+            return None;
         }
         let stroke = self.cylinders.stroke_m;
         let beta = self.params.oil_bulk_modulus_pa;
         let chamber = self.params.dead_volume_m3 + a * self.piston_m.clamp(0.0, stroke);
-        let k = a * a * beta / chamber.max(1e-9);
-        let omega = (k / mass).sqrt();
-        // Substeps: the configured length, and short enough for the mode (omega h <= 0.2).
-        let h_max = self.params.substep_s.min(0.2 / omega);
+        // The column's stiffness at the step's start: (n A)^2 beta (1 - p / beta) / V.
+        let k = a * a * beta * (1.0 - self.pressure_pa / beta).max(0.0) / chamber.max(1e-9);
+        let h_max = if self.params.substep_s > 0.0 {
+            self.params.substep_s
+        } else {
+            dt_s
+        };
         let (n, h, lag) = self.substeps(dt_s, h_max);
-        let c = 2.0 * self.params.oil_column_damping_ratio.max(0.0) * (k * mass).sqrt();
-        let load_n = load.torque_nm / r;
-        let v_min = self.oil_volume_for(0.0, 0.0) * 0.5;
-        let mut relief_open = false;
-        let mut flow = 0.0;
-        let mut p = self.oil_pressure_pa(self.piston_m);
+        let position = (self.piston_m / stroke).clamp(0.0, 1.0);
+        let (mut raise, mut lower) = (0.0, 0.0);
         for i in 0..n {
             let t = self.time_s + i as f64 * h;
-            let position = (self.piston_m / stroke).clamp(0.0, 1.0);
             self.advance_spool(demand, t, position, lag);
-            let (q, open) = self.flow(self.spool, p);
-            relief_open |= open;
-            flow = q;
-            let to_free = 1.0 / (1.0 - p / beta);
-            self.oil_volume_m3 = (self.oil_volume_m3 + q * h * to_free).max(v_min);
-            // Semi-implicit Euler (velocity first): stable for omega h < 2, here <= 0.2. The
-            // damper acts on the oil column's compression rate (the flow's piston speed q / A
-            // against the piston's), not on the piston's speed: steady lowering or raising
-            // is not braked by it.
-            let accel = (a * p - load_n + c * (q / a - self.piston_mps)) / mass;
-            self.piston_mps += accel * h;
-            self.piston_m += self.piston_mps * h;
-            // The cylinder's end stops.
-            if self.piston_m <= 0.0 {
-                self.piston_m = 0.0;
-                self.piston_mps = self.piston_mps.max(0.0);
-            } else if self.piston_m >= stroke {
-                self.piston_m = stroke;
-                self.piston_mps = self.piston_mps.min(0.0);
-            }
-            p = self.oil_pressure_pa(self.piston_m);
+            raise += self.spool.max(0.0);
+            lower += self.spool.min(0.0);
         }
         self.time_s += dt_s;
-        self.pressure_pa = p;
-        let position = (self.piston_m / stroke).clamp(0.0, 1.0);
+        let p = self.pressure_pa;
+        Some(OilStep {
+            dt_s,
+            oil_volume_m3: self.oil_volume_m3,
+            to_free: 1.0 / (1.0 - p / beta),
+            spool_raise: raise / n as f64,
+            spool_lower: lower / n as f64,
+            area_m2: a,
+            stroke_m: stroke,
+            relief_pa: self.cylinders.relief_pressure_pa,
+            relief_override_fraction: self.params.relief_override_fraction.max(1e-6),
+            raise_flow_m3_s: self.params.raise_flow_m3_s,
+            lower_flow_at_reference_m3_s: self.params.lower_flow_at_reference_m3_s,
+            lower_reference_pressure_pa: self.params.lower_reference_pressure_pa,
+            bulk_modulus_pa: beta,
+            dead_volume_m3: self.params.dead_volume_m3,
+            min_oil_volume_m3: self.oil_volume_for(0.0, 0.0) * 0.5,
+            damping_n_s_per_m: 2.0
+                * self.params.oil_column_damping_ratio.max(0.0)
+                * (k * mass).sqrt(),
+            stop_stiffness_n_per_m: END_STOP_STIFFNESS_PER_OIL * k.max(1.0),
+        })
+    }
+
+    /// Ends a step begun with [`HydraulicLift::begin_on_oil`] at the piston's solved
+    /// extension `piston_m`: the oil volume the step's flow left, the pressure, and the state.
+    /// Returns the hitch position (stroke fraction).
+    pub fn end_on_oil(&mut self, step: &OilStep, piston_m: f64) -> f64 {
+        if !piston_m.is_finite() {
+            // Nothing solved: the oil keeps its volume and the piston its place.
+            self.last.spool = self.spool;
+            return self.last.position_fraction;
+        }
+        let o = step.pressure(piston_m);
+        self.oil_volume_m3 = step.oil_volume_after(o.flow_m3_s);
+        self.pressure_pa = o.pressure_pa;
+        self.piston_m = piston_m.clamp(0.0, step.stroke_m);
+        let position = (self.piston_m / step.stroke_m).clamp(0.0, 1.0);
         self.last = LiftState {
             position_fraction: position,
-            cylinder_pressure_pa: p,
+            cylinder_pressure_pa: o.pressure_pa,
             spool: self.spool,
-            flow_m3_s: flow,
-            relief_open,
+            flow_m3_s: o.flow_m3_s,
+            relief_open: o.relief_open,
         };
         position
     }
@@ -587,6 +756,7 @@ impl HydraulicLift {
                 flow_m3_s: 0.0,
                 relief_open: false,
             };
+            self.piston_m = position * self.cylinders.stroke_m;
             return position;
         }
         for i in 0..n {
@@ -600,6 +770,7 @@ impl HydraulicLift {
         }
         self.time_s += dt_s;
         self.pressure_pa = p_cyl;
+        self.piston_m = position * self.cylinders.stroke_m;
         self.last = LiftState {
             position_fraction: position,
             cylinder_pressure_pa: p_cyl,

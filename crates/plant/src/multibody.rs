@@ -9,6 +9,7 @@
 //! |--------|-----------------------------------------------------------------------|
 //! | 0-13   | 7 revolute joints r_i + A_i s_i - r_j - A_j s_j = 0 (2 each)          |
 //! | 14     | driving constraint phi_liftarm - phi_tractor - theta(hitch) = 0       |
+//! |        | (the implement on the oil: the hitch's balance instead, [`OilColumn`]) |
 //! | 15     | tractor x prescribed: x_tractor - x = 0                               |
 //! | 16     | whole system sum F_y = 0 (tire normal forces as springs), / W_ref     |
 //! | 17     | whole system sum M = 0 about (x, 0), / (W_ref L_ref)                  |
@@ -78,6 +79,7 @@
 use crate::G_MPS2;
 use crate::config::{MAX_BODIES, PlantConfig};
 use crate::dynamics::{CAB, DynamicTerms, GAUGE, HEEL, NT, TYRE};
+use crate::hydraulics::OilStep;
 use nalgebra::{Const, LU, SMatrix, SVector, Vector2};
 
 /// Body index: tractor.
@@ -112,7 +114,8 @@ const SOIL_DAMPING_FADE_M: f64 = 0.002;
 const SOIL_SMOOTHING_N: f64 = 200.0;
 /// Step halvings tried when a fresh Newton step does not reduce the residual.
 const LINE_SEARCH_HALVINGS: u32 = 6;
-const NL: usize = 15;
+/// Unknowns of the linkage sub-system (bodies 1-5).
+pub const NL: usize = 15;
 
 /// Axle index: front.
 pub const FRONT: usize = 0;
@@ -174,6 +177,43 @@ pub struct Loads {
     pub speed_per_pull_mps_per_n: f64,
     /// Inertial and tyre-damping terms of a dynamic step (None: the static equilibrium).
     pub dynamics: Option<DynamicTerms>,
+    /// The lift's oil column as the hitch's degree of freedom (None: the hitch angle
+    /// prescribed, row 14 the driving constraint). See [`OilColumn`].
+    pub oil: Option<OilColumn>,
+}
+
+/// The hitch as a degree of freedom of the Newton system (the implement on the oil column,
+/// solved with the linkage): row 14 becomes the balance of the linkage along its own motion,
+/// the tractor held,
+///
+/// ```text
+/// u^T g(q) + (dy / dtheta) F_oil(y, y') = 0
+/// ```
+///
+/// with u the velocities of bodies 1-5 per unit lift-arm rate at q (the mode of
+/// [`Multibody::lift_mode`], solved at every evaluation), g their generalized external and inertial forces (what the
+/// multipliers balance, [`Multibody::reactions`]), so u^T g is the lifting torque the pose
+/// needs with every inertial force in it, the tractor's pitch and bounce included; y the
+/// piston extension (linear in the lift arms' angle theta relative to the tractor, the
+/// constant lever), and F_oil the oil's force on the pistons for the step
+/// ([`OilStep::piston_force`]). Its row of the Jacobian is analytic with the mode held
+/// (`Multibody::hitch_row`): it leaves out (du/dq)^T g, a few 1e-4 of the row's slope,
+/// so Newton's chord steps still contract at about that rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OilColumn {
+    pub step: OilStep,
+    /// Lift-arm angle relative to the tractor where the piston is retracted [rad].
+    pub theta_retracted_rad: f64,
+    /// dy / dtheta [m/rad] (negative where raising turns the arms to a smaller angle).
+    pub piston_per_rad_m: f64,
+}
+
+impl OilColumn {
+    /// Piston extension [m] at pose `q`.
+    pub fn piston_m(&self, q: &Coords) -> f64 {
+        (q[3 * LIFT_ARM + 2] - q[3 * TRACTOR + 2] - self.theta_retracted_rad)
+            * self.piston_per_rad_m
+    }
 }
 
 /// Traction as a function of the pose: the pull plus the change of the implement draught
@@ -306,6 +346,7 @@ impl Loads {
             traction_split: None,
             speed_per_pull_mps_per_n: 0.0,
             dynamics: None,
+            oil: None,
         }
     }
 
@@ -354,6 +395,13 @@ impl Reactions {
     }
 }
 
+/// A linkage mode and the LU factorisation of the linkage sub-system it was solved with.
+#[derive(Debug, Clone)]
+struct ModeCache {
+    lu: LU<f64, Const<NL>, Const<NL>>,
+    mode: SVector<f64, NL>,
+}
+
 /// Geometry and masses of the six bodies, precomputed from the configuration.
 #[derive(Debug, Clone)]
 pub struct Multibody {
@@ -398,6 +446,9 @@ pub struct Multibody {
     lu: Option<LU<f64, Const<NQ>, Const<NQ>>>,
     sub_lu: Option<LU<f64, Const<NL>, Const<NL>>>,
     lambda_prev: SVector<f64, NL>,
+    /// The last linkage mode and the factorisation it was solved with (see
+    /// [`Multibody::lift_mode`]): evaluations within a step reuse it by iterative refinement.
+    mode_cache: std::cell::RefCell<Option<ModeCache>>,
 }
 
 #[inline]
@@ -565,6 +616,7 @@ impl Multibody {
             lu: None,
             sub_lu: None,
             lambda_prev: SVector::zeros(),
+            mode_cache: std::cell::RefCell::new(None),
         }
     }
 
@@ -701,6 +753,121 @@ impl Multibody {
         jac
     }
 
+    /// The balance of the linkage along its own motion with the oil's force (row 14 with an
+    /// [`OilColumn`], unscaled) [N m].
+    /// None at a dead point of the linkage.
+    pub fn hitch_balance_nm(&self, q: &Coords, loads: &Loads, oil: &OilColumn) -> Option<f64> {
+        let mode = self.lift_mode(q)?;
+        Some(self.hitch_balance_with_mode_nm(q, loads, oil, &mode).0)
+    }
+
+    /// The balance with the linkage's mode `mode` held, and its gradient with respect to q.
+    fn hitch_balance_with_mode_nm(
+        &self,
+        q: &Coords,
+        loads: &Loads,
+        oil: &OilColumn,
+        mode: &[f64; NL],
+    ) -> (f64, [f64; NQ]) {
+        let sc = std::array::from_fn(|b| q[3 * b + 2].sin_cos());
+        let (lin, contacts) = self.contacts_of(q, loads);
+        self.hitch_row(q, loads, oil, mode, &sc, &lin, &contacts)
+    }
+
+    /// Row 14 with an [`OilColumn`] (unscaled, N m) and its gradient with respect to q: the
+    /// virtual power of every force on bodies 1-5 along the linkage's mode u (a force F at a
+    /// point p of body b: F . (u_b,xy + u_b,phi perp(p - r_b)); an inertial moment: u_b,phi
+    /// times it) plus the oil's force on the pistons times dy / dtheta. The mode is held.
+    // The pose, its loads, the column, the mode and the pieces eval already has.
+    #[allow(clippy::too_many_arguments)]
+    fn hitch_row(
+        &self,
+        q: &Coords,
+        loads: &Loads,
+        oil: &OilColumn,
+        u: &[f64; NL],
+        sc: &[(f64, f64); 6],
+        lin: &PloughLinear,
+        contacts: &ContactTerms,
+    ) -> (f64, [f64; NQ]) {
+        let mut value = 0.0;
+        let mut grad = [0.0; NQ];
+        // A force f at body b's local point with rotated offset a = A s: its virtual power,
+        // and the part of its gradient from the point's own rotation (dv/dphi_b = -u_phi a).
+        let power = |b: usize, a: &Vector2<f64>, f: &Vector2<f64>| {
+            let o = 3 * (b - 1);
+            let v = Vector2::new(u[o] - u[o + 2] * a.y, u[o + 1] + u[o + 2] * a.x);
+            (f.dot(&v), v, -u[o + 2] * f.dot(a))
+        };
+        for b in 1..6 {
+            let (sn, c) = sc[b];
+            let a = rot(c, sn, &self.cg[b]);
+            let w = Vector2::new(0.0, -self.mass_kg[b] * G_MPS2);
+            let (pw, _, dphi) = power(b, &a, &w);
+            value += pw;
+            grad[3 * b + 2] += dphi;
+        }
+        if let Some(d) = &loads.dynamics {
+            let ka = d.accel_per_value();
+            for b in 1..6 {
+                let (sn, c) = sc[b];
+                let a = rot(c, sn, &self.cg[b]);
+                let bp = perp(&a);
+                let m = self.mass_kg[b];
+                let p = Vector2::new(q[3 * b], q[3 * b + 1]) + a;
+                let ax = d.acceleration(3 * b, p.x - q[0]);
+                let ay = d.acceleration(3 * b + 1, p.y);
+                let alpha = d.acceleration(3 * b + 2, q[3 * b + 2]);
+                let f = Vector2::new(-m * ax, -m * ay);
+                let (pw, v, dphi) = power(b, &a, &f);
+                let u_phi = u[3 * (b - 1) + 2];
+                value += pw - u_phi * self.inertia_kg_m2[b] * alpha;
+                // f_x = -m ka z_x + known, z_x = x_b + a_x - x_T; f_y likewise with z_y = y_b
+                // + a_y; alpha = ka phi_b + known.
+                grad[3 * b] += -m * ka * v.x;
+                grad[0] += m * ka * v.x;
+                grad[3 * b + 1] += -m * ka * v.y;
+                grad[3 * b + 2] +=
+                    -m * ka * (bp.x * v.x + bp.y * v.y) + dphi - u_phi * self.inertia_kg_m2[b] * ka;
+            }
+        }
+        let cpl = 3 * PLOUGH;
+        let (sp, cp) = sc[PLOUGH];
+        let mut add_plough =
+            |a: &Vector2<f64>, f: &Vector2<f64>, dfx: &[f64; 3], dfy: &[f64; 3]| {
+                let (pw, v, dphi) = power(PLOUGH, a, f);
+                value += pw;
+                grad[cpl + 2] += dphi;
+                for k in 0..3 {
+                    grad[cpl + k] += dfx[k] * v.x + dfy[k] * v.y;
+                }
+            };
+        for i in 0..self.body_count {
+            let a = rot(cp, sp, &self.tips[i]);
+            let f = Vector2::new(-lin.h[i], -lin.v[i]);
+            add_plough(&a, &f, &lin.dh[i].map(|x| -x), &lin.dv[i].map(|x| -x));
+        }
+        for pf in &contacts.forces[..contacts.count] {
+            // bp = perp(a): a = (bp.y, -bp.x).
+            let a = Vector2::new(pf.bp.y, -pf.bp.x);
+            add_plough(&a, &pf.f, &pf.dfx, &pf.dfy);
+        }
+        // The oil: F(y, y') on the pistons, y = (phi_arm - phi_T - theta_0) r_s, y' = r_s
+        // (phi_arm' - phi_T'), phi' = kv phi + known.
+        let r_s = oil.piston_per_rad_m;
+        let arm = 3 * LIFT_ARM + 2;
+        let (rate, kv) = match &loads.dynamics {
+            Some(d) => (r_s * (d.velocity(arm, q[arm]) - d.velocity(2, q[2])), d.kv),
+            None => (0.0, 0.0),
+        };
+        let (f, df_dy, df_drate) = oil.step.piston_force(oil.piston_m(q), rate);
+        value += r_s * f;
+        let d_theta = r_s * (df_dy * r_s + df_drate * r_s * kv);
+        grad[arm] += d_theta;
+        grad[2] -= d_theta;
+        (value, grad)
+    }
+
     /// Evaluates Phi(q) and, when asked, Phi_q.
     fn eval(&self, q: &Coords, loads: &Loads, phi: &mut Coords, mut jac: Option<&mut Jacobian>) {
         let mut sc = [(0.0, 0.0); 6];
@@ -729,12 +896,16 @@ impl Multibody {
                 j[(r + 1, cj + 2)] = -bj.y;
             }
         }
-        // Driving constraint and prescribed x.
-        phi[14] = q[3 * LIFT_ARM + 2] - q[3 * TRACTOR + 2] - loads.lift_arm_angle_rad;
+        // Driving constraint (the hitch's balance on the oil: below) and prescribed x.
+        if loads.oil.is_none() {
+            phi[14] = q[3 * LIFT_ARM + 2] - q[3 * TRACTOR + 2] - loads.lift_arm_angle_rad;
+        }
         phi[15] = q[3 * TRACTOR] - loads.x_tractor_m;
         if let Some(j) = jac.as_deref_mut() {
-            j[(14, 3 * LIFT_ARM + 2)] = 1.0;
-            j[(14, 3 * TRACTOR + 2)] = -1.0;
+            if loads.oil.is_none() {
+                j[(14, 3 * LIFT_ARM + 2)] = 1.0;
+                j[(14, 3 * TRACTOR + 2)] = -1.0;
+            }
             j[(15, 3 * TRACTOR)] = 1.0;
         }
         // Equilibrium of the whole system: sum F_y and sum M about (x_ref, 0).
@@ -792,6 +963,19 @@ impl Multibody {
         let (sp, cp) = sc[PLOUGH];
         let cpl = 3 * PLOUGH;
         let (lin, contacts) = self.contacts_of(q, loads);
+        if let Some(oil) = &loads.oil {
+            let scale = 1.0 / (self.w_ref_n * self.l_ref_m);
+            // At a dead point of the linkage (no mode) the residual is not finite: the solve
+            // fails there as it would on the singular Jacobian.
+            let mode = self.lift_mode(q).unwrap_or([f64::NAN; NL]);
+            let (value, grad) = self.hitch_row(q, loads, oil, &mode, &sc, &lin, &contacts);
+            phi[14] = value * scale;
+            if let Some(j) = jac.as_deref_mut() {
+                for (c, g) in grad.iter().enumerate() {
+                    j[(14, c)] = g * scale;
+                }
+            }
+        }
         // Implement draught D(q) and its derivative (for the traction split).
         let mut draught = contacts.horizontal_n;
         let mut d_draught = contacts.d_horizontal;
@@ -1073,6 +1257,7 @@ impl Multibody {
     pub fn reset_factorisation(&mut self) {
         self.lu = None;
         self.sub_lu = None;
+        *self.mode_cache.get_mut() = None;
     }
 
     /// Generalized external forces on the linkage bodies 1-5 (gravity, plough forces, gauge
@@ -1138,11 +1323,7 @@ impl Multibody {
     /// so J referred to the lift cylinders (J / r^2) is the mass the oil column carries.
     /// None where the linkage is at a dead point.
     pub fn lift_inertia_kg_m2(&self, q: &Coords) -> Option<f64> {
-        let jac = self.jacobian(q, &Loads::unloaded(q[0], 0.0));
-        let sub: SMatrix<f64, NL, NL> = jac.fixed_view::<NL, NL>(0, 3).into_owned();
-        let mut rhs = SVector::<f64, NL>::zeros();
-        rhs[14] = 1.0;
-        let dq = sub.lu().solve(&rhs)?;
+        let dq = self.lift_mode(q)?;
         let mut j = 0.0;
         for b in 1..6 {
             let i = 3 * (b - 1);
@@ -1154,6 +1335,65 @@ impl Multibody {
             j += self.mass_kg[b] * (vx * vx + vy * vy) + self.inertia_kg_m2[b] * dphi * dphi;
         }
         j.is_finite().then_some(j)
+    }
+
+    /// The velocities of bodies 1-5 (x, y, phi each) per unit lift-arm rate, the tractor held:
+    /// the linkage's own mode (rows 0-14, columns 3-17 of Phi_q, d Phi_14 / d theta = -1).
+    /// None at a dead point.
+    ///
+    /// Speed: the last mode and its factorisation are kept; while the pose changes little a
+    /// few steps of iterative refinement with the kept LU reach the new mode (residual below
+    /// 1e-14 of the mode's size), else it refactors.
+    pub fn lift_mode(&self, q: &Coords) -> Option<[f64; NL]> {
+        let sub = self.linkage_jacobian(q);
+        let mut rhs = SVector::<f64, NL>::zeros();
+        rhs[14] = 1.0;
+        let mut cache = self.mode_cache.borrow_mut();
+        if let Some(c) = cache.as_mut() {
+            let mut u = c.mode;
+            for _ in 0..3 {
+                let r = rhs - sub * u;
+                if r.amax() <= 1e-14 * u.amax() {
+                    c.mode = u;
+                    return Some(std::array::from_fn(|i| u[i]));
+                }
+                match c.lu.solve(&r) {
+                    Some(d) => u += d,
+                    None => break,
+                }
+            }
+        }
+        let lu = sub.lu();
+        let dq = lu.solve(&rhs)?;
+        if !dq.iter().all(|v| v.is_finite()) {
+            *cache = None;
+            return None;
+        }
+        *cache = Some(ModeCache { lu, mode: dq });
+        Some(std::array::from_fn(|i| dq[i]))
+    }
+
+    /// Rows 0-14 (the joints and the driving constraint), columns 3-17 (bodies 1-5) of Phi_q:
+    /// the linkage sub-system with the tractor held.
+    fn linkage_jacobian(&self, q: &Coords) -> SMatrix<f64, NL, NL> {
+        let mut j = SMatrix::<f64, NL, NL>::zeros();
+        for (k, jt) in self.joints.iter().enumerate() {
+            let r = 2 * k;
+            for (b, sp, sign) in [(jt.bi, &jt.si, 1.0), (jt.bj, &jt.sj, -1.0)] {
+                if b == TRACTOR {
+                    continue;
+                }
+                let (sn, c) = q[3 * b + 2].sin_cos();
+                let bs = perp(&rot(c, sn, sp));
+                let o = 3 * (b - 1);
+                j[(r, o)] = sign;
+                j[(r + 1, o + 1)] = sign;
+                j[(r, o + 2)] = sign * bs.x;
+                j[(r + 1, o + 2)] = sign * bs.y;
+            }
+        }
+        j[(14, 3 * (LIFT_ARM - 1) + 2)] = 1.0;
+        j
     }
 
     /// J_sub^T lambda for the linkage sub-system (rows 0-14, columns 3-17 of Phi_q), formed
@@ -1230,6 +1470,12 @@ impl Multibody {
     /// little, the previous multipliers are corrected by iterative refinement with it
     /// (residual g_ext - Phi_q^T lambda below 1e-12 of the total weight), else it refactors.
     pub fn reactions(&mut self, q: &Coords, loads: &Loads) -> Result<Reactions, SolveError> {
+        // The multipliers of the driving constraint (the hitch's balance on the oil is what
+        // the solve closed; the torque it needs is what they give).
+        let loads = &Loads {
+            oil: None,
+            ..*loads
+        };
         let g = self.linkage_external_forces(q, loads);
         let lambda = self.sub_solve(q, loads, &g, self.lambda_prev)?;
         // The lifting torque without the inertial forces (the lift's quasi-static load).
@@ -1680,3 +1926,6 @@ fn wrap(a: f64) -> f64 {
     }
     r
 }
+
+#[cfg(test)]
+mod tests;

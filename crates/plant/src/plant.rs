@@ -30,10 +30,10 @@ use crate::dynamics::{CAB, DynamicTerms, HEEL, History, NT};
 use crate::equilibrium::{PullDemand, TractionDemand, traction_demand};
 use crate::field::{FieldProfile, FieldSample, Fluctuation, Stones};
 use crate::hitch_actuator::{ActuatorModel, HitchActuator};
-use crate::hydraulics::{HydraulicLift, LiftCylinders, LiftDemand, OilLoad};
+use crate::hydraulics::{HydraulicLift, LiftCylinders, LiftDemand, OilStep};
 use crate::multibody::{
     ContactForces, ContactSurfaces, Coords, FRONT, Kinematics, LIFT_ARM, Loads, Multibody, NQ,
-    PloughResponse, REAR, SolveError, TractionSplit,
+    OilColumn, PloughResponse, REAR, SolveError, TractionSplit,
 };
 use nalgebra::Vector2;
 
@@ -371,6 +371,9 @@ pub struct Plant {
     /// terms of the step being solved (None outside a dynamic step).
     dynamics: Option<History>,
     dyn_terms: Option<DynamicTerms>,
+    /// The lift's step with the implement on the oil solved with the linkage (held during
+    /// one step's solve; see [`OilColumn`]).
+    oil_step: Option<OilStep>,
     /// The engine (`drive = "engine"`; None with a prescribed wheel speed).
     engine: Option<EngineState>,
     /// Ground speed and slip as states (`[vehicle]` motion dynamic; None: quasi-static).
@@ -572,6 +575,7 @@ impl Plant {
             config,
             dynamics: None,
             dyn_terms: None,
+            oil_step: None,
             engine: None,
             vehicle: None,
             drawbar_n: 0.0,
@@ -713,6 +717,7 @@ impl Plant {
     fn step_once(&mut self, inputs: &PlantInputs, dt: f64) -> PlantOutputs {
         let out = self.step_solve(inputs, dt);
         self.dyn_terms = None;
+        self.oil_step = None;
         out
     }
 
@@ -741,20 +746,32 @@ impl Plant {
 
     fn step_solve(&mut self, inputs: &PlantInputs, dt: f64) -> PlantOutputs {
         let load_nm = LIFTING_TORQUE_SIGN * self.state.outputs.lift_arm_torque_quasi_static_nm;
-        // The implement on the oil column: its inertia about the lift shaft at the last pose,
-        // and the quasi-static torque as its load. The inertial torque of the tractor's pitch
-        // and bounce does not load the oil: coupled explicitly, one step late, it drives the
-        // mode unstable (tried: a valve-held plough on a flat field pumped to the relief
-        // pressure and cavitation within seconds); it needs the lift solved with the linkage.
-        let oil = (self.config.actuator.model == ActuatorModel::ElectroHydraulic
-            && self.config.actuator.hydraulic.implement_on_oil)
+        // The implement on the oil column (the dynamic plant only: the static one has no
+        // inertia, the oil stays a static compliance there): the linkage's inertia about the
+        // lift shaft at the last pose sets the column's damper.
+        let on_oil = self.config.actuator.model == ActuatorModel::ElectroHydraulic
+            && self.config.actuator.hydraulic.implement_on_oil;
+        let inertia = (on_oil && self.dynamics.is_some() && dt > 0.0)
             .then(|| self.mb.lift_inertia_kg_m2(&self.state.warm.q))
-            .flatten()
-            .map(|inertia_kg_m2| OilLoad {
-                torque_nm: load_nm,
-                inertia_kg_m2,
-            });
-        let position = self.actuator.step(inputs.hitch, dt, load_nm, oil);
+            .flatten();
+        // In the dynamic plant the hitch is a degree of freedom of the solve, balanced by the
+        // oil (the tractor's motion loads it too): the lift moves its spool now and takes the
+        // oil's flow once the solve has placed the piston. The solve starts at the last
+        // position.
+        self.oil_step = match (&mut self.actuator, inputs.hitch, inertia) {
+            (Lift::Hydraulic(l), HitchInput::Command(c), Some(j)) => {
+                l.begin_on_oil(LiftDemand::Position(c), dt, j)
+            }
+            (Lift::Hydraulic(l), HitchInput::Valve(u), Some(j)) => {
+                l.begin_on_oil(LiftDemand::Valve(u), dt, j)
+            }
+            _ => None,
+        };
+        let position = if self.oil_step.is_some() {
+            self.state.outputs.hitch_position_fraction
+        } else {
+            self.actuator.step(inputs.hitch, dt, load_nm)
+        };
         self.dyn_terms = self.dynamic_terms(dt, position);
         // The history advances on the relative motion; the solve's loads also carry the
         // vehicle's acceleration (the last step's, explicit) at every body.
@@ -831,6 +848,12 @@ impl Plant {
                         solved.outputs.hitch_position_fraction,
                         LIFTING_TORQUE_SIGN * solved.outputs.lift_arm_torque_quasi_static_nm,
                     );
+                }
+                if let (Some(step), Lift::Hydraulic(l)) = (&self.oil_step, &mut self.actuator) {
+                    let oil = self.config.hitch.piston_geometry();
+                    let q = &solved.warm.q;
+                    let y = (q[3 * LIFT_ARM + 2] - q[2] - oil.0) * oil.1;
+                    l.end_on_oil(step, y);
                 }
                 self.actuator.report(&mut solved.outputs, false);
                 if let (Some(terms), Some(_)) = (history_terms, &self.dynamics) {
@@ -1553,6 +1576,12 @@ impl Plant {
         }
         let mut loads = Loads::unloaded(x_m, theta);
         loads.dynamics = self.dyn_terms;
+        let oil_geometry = self.config.hitch.piston_geometry();
+        loads.oil = self.oil_step.map(|step| OilColumn {
+            step,
+            theta_retracted_rad: oil_geometry.0,
+            piston_per_rad_m: oil_geometry.1,
+        });
         // The forces, traction and speed the next pose solve holds (fixed point), or the
         // evaluation the forces are linearised about (Newton).
         let mut forces = warm_forces;
@@ -1677,6 +1706,22 @@ impl Plant {
         let _ = v;
         // The multipliers with the loads the final pose balances.
         let reac = self.mb.reactions(&q, &held)?;
+        // On the oil the hitch is where the solve put it.
+        let (theta, position_fraction) = match &held.oil {
+            Some(oil) => {
+                let stroke = oil.step.stroke_m;
+                let y = oil.piston_m(&q);
+                (
+                    q[3 * LIFT_ARM + 2] - q[2],
+                    if stroke > 0.0 {
+                        (y / stroke).clamp(0.0, 1.0)
+                    } else {
+                        position_fraction
+                    },
+                )
+            }
+            None => (theta, position_fraction),
+        };
         let axis = self.config.hitch.load_pin_axis(q[2]);
         let f_ll = reac.lower_link_on_tractor_n;
         let draft = -(f_ll[0] * axis[0] + f_ll[1] * axis[1]);
@@ -1926,20 +1971,8 @@ impl Lift {
 
     /// The new hitch position for this step's input, with the lifting torque
     /// `lifting_torque_nm` of the last solve as the lift's load.
-    fn step(
-        &mut self,
-        input: HitchInput,
-        dt: f64,
-        lifting_torque_nm: f64,
-        oil: Option<OilLoad>,
-    ) -> f64 {
+    fn step(&mut self, input: HitchInput, dt: f64, lifting_torque_nm: f64) -> f64 {
         match (self, input) {
-            (Lift::Hydraulic(l), HitchInput::Command(c)) if let Some(load) = oil => {
-                l.step_on_oil(LiftDemand::Position(c), dt, load)
-            }
-            (Lift::Hydraulic(l), HitchInput::Valve(u)) if let Some(load) = oil => {
-                l.step_on_oil(LiftDemand::Valve(u), dt, load)
-            }
             (Lift::FirstOrder(a, _), HitchInput::Command(c)) => a.step(c, dt),
             (Lift::FirstOrder(a, _), HitchInput::Valve(u)) => a.step_valve(u, dt),
             (Lift::FirstOrder(a, _), HitchInput::Measured(m)) => a.set_measured(m),

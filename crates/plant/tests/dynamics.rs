@@ -1,12 +1,14 @@
-//! Pitch and bounce (issue 14 item 2): free decay against the linearised 2-DOF system, the
-//! dynamic model's fixed point against the static solve, bit-identical repeats.
+//! Pitch and bounce (issue 14 item 2): free decay against the linearised 2-DOF system (hitch
+//! held) and the 3-DOF system (the implement on the oil column, the hitch angle a degree of
+//! freedom), the dynamic model's fixed point against the static solve, bit-identical repeats.
 //!
 //! The linear model is derived here by hand from the configuration (masses, CG offsets,
 //! inertias, tyre stiffness and damping) at the equilibrium pose, with the assumptions the
 //! model documents (crate::dynamics): tyre forces vertical at the axle centres, the
 //! horizontal reaction at ground level under the rear axle, horizontal accelerations relative
 //! to the tractor. Generalised coordinates: heave y and pitch phi of the tractor frame
-//! (origin at the rear axle centre).
+//! (origin at the rear axle centre), and on the oil the lift arms' angle theta relative to it
+//! (the linkage's geometry per radian of theta by finite differences of reported poses).
 
 mod common;
 
@@ -14,7 +16,7 @@ use hitchbench_plant::G_MPS2;
 use hitchbench_plant::config::{DynamicsModel, PlantConfig};
 use hitchbench_plant::field::FieldProfile;
 use hitchbench_plant::plant::{HitchInput, OperatingHitch, Plant, PlantInputs, PlantOutputs};
-use nalgebra::{DMatrix, DVector, Matrix2, Matrix4};
+use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Matrix4, Matrix6};
 
 const DEFAULT_TOML: &str = include_str!("../../../bench-configs/default.toml");
 
@@ -481,4 +483,276 @@ fn a_plough_in_work_lowers_the_ride_vibration_at_ploughing_speed() {
     assert!(depth > 0.2, "in work: {depth} m");
     // The direction Crolla found, by at least half his light-land figure; not more than all.
     assert!(reduction > 0.15 && reduction < 0.9, "{reduction}");
+}
+
+/// Modes from sampled free responses (any number of channels, equal spacing `dt_s`): a
+/// common linear recurrence of order `order` fitted by least squares (Prony), its roots r
+/// give the continuous eigenvalues ln(r) / dt.
+fn measured_modes_of_order(channels: &[Vec<f64>], dt_s: f64, order: usize) -> Vec<Mode> {
+    let n = channels[0].len();
+    let rows = channels.len() * (n - order);
+    let mut a = DMatrix::zeros(rows, order);
+    let mut b = DVector::zeros(rows);
+    let mut r = 0;
+    for x in channels {
+        let scale = x.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        for i in order..n {
+            for j in 0..order {
+                a[(r, j)] = x[i - 1 - j] / scale;
+            }
+            b[r] = x[i] / scale;
+            r += 1;
+        }
+    }
+    let coef = a.svd(true, true).solve(&b, 1e-14).expect("least squares");
+    let mut comp = DMatrix::zeros(order, order);
+    for j in 0..order {
+        comp[(0, j)] = coef[j];
+    }
+    for i in 1..order {
+        comp[(i, i - 1)] = 1.0;
+    }
+    let mut modes: Vec<Mode> = comp
+        .complex_eigenvalues()
+        .iter()
+        .filter(|z| z.im > 0.0)
+        .map(|z| {
+            let s = z.ln() / dt_s;
+            Mode {
+                omega_rad_s: s.norm(),
+                zeta: -s.re / s.norm(),
+            }
+        })
+        .collect();
+    modes.sort_by(|x, y| x.omega_rad_s.total_cmp(&y.omega_rad_s));
+    modes
+}
+
+/// Per body (tractor first) the CG in the tractor's frame (origin at the rear axle centre,
+/// tractor axes) and the body's angle relative to the tractor, from the reported pose of the
+/// static plant with the hitch measured at `fraction` (the plough raised).
+fn cgs_in_tractor_frame(cfg: &PlantConfig, fraction: f64) -> [[f64; 3]; 6] {
+    let mut st = cfg.clone();
+    st.dynamics.model = DynamicsModel::Static;
+    let mut p = flat_plant(&st);
+    let o = p.step(&held(fraction, 0.0), 0.01);
+    assert!(o.flags.raised && !o.flags.solver_not_converged);
+    let q = o.pose.coordinates;
+    let (st_, ct) = q[2].sin_cos();
+    let mut out = [[0.0; 3]; 6];
+    for (b, (_, cg, _)) in common::configured_bodies(cfg).iter().enumerate() {
+        let i = 3 * b;
+        let (s, c) = q[i + 2].sin_cos();
+        let wx = q[i] + c * cg[0] - s * cg[1] - q[0];
+        let wy = q[i + 1] + s * cg[0] + c * cg[1] - q[1];
+        out[b] = [ct * wx + st_ * wy, -st_ * wx + ct * wy, q[i + 2] - q[2]];
+    }
+    out
+}
+
+/// The linearised 3-DOF system (heave y, pitch phi of the tractor, lift-arm angle theta
+/// relative to it) of the raised plough on the oil column, valve closed, at the equilibrium
+/// `eq` with the hitch at `x`, derived by hand as the model documents its equations
+/// (crate::dynamics: sum F_y and the moments about the ground point under the rear axle for
+/// the whole system; crate::multibody, OilColumn: the linkage's balance along its own motion,
+/// the tractor held, with the oil's force): M q'' + C q' + K q = 0.
+fn linear_modes_on_the_oil(cfg: &PlantConfig, eq: &PlantOutputs, x: f64) -> Vec<Mode> {
+    let q = &eq.pose.coordinates;
+    let (y_t, phi_t) = (q[1], q[2]);
+    let (sp, cp) = phi_t.sin_cos();
+    let rot = |v: [f64; 3]| [cp * v[0] - sp * v[1], sp * v[0] + cp * v[1]];
+    let bodies = common::configured_bodies(cfg);
+    // CGs in the tractor frame and their first and second derivatives per radian of lift arm.
+    let eps = 0.01;
+    let (lo, mid, hi) = (
+        cgs_in_tractor_frame(cfg, x - eps),
+        cgs_in_tractor_frame(cfg, x),
+        cgs_in_tractor_frame(cfg, x + eps),
+    );
+    let h = &cfg.hitch;
+    let dtheta = (h.lift_arm_angle_rad(x + eps) - h.lift_arm_angle_rad(x - eps)) / 2.0;
+    let mut d1 = [[0.0; 3]; 6];
+    let mut d2 = [[0.0; 3]; 6];
+    for b in 0..6 {
+        for k in 0..3 {
+            d1[b][k] = (hi[b][k] - lo[b][k]) / (2.0 * dtheta);
+            d2[b][k] = (hi[b][k] - 2.0 * mid[b][k] + lo[b][k]) / (dtheta * dtheta);
+        }
+    }
+    let mut m = Matrix3::<f64>::zeros();
+    let mut k = Matrix3::<f64>::zeros();
+    let mut c = Matrix3::<f64>::zeros();
+    let mut j_lift = 0.0;
+    for (b, (mass, _, inertia)) in bodies.iter().enumerate() {
+        let [sx, sy] = rot(mid[b]);
+        let u = rot(d1[b]);
+        let u2 = rot(d2[b]);
+        // World CG velocity per (y', phi', theta') and the body's angular velocity.
+        let jx = [0.0, -sy, u[0]];
+        let jy = [1.0, sx, u[1]];
+        let ja = [0.0, 1.0, d1[b][2]];
+        for col in 0..3 {
+            m[(0, col)] += mass * jy[col];
+            m[(1, col)] += sx * mass * jy[col] - (y_t + sy) * mass * jx[col] + inertia * ja[col];
+            if b > 0 {
+                m[(2, col)] +=
+                    mass * (u[0] * jx[col] + u[1] * jy[col]) + inertia * d1[b][2] * ja[col];
+            }
+        }
+        let w = mass * G_MPS2;
+        k[(1, 1)] -= w * sy;
+        if b > 0 {
+            k[(1, 2)] += w * u[0];
+            k[(2, 1)] += w * u[0];
+            k[(2, 2)] += w * u2[1];
+            j_lift += mass * (d1[b][0].powi(2) + d1[b][1].powi(2)) + inertia * d1[b][2].powi(2);
+        }
+    }
+    let t = &cfg.tractor;
+    let d = &cfg.dynamics;
+    for (s, kj, cj, fj) in [
+        (
+            [t.wheelbase_m, t.front_axle_dy_m, 0.0],
+            t.front_axle.vertical_stiffness_n_per_m,
+            d.front_tyre_damping_n_s_per_m,
+            eq.axle_loads_n[0],
+        ),
+        (
+            [0.0, 0.0, 0.0],
+            t.rear_axle.vertical_stiffness_n_per_m,
+            d.rear_tyre_damping_n_s_per_m,
+            eq.axle_loads_n[1],
+        ),
+    ] {
+        let [sx, sy] = rot(s);
+        k[(0, 0)] += kj;
+        k[(0, 1)] += kj * sx;
+        k[(1, 0)] += kj * sx;
+        k[(1, 1)] += kj * sx * sx + fj * sy;
+        c[(0, 0)] += cj;
+        c[(0, 1)] += cj * sx;
+        c[(1, 0)] += cj * sx;
+        c[(1, 1)] += cj * sx * sx;
+    }
+    // The oil column: k = (n A)^2 beta (1 - p / beta) / V on the piston, r^2 on the arm; its
+    // damper c = 2 zeta sqrt(k J / r^2) on the piston.
+    let hy = &cfg.actuator.hydraulic;
+    let area =
+        f64::from(h.lift_cylinder_count) * std::f64::consts::PI * h.lift_cylinder_bore_m.powi(2)
+            / 4.0;
+    let r = h.lift_cylinder_lever_m;
+    let stroke = r
+        * (h.lift_arm_angle_lowered_deg - h.lift_arm_angle_raised_deg)
+            .to_radians()
+            .abs();
+    let p = eq.lift_cylinder_pressure_pa;
+    let beta = hy.oil_bulk_modulus_pa;
+    let k_oil = area * area * beta * (1.0 - p / beta) / (hy.dead_volume_m3 + area * x * stroke);
+    let c_oil = 2.0 * hy.oil_column_damping_ratio * (k_oil * j_lift / (r * r)).sqrt();
+    k[(2, 2)] += k_oil * r * r;
+    c[(2, 2)] += c_oil * r * r;
+    let mi = m.try_inverse().expect("mass matrix invertible");
+    let (mk, mc) = (-mi * k, -mi * c);
+    let mut a = Matrix6::<f64>::zeros();
+    for r in 0..3 {
+        a[(r, 3 + r)] = 1.0;
+        for col in 0..3 {
+            a[(3 + r, col)] = mk[(r, col)];
+            a[(3 + r, 3 + col)] = mc[(r, col)];
+        }
+    }
+    let mut modes: Vec<Mode> = a
+        .complex_eigenvalues()
+        .iter()
+        .filter(|l| l.im > 0.0)
+        .map(|l| Mode {
+            omega_rad_s: l.norm(),
+            zeta: -l.re / l.norm(),
+        })
+        .collect();
+    modes.sort_by(|x, y| x.omega_rad_s.total_cmp(&y.omega_rad_s));
+    modes
+}
+
+#[test]
+fn free_decay_with_the_implement_on_the_oil_matches_the_linearised_3_dof_eigenvalues() {
+    // The implement on the oil column in the dynamic plant: the hitch angle is a degree of
+    // freedom balanced by the oil, so the tractor's pitch and bounce load the oil and the
+    // oil's spring lets the implement move against the tractor. The free decay after a drop,
+    // valve closed, against the eigenvalues of the 3-DOF system derived above.
+    let mut cfg = dynamic_config();
+    cfg.actuator.hydraulic.implement_on_oil = true;
+    let mut plant = flat_plant(&cfg);
+    let x = 0.7;
+    let input = |hitch| PlantInputs {
+        hitch,
+        wheel_angular_speed_rad_s: 0.0,
+    };
+    for _ in 0..300 {
+        plant.step(&input(HitchInput::Command(x)), 0.01);
+    }
+    // Valve closed until the motion has died out.
+    let mut eq = *plant.last_outputs();
+    for _ in 0..12_000 {
+        eq = plant.step(&input(HitchInput::Valve(0.0)), 0.01);
+        assert!(!eq.flags.solver_not_converged);
+    }
+    assert!(eq.flags.raised);
+    assert!(
+        eq.tractor_pitch_rate_rad_s.abs() < 1e-7,
+        "not at rest: {}",
+        eq.tractor_pitch_rate_rad_s
+    );
+    let x_eq = eq.hitch_position_fraction;
+    let linear = linear_modes_on_the_oil(&cfg, &eq, x_eq);
+    plant.displace(0.004, 0.002).expect("displaced");
+    let dt = 0.001;
+    let every = 5;
+    let arm = |o: &PlantOutputs| o.pose.coordinates[11] - o.pose.coordinates[2];
+    let (mut heave, mut pitch, mut hitch) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..8000 {
+        let o = plant.step(&input(HitchInput::Valve(0.0)), dt);
+        assert!(!o.flags.solver_not_converged, "step {k}");
+        if (k + 1) % every == 0 {
+            heave.push(o.pose.coordinates[1] - eq.pose.coordinates[1]);
+            pitch.push(o.pose.coordinates[2] - eq.pose.coordinates[2]);
+            hitch.push(arm(&o) - arm(&eq));
+        }
+    }
+    // The three modes are far apart in decay: the fastest (the implement on the oil, ~9 Hz,
+    // damping ~0.3) has died out within half a second, the others ring for many seconds. So
+    // the fastest is fitted over the first second with all three (order 6), the other two
+    // from 1.5 s on without it (order 4).
+    let per_s = (1.0 / (dt * every as f64)).round() as usize;
+    let window = |from: usize, to: usize| -> Vec<Vec<f64>> {
+        [&heave, &pitch, &hitch]
+            .iter()
+            .map(|c| c[from..to.min(c.len())].to_vec())
+            .collect()
+    };
+    let fast = measured_modes_of_order(&window(0, per_s), dt * every as f64, 6);
+    let slow = measured_modes_of_order(&window(3 * per_s / 2, heave.len()), dt * every as f64, 4);
+    let mut measured = slow.clone();
+    measured.extend(fast.last().copied());
+    println!("at {x_eq:.4}: linearised {linear:?}\nmeasured   {measured:?} (fast fit {fast:?})");
+    assert_eq!((linear.len(), measured.len()), (3, 3));
+    for (l, m) in linear.iter().zip(&measured) {
+        println!(
+            "mode {:.3} Hz zeta {:.4} (linear) vs {:.3} Hz zeta {:.4} (simulated)",
+            l.hz(),
+            l.zeta,
+            m.hz(),
+            m.zeta
+        );
+        assert!(
+            (m.omega_rad_s / l.omega_rad_s - 1.0).abs() < 0.02,
+            "{l:?} vs {m:?}"
+        );
+        // The slowest mode's damping comes from a fit over six cycles: 3 %.
+        assert!((m.zeta / l.zeta - 1.0).abs() < 0.03, "{l:?} vs {m:?}");
+    }
+    // The two body modes in the published range of unsuspended tractors (dynamics.md s.4).
+    for m in &measured[..2] {
+        assert!((1.0..=7.0).contains(&m.hz()), "{} Hz", m.hz());
+    }
 }

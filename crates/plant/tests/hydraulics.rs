@@ -196,16 +196,23 @@ fn full_stroke_times_follow_the_relations(on_oil: bool) {
 
 #[test]
 fn a_step_command_shows_the_dead_time_before_the_hitch_moves() {
+    // Two runs from the same state: a step command, and the valve held closed. With pitch and
+    // bounce (and the implement on the oil) the hitch moves in both from the first step, with
+    // the tractor's motion; the two stay bit-identical until the valve opens, one dead time
+    // after the command.
     let cfg = default_config();
     let dead = cfg.actuator.hydraulic.valve_dead_time_s;
-    let mut p = plant(&cfg);
-    let x0 = step(&mut p, HitchInput::Measured(0.8)).hitch_position_fraction;
+    let mut commanded = plant(&cfg);
+    step(&mut commanded, HitchInput::Measured(0.8));
+    let mut held = commanded.clone();
     let mut t = 0.0;
     let mut first = None;
     for _ in 0..50 {
-        let o = step(&mut p, HitchInput::Command(0.95));
+        let a = step(&mut commanded, HitchInput::Command(0.95));
+        let b = step(&mut held, HitchInput::Valve(0.0));
         t += DT;
-        if first.is_none() && o.hitch_position_fraction > x0 + 1e-9 {
+        if first.is_none() && a.hitch_position_fraction != b.hitch_position_fraction {
+            assert!(a.hitch_position_fraction > b.hitch_position_fraction);
             first = Some(t);
         }
     }
@@ -378,107 +385,6 @@ fn lift_inertia_by_differences(cfg: &PlantConfig, x: f64) -> f64 {
     j
 }
 
-#[test]
-fn the_implement_on_the_oil_column_rings_at_its_inertia_on_the_oil_spring() {
-    // The raised plough held by a closed valve, kicked by a 40 ms raise pulse: with the
-    // implement on the oil column it rings. Against: omega_n^2 = k / M with the oil spring
-    // k = (n A)^2 beta (1 - p / beta) / (V_dead + n A y) and the mass at the piston
-    // M = J / r^2, J by finite differences of the reported poses (the static plant, so that
-    // the tractor does not bounce along), and the configured damping ratio.
-    let mut cfg = static_config();
-    cfg.actuator.hydraulic.implement_on_oil = true;
-    let zeta = cfg.actuator.hydraulic.oil_column_damping_ratio;
-    let dt = 0.001;
-    let mut p = plant(&cfg);
-    let run = |p: &mut Plant, hitch: HitchInput| {
-        p.step(
-            &PlantInputs {
-                hitch,
-                wheel_angular_speed_rad_s: 0.0,
-            },
-            dt,
-        )
-    };
-    for _ in 0..3000 {
-        run(&mut p, HitchInput::Command(0.7));
-    }
-    for _ in 0..40 {
-        run(&mut p, HitchInput::Valve(1.0));
-    }
-    // The spool closes one dead time and a few time constants later.
-    let mut o = run(&mut p, HitchInput::Valve(0.0));
-    let mut k = 0;
-    while o.lift_valve_spool != 0.0 {
-        o = run(&mut p, HitchInput::Valve(0.0));
-        k += 1;
-        assert!(k < 1000, "the spool never closed");
-    }
-    let mut pressure = Vec::new();
-    for _ in 0..2000 {
-        o = run(&mut p, HitchInput::Valve(0.0));
-        assert!(o.flags.raised && !o.flags.solver_not_converged);
-        pressure.push(o.lift_cylinder_pressure_pa);
-    }
-    let x = o.hitch_position_fraction;
-    // Equilibrium: the pressure that holds the hitch (the statics' torque / (n A r)).
-    let (area, lever, stroke) = cylinder_geometry(&cfg);
-    let p_eq = -o.lift_arm_torque_quasi_static_nm / (area * lever);
-    let tail = pressure[1800..].iter().sum::<f64>() / 200.0;
-    assert!(
-        (tail - p_eq).abs() < 1e-3 * p_eq,
-        "settles at {tail} Pa, the statics hold at {p_eq} Pa"
-    );
-    // Zero crossings of p - p_eq (linear interpolation) and the peaks between them.
-    let dev: Vec<f64> = pressure.iter().map(|v| v - p_eq).collect();
-    let mut crossings = Vec::new();
-    for i in 1..dev.len() {
-        if (dev[i - 1] < 0.0) != (dev[i] < 0.0) {
-            crossings.push((i - 1) as f64 + dev[i - 1] / (dev[i - 1] - dev[i]));
-        }
-    }
-    assert!(crossings.len() >= 7, "{} zero crossings", crossings.len());
-    let half_periods = 6;
-    let period_s = 2.0 * (crossings[half_periods] - crossings[0]) / half_periods as f64 * dt;
-    let omega_d = 2.0 * std::f64::consts::PI / period_s;
-    let peaks: Vec<f64> = (0..half_periods)
-        .map(|w| {
-            let (a, b) = (
-                crossings[w].ceil() as usize,
-                crossings[w + 1].floor() as usize,
-            );
-            dev[a..=b].iter().fold(0.0_f64, |m, v| m.max(v.abs()))
-        })
-        .collect();
-    // Log decrement over whole periods: ln(peak_i / peak_{i+2}) = 2 pi zeta / sqrt(1 - zeta^2).
-    let delta = (peaks[0] / peaks[4]).ln() / 2.0;
-    let zeta_measured =
-        delta / (4.0 * std::f64::consts::PI * std::f64::consts::PI + delta * delta).sqrt();
-
-    let h = &cfg.actuator.hydraulic;
-    let beta = h.oil_bulk_modulus_pa;
-    let chamber = h.dead_volume_m3 + area * x * stroke;
-    let k_oil = area * area * beta * (1.0 - p_eq / beta) / chamber;
-    let mass = lift_inertia_by_differences(&cfg, x) / (lever * lever);
-    let omega_n = (k_oil / mass).sqrt();
-    let want = omega_n * (1.0 - zeta * zeta).sqrt();
-    eprintln!(
-        "on the oil at {x:.3}: {:.2} Hz measured, {:.2} Hz from k {:.3e} N/m and M {:.0} kg \
-         at the piston; damping ratio {zeta_measured:.3} (configured {zeta})",
-        omega_d / (2.0 * std::f64::consts::PI),
-        want / (2.0 * std::f64::consts::PI),
-        k_oil,
-        mass
-    );
-    assert!(
-        (omega_d / want - 1.0).abs() < 0.02,
-        "ringing at {omega_d} rad/s, k/M gives {want} rad/s"
-    );
-    assert!(
-        (zeta_measured - zeta).abs() < 0.02,
-        "damping ratio {zeta_measured}, configured {zeta}"
-    );
-}
-
 /// A run of the dynamic plant (the ground speed a state) over `field` for 150 m at
 /// `speed_mps`, the hitch brought to `position` by the servo for 3 s and then held by the
 /// closed valve: (failed steps, max pressure [Pa], the hitch position of every step).
@@ -569,42 +475,58 @@ fn the_implement_on_the_oil_column_runs_with_pitch_and_bounce() {
     }
 }
 
-/// The range of hitch positions [stroke fraction] over the last 10 s of 20 s of the dynamic
-/// plant holding the raised plough at 0.9 by its position servo (tractor standing).
-fn servo_hold_range(gain: f64, on_oil: bool) -> f64 {
+/// The dynamic plant holding the raised plough at 0.9 by its position servo (tractor
+/// standing) for 20 s: over the last 10 s the range of hitch positions [stroke fraction] and
+/// the share of steps in which the valve was open (0: the servo came to rest inside its dead
+/// band).
+fn servo_hold(gain: f64, on_oil: bool) -> (f64, f64) {
     let mut cfg = default_config();
     cfg.vehicle.motion = Some(hitchbench_plant::vehicle::Motion::Dynamic);
     cfg.actuator.hydraulic.implement_on_oil = on_oil;
     cfg.actuator.hydraulic.servo_gain_per_fraction = gain;
     let mut p = plant(&cfg);
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut lo, mut hi, mut open) = (f64::INFINITY, f64::NEG_INFINITY, 0);
     for k in 0..2000 {
         let o = step(&mut p, HitchInput::Command(0.9));
         assert!(o.flags.raised && !o.flags.solver_not_converged);
         if k >= 1000 {
             lo = lo.min(o.hitch_position_fraction);
             hi = hi.max(o.hitch_position_fraction);
+            open += usize::from(o.lift_valve_spool != 0.0);
         }
     }
-    hi - lo
+    (hi - lo, open as f64 / 1000.0)
 }
 
 #[test]
 fn the_hitch_servo_is_resonance_limited_with_the_implement_on_the_oil() {
     // The servo (an integrating plant: flow -> position, behind the valve's dead time and
-    // spool lag) closes its loop around the implement-on-oil mode, a lightly damped resonance:
-    // control theory bounds the loop gain at the resonance. At a gain of 30 per stroke
-    // fraction (the first-order actuator's 0.1 s time constant) the raised plough
-    // limit-cycles; at 20 the loop settles; without the mode (the static compliance) 30
-    // settles too.
-    let cycling = servo_hold_range(30.0, true);
-    let lower = servo_hold_range(20.0, true);
-    let static_oil = servo_hold_range(30.0, false);
+    // spool lag, sampling the position once per 10 ms plant step) closes its loop around the
+    // implement-on-oil mode, a resonance of the hitch on the oil coupled with the tractor's
+    // pitch and bounce: the loop gain is bounded at the resonance. At the default gain of 30
+    // per stroke fraction the raised plough settles (the valve closes inside the servo's dead
+    // band; the hitch still moves a little with the tractor's slow pitch, the oil compressing
+    // under the changing load), at 60 it limit-cycles with the valve working all the time;
+    // without the mode (the static compliance) 60 settles.
+    let (settled_range, settled_open) = servo_hold(30.0, true);
+    let (cycling_range, cycling_open) = servo_hold(60.0, true);
+    let (static_range, static_open) = servo_hold(60.0, false);
     eprintln!(
-        "held at 0.9: range {cycling:.4} (gain 30, on the oil), {lower:.4} (gain 20, on the oil), \
-         {static_oil:.4} (gain 30, static compliance)"
+        "held at 0.9 (range, share of steps with the valve open): gain 30 on the oil \
+         {settled_range:.4}, {settled_open:.2}; gain 60 on the oil {cycling_range:.4}, \
+         {cycling_open:.2}; gain 60 static compliance {static_range:.5}, {static_open:.2}"
     );
-    assert!(cycling > 0.01, "no limit cycle at gain 30: {cycling}");
-    assert!(lower < 1e-3, "gain 20: range {lower}");
-    assert!(static_oil < 1e-3, "static compliance: range {static_oil}");
+    assert_eq!(settled_open, 0.0, "gain 30 did not settle");
+    assert!(
+        settled_range < 0.01,
+        "gain 30: range {settled_range} (the servo's dead band is 0.01)"
+    );
+    assert!(
+        cycling_open > 0.3 && cycling_range > 0.02,
+        "no limit cycle at 60"
+    );
+    assert!(
+        static_open == 0.0 && static_range < 1e-3,
+        "static compliance at 60"
+    );
 }

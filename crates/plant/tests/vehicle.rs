@@ -391,6 +391,11 @@ to_value = 5.0
 fn held_too_deep_over_the_undulating_field(motion: Motion) -> (Plant, PlantInputs) {
     let mut cfg = config(Drive::PrescribedWheelSpeed, motion);
     cfg.dynamics.model = DynamicsModel::RigidBody;
+    // Held: the oil as a static compliance, the linkage holding the plough down where its soil
+    // contacts push it up. On the oil the single-acting cylinders let it float up at the
+    // crests (tests/hydraulics.rs), and the case (a plough far too deep, near the traction
+    // limit) is not reached.
+    cfg.actuator.hydraulic.implement_on_oil = false;
     let path =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench-configs/fields/undulating.toml");
     let field = FieldProfile::from_toml_path(&path).expect("undulating field");

@@ -244,9 +244,11 @@ mod on_the_oil {
     use proptest::prelude::*;
 
     proptest! {
-        /// Whatever the demands, steps, loads and inertias (non-finite ones included), the
-        /// lift on the oil returns a position within the stroke and a pressure that is finite
-        /// and not negative, and a repeat of the same sequence is bit-identical.
+        /// Whatever the demands, steps, inertias and solved piston extensions (non-finite
+        /// ones and ones beyond the stroke included), a step on the oil gives a pressure that
+        /// is finite and not negative and solves the step's oil balance (or the oil
+        /// cavitates), a force on the pistons that is finite for a finite extension, a
+        /// position within the stroke, and a repeat of the same sequence is bit-identical.
         #[test]
         fn any_sequence_stays_within_the_stroke_and_repeats(
             start in 0.0f64..=1.0,
@@ -258,25 +260,43 @@ mod on_the_oil {
                         Just(LiftDemand::Valve(f64::NAN)),
                     ],
                     prop_oneof![0.0f64..0.05, Just(0.0), Just(1.0), Just(f64::INFINITY)],
-                    prop_oneof![-2.0e5f64..2.0e5, Just(f64::NAN)],
                     prop_oneof![0.0f64..2.0e4, Just(0.0), Just(f64::NAN), Just(-1.0)],
+                    prop_oneof![-0.05f64..0.25, Just(f64::NAN), Just(f64::INFINITY)],
                 ),
                 1..40,
             ),
         ) {
+            let c = cylinders();
+            let beta = params().oil_bulk_modulus_pa;
             let run = || {
-                let mut lift = HydraulicLift::new(params(), cylinders(), start);
+                let mut lift = HydraulicLift::new(params(), c, start);
                 let mut out = Vec::new();
-                for &(demand, dt, torque, inertia) in &seq {
-                    let x = lift.step_on_oil(
-                        demand,
-                        dt,
-                        OilLoad { torque_nm: torque, inertia_kg_m2: inertia },
-                    );
-                    let p = lift.state().cylinder_pressure_pa;
-                    prop_assert!((0.0..=1.0).contains(&x), "position {x}");
+                for &(demand, dt, inertia, piston) in &seq {
+                    let Some(step) = lift.begin_on_oil(demand, dt, inertia) else {
+                        prop_assert!(!(dt > 0.0 && dt.is_finite() && inertia > 0.0));
+                        continue;
+                    };
+                    let o = step.pressure(piston);
+                    let p = o.pressure_pa;
                     prop_assert!(p.is_finite() && p >= 0.0, "pressure {p}");
-                    out.push((x.to_bits(), p.to_bits()));
+                    if piston.is_finite() {
+                        let chamber = step.dead_volume_m3 + step.area_m2 * piston;
+                        let v = step.oil_volume_after(o.flow_m3_s);
+                        let balance = beta * (1.0 - chamber / v);
+                        if p > 0.0 {
+                            prop_assert!(
+                                (p - balance).abs() <= 1e-6 * beta,
+                                "p {p} against {balance}"
+                            );
+                        } else {
+                            prop_assert!(balance <= 1e-6 * beta, "cavitating at {balance}");
+                        }
+                        let (f, df, _) = step.piston_force(piston, 0.0);
+                        prop_assert!(f.is_finite() && df.is_finite());
+                    }
+                    let x = lift.end_on_oil(&step, piston);
+                    prop_assert!((0.0..=1.0).contains(&x), "position {x}");
+                    out.push((x.to_bits(), lift.state().cylinder_pressure_pa.to_bits()));
                 }
                 Ok(out)
             };

@@ -81,9 +81,12 @@
 //!   pitch-rate RMS from 0.126 to 0.048 rad/s with the hitch held (transport battery), and the
 //!   emulated ECU's ride control, tuned on the static compliance and acting through the servo,
 //!   no longer improves on that (best tuned cost 1.67 against 1.56 without it);
-//! - a plough beyond the lift's capacity swings about the point where the relief valve holds
-//!   it (the gravity torque's slope over the swing's inertia, ~2.4 s, decaying slowly) with the
-//!   pressure in the relief valve's override band, where the static compliance stops there.
+//! - a plough beyond the lift's capacity (3.5 t, CG 2.5 m behind) swings about the point where
+//!   the relief valve holds it, with the pressure in the valve's override band: a pendulum on
+//!   the slope of its own lifting torque, coupled with the tractor's heave and pitch, damped
+//!   only by the valve's pressure-flow slope. Period 2.34 s and damping ratio 0.021 against
+//!   2.33 s and 0.022 from that 3-DOF relation (tests/hydraulics.rs); the static compliance
+//!   stops there instead.
 //!
 //! Why the option is off by default: the ride control and the presets tuned on the static
 //! compliance need re-tuning on it first (the note of issue 14).

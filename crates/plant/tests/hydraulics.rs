@@ -530,3 +530,100 @@ fn the_hitch_servo_is_resonance_limited_with_the_implement_on_the_oil() {
         "static compliance at 60"
     );
 }
+
+#[test]
+fn beyond_the_lift_capacity_on_the_oil_the_plough_swings_on_the_relief_valve_as_a_damped_pendulum()
+{
+    // The 3.5 t plough of the test above, now on the oil (the dynamic plant): the servo asks
+    // for the top, the pump feeds at full opening, and the hitch rises until the relief valve
+    // holds it. There the oil's force barely changes with position, so the plough swings about
+    // that point on the slope of its own lifting torque, a pendulum of the linkage's inertia,
+    // damped by the relief valve's pressure-flow slope (the flow must follow the piston:
+    // n A y' = Q(p), so p moves by n A y' / Q'(p), a damper c = (n A)^2 / |Q'|). Against the
+    // relations computed here (the lifting torque's slope from the static plant, the inertia
+    // from the poses, Q' from the configured pump, orifice and override), the tractor's motion
+    // neglected (the swing is ~2.5 times slower than its pitch mode).
+    let mut cfg = default_config();
+    cfg.actuator.hydraulic.implement_on_oil = true;
+    cfg.plough.mass_kg = 3500.0;
+    cfg.plough.cg_m = [-2.5, -0.10];
+    cfg.tractor.mass_kg = 12_000.0;
+    cfg.tractor.cg_m = [1.6, 0.12];
+    let hy = cfg.actuator.hydraulic;
+    let relief = cfg.hitch.relief_pressure_pa;
+    let band = hy.relief_override_fraction * relief;
+    let mut p = plant(&cfg);
+    step(&mut p, HitchInput::Measured(0.62));
+    let (mut xs, mut ps) = (Vec::new(), Vec::new());
+    let mut flagged = false;
+    for _ in 0..12_000 {
+        let o = step(&mut p, HitchInput::Command(1.0));
+        assert!(!o.flags.solver_not_converged);
+        assert!(
+            o.lift_cylinder_pressure_pa <= relief + band,
+            "{} Pa above the relief valve's characteristic",
+            o.lift_cylinder_pressure_pa
+        );
+        flagged |= o.flags.lift_capacity_exceeded;
+        xs.push(o.hitch_position_fraction);
+        ps.push(o.lift_cylinder_pressure_pa);
+    }
+    assert!(flagged, "lift_capacity_exceeded never raised");
+    // The swing from 40 s on (small enough that the pressure stays in the override band).
+    let from = 4000;
+    let x_c = xs[from..].iter().sum::<f64>() / (xs.len() - from) as f64;
+    let dev: Vec<f64> = xs[from..].iter().map(|x| x - x_c).collect();
+    let mut crossings = Vec::new();
+    for i in 1..dev.len() {
+        if dev[i - 1] < 0.0 && dev[i] >= 0.0 {
+            crossings.push((i - 1) as f64 + dev[i - 1] / (dev[i - 1] - dev[i]));
+        }
+    }
+    assert!(crossings.len() >= 4, "{} upward crossings", crossings.len());
+    let n = crossings.len() - 1;
+    let period_s = (crossings[n] - crossings[0]) / n as f64 * DT;
+    let peaks: Vec<f64> = crossings
+        .windows(2)
+        .map(|w| {
+            dev[w[0].ceil() as usize..=w[1].floor() as usize]
+                .iter()
+                .fold(0.0_f64, |m, v| m.max(*v))
+        })
+        .collect();
+    let decrement = (peaks[0] / peaks[peaks.len() - 1]).ln() / (peaks.len() - 1) as f64;
+    let zeta_measured = decrement / (4.0 * std::f64::consts::PI.powi(2) + decrement.powi(2)).sqrt();
+    let p_min = ps[from..].iter().fold(f64::INFINITY, |m, v| m.min(*v));
+    // The relation: the 3-DOF system of tests/dynamics.rs (the tractor's heave and pitch, the
+    // hitch angle; the lifting torque's slope in its gravity terms) with the pistons on the
+    // relief valve: no spring (the oil's force is the valve's), the damper (n A)^2 / |Q'|,
+    // Q' = -(Q_raise + Q_orifice(p_relief)) / override band (full opening; the orifice's own
+    // slope times the small opening left out).
+    let eq = *p.last_outputs();
+    let (area, _, _) = cylinder_geometry(&cfg);
+    let q_orifice =
+        hy.lower_flow_at_reference_m3_s * (relief / hy.lower_reference_pressure_pa).sqrt();
+    let c = area * area * band / (hy.raise_flow_m3_s + q_orifice);
+    let linear = common::linear_modes_on_the_hitch(&cfg, &eq, x_c, Some((0.0, c)));
+    let (omega_n, zeta) = linear[0];
+    let period_expected = 2.0 * std::f64::consts::PI / (omega_n * (1.0 - zeta * zeta).sqrt());
+    eprintln!(
+        "swing about {x_c:.3}: period {period_s:.2} s (relation {period_expected:.2} s), damping \
+         ratio {zeta_measured:.3} (relation {zeta:.3}), pressure {:.1}-{:.1} bar; the other modes \
+         {:.2?} rad/s",
+        p_min / 1e5,
+        ps[from..].iter().fold(0.0_f64, |m, v| m.max(*v)) / 1e5,
+        &linear[1..]
+    );
+    assert!(
+        p_min > relief,
+        "the pressure left the override band: {p_min} Pa"
+    );
+    assert!(
+        (period_s / period_expected - 1.0).abs() < 0.03,
+        "period {period_s} s against {period_expected} s"
+    );
+    assert!(
+        (zeta_measured / zeta - 1.0).abs() < 0.1,
+        "damping ratio {zeta_measured} against {zeta}"
+    );
+}

@@ -627,3 +627,57 @@ fn beyond_the_lift_capacity_on_the_oil_the_plough_swings_on_the_relief_valve_as_
         "damping ratio {zeta_measured} against {zeta}"
     );
 }
+
+mod on_the_oil_any_input {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// The dynamic plant with the implement on the oil over the undulating field, driven
+        /// by any sequence of hitch inputs (commands, valve demands, measured positions,
+        /// non-finite ones) and step lengths (zero, short, long): every output finite, the
+        /// hitch within its stroke, the pressure not negative, and a repeat bit-identical.
+        #[test]
+        fn any_inputs_and_steps_give_finite_outputs_and_repeat(
+            seq in proptest::collection::vec(
+                (
+                    prop_oneof![
+                        (-0.5f64..1.5).prop_map(HitchInput::Command),
+                        (-1.5f64..1.5).prop_map(HitchInput::Valve),
+                        (0.0f64..=1.0).prop_map(HitchInput::Measured),
+                        Just(HitchInput::Valve(f64::NAN)),
+                        Just(HitchInput::Command(f64::INFINITY)),
+                    ],
+                    prop_oneof![Just(0.01), 0.0f64..0.05, Just(0.0), Just(0.5)],
+                    1usize..40,
+                ),
+                1..6,
+            ),
+        ) {
+            let mut cfg = default_config();
+            cfg.actuator.hydraulic.implement_on_oil = true;
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../bench-configs/fields/undulating.toml");
+            let field = FieldProfile::from_toml_path(&path).expect("field");
+            let run = || {
+                let mut p = Plant::new(cfg.clone(), field.clone()).expect("plant");
+                let omega = 2.0 / p.rolling_radius_m();
+                let mut out = Vec::new();
+                for &(hitch, dt, n) in &seq {
+                    for _ in 0..n {
+                        let o = p.step(&PlantInputs { hitch, wheel_angular_speed_rad_s: omega }, dt);
+                        prop_assert!(o.draft_n.is_finite() && o.lift_arm_torque_nm.is_finite());
+                        prop_assert!((0.0..=1.0).contains(&o.hitch_position_fraction));
+                        let pa = o.lift_cylinder_pressure_pa;
+                        prop_assert!(pa.is_finite() && pa >= 0.0, "pressure {pa}");
+                        prop_assert!(o.pose.coordinates.iter().all(|v| v.is_finite()));
+                        out.push((o.hitch_position_fraction.to_bits(), pa.to_bits(), o.draft_n.to_bits()));
+                    }
+                }
+                Ok(out)
+            };
+            prop_assert_eq!(run()?, run()?);
+        }
+    }
+}

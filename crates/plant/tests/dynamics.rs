@@ -66,8 +66,7 @@ fn modes_of(a: &Matrix4<f64>) -> Vec<Mode> {
 /// The linearised 2-DOF system at the equilibrium `eq` (hitch held, plough raised).
 fn linear_modes(cfg: &PlantConfig, eq: &PlantOutputs) -> Vec<Mode> {
     let q = &eq.pose.coordinates;
-    let (x_t, y_t, phi_t) = (q[0], q[1], q[2]);
-    let d = &cfg.dynamics;
+    let (x_t, y_t) = (q[0], q[1]);
     // Bodies: mass, CG in the body frame, pitch inertia about the CG.
     let bodies = common::configured_bodies(cfg);
     let world = |b: usize, s: [f64; 2]| {
@@ -92,35 +91,9 @@ fn linear_modes(cfg: &PlantConfig, eq: &PlantOutputs) -> Vec<Mode> {
         // The weight's moment arm shortens as the body pitches: -sum m g sy.
         k[(1, 1)] -= mass * G_MPS2 * sy;
     }
-    let t = &cfg.tractor;
-    let axles = [
-        (
-            [t.wheelbase_m, t.front_axle_dy_m],
-            t.front_axle.vertical_stiffness_n_per_m,
-            d.front_tyre_damping_n_s_per_m,
-            eq.axle_loads_n[0],
-        ),
-        (
-            [0.0, 0.0],
-            t.rear_axle.vertical_stiffness_n_per_m,
-            d.rear_tyre_damping_n_s_per_m,
-            eq.axle_loads_n[1],
-        ),
-    ];
-    let (sp, cp) = phi_t.sin_cos();
-    for (s, kj, cj, fj) in axles {
-        let sx = cp * s[0] - sp * s[1];
-        let sy = sp * s[0] + cp * s[1];
-        k[(0, 0)] += kj;
-        k[(0, 1)] += kj * sx;
-        k[(1, 0)] += kj * sx;
-        // The tyre force's moment arm: k sx^2, and the arm's change with pitch: F sy.
-        k[(1, 1)] += kj * sx * sx + fj * sy;
-        c[(0, 0)] += cj;
-        c[(0, 1)] += cj * sx;
-        c[(1, 0)] += cj * sx;
-        c[(1, 1)] += cj * sx * sx;
-    }
+    let (kt, ct) = common::tyre_matrices(cfg, eq);
+    k += kt;
+    c += ct;
     let mi: Matrix2<f64> = m.try_inverse().expect("mass matrix invertible");
     let (mk, mc): (Matrix2<f64>, Matrix2<f64>) = (-mi * k, -mi * c);
     let mut a = Matrix4::zeros();
@@ -135,48 +108,32 @@ fn linear_modes(cfg: &PlantConfig, eq: &PlantOutputs) -> Vec<Mode> {
     modes_of(&a)
 }
 
-/// Modes measured from sampled free responses (two channels, equal spacing `dt_s`): a common
-/// fourth-order linear recurrence fitted by least squares (Prony), its roots r give the
-/// continuous eigenvalues ln(r) / dt.
+/// Modes measured from sampled free responses (two channels): a common fourth-order
+/// recurrence ([`measured_modes_of_order`]).
 fn measured_modes(channels: &[Vec<f64>], dt_s: f64) -> Vec<Mode> {
-    let n = channels[0].len();
-    let rows = channels.len() * (n - 4);
-    let mut a = DMatrix::zeros(rows, 4);
-    let mut b = DVector::zeros(rows);
-    let mut r = 0;
-    for x in channels {
-        let scale = x.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-        for i in 4..n {
-            for j in 0..4 {
-                a[(r, j)] = x[i - 1 - j] / scale;
-            }
-            b[r] = x[i] / scale;
-            r += 1;
-        }
+    measured_modes_of_order(channels, dt_s, 4)
+}
+
+/// Each measured mode against its linearised one: frequency within 2 %, damping ratio within
+/// `zeta_tolerance` (relative).
+fn assert_modes_match(linear: &[Mode], measured: &[Mode], zeta_tolerance: f64) {
+    for (l, m) in linear.iter().zip(measured) {
+        println!(
+            "mode {:.3} Hz zeta {:.4} (linear) vs {:.3} Hz zeta {:.4} (simulated)",
+            l.hz(),
+            l.zeta,
+            m.hz(),
+            m.zeta
+        );
+        assert!(
+            (m.omega_rad_s / l.omega_rad_s - 1.0).abs() < 0.02,
+            "{l:?} vs {m:?}"
+        );
+        assert!(
+            (m.zeta / l.zeta - 1.0).abs() < zeta_tolerance,
+            "{l:?} vs {m:?}"
+        );
     }
-    let coef = a.svd(true, true).solve(&b, 1e-14).expect("least squares");
-    // Companion matrix of z^4 - c0 z^3 - c1 z^2 - c2 z - c3.
-    let mut comp = Matrix4::zeros();
-    for j in 0..4 {
-        comp[(0, j)] = coef[j];
-    }
-    for i in 1..4 {
-        comp[(i, i - 1)] = 1.0;
-    }
-    let mut modes: Vec<Mode> = comp
-        .complex_eigenvalues()
-        .iter()
-        .filter(|z| z.im > 0.0)
-        .map(|z| {
-            let s = z.ln() / dt_s;
-            Mode {
-                omega_rad_s: s.norm(),
-                zeta: -s.re / s.norm(),
-            }
-        })
-        .collect();
-    modes.sort_by(|x, y| x.omega_rad_s.total_cmp(&y.omega_rad_s));
-    modes
 }
 
 fn held(position: f64, omega: f64) -> PlantInputs {
@@ -208,19 +165,8 @@ fn free_decay_with_the_plough_raised_matches_the_linearised_eigenvalues() {
     let measured = measured_modes(&[heave, pitch], dt * f64::from(every));
     println!("linearised: {linear:?}\nmeasured:   {measured:?}");
     assert_eq!((linear.len(), measured.len()), (2, 2));
-    for (l, m) in linear.iter().zip(&measured) {
-        println!(
-            "mode {:.3} Hz zeta {:.4} (linear) vs {:.3} Hz zeta {:.4} (simulated)",
-            l.hz(),
-            l.zeta,
-            m.hz(),
-            m.zeta
-        );
-        assert!(
-            (m.omega_rad_s / l.omega_rad_s - 1.0).abs() < 0.02,
-            "{l:?} vs {m:?}"
-        );
-        assert!((m.zeta / l.zeta - 1.0).abs() < 0.02, "{l:?} vs {m:?}");
+    assert_modes_match(&linear, &measured, 0.02);
+    for m in &measured {
         // Published range of unsuspended tractor body modes: 1-7 Hz (dynamics.md s.4 [S]).
         // (The damping ratio's 0.05-0.15 there is an estimate [E], not checked: with the
         // per-tyre damping estimate of the same section, 1-5 kN s/m, the default tractor's
@@ -593,21 +539,8 @@ fn free_decay_with_the_implement_on_the_oil_matches_the_linearised_3_dof_eigenva
     measured.extend(fast.last().copied());
     println!("at {x_eq:.4}: linearised {linear:?}\nmeasured   {measured:?} (fast fit {fast:?})");
     assert_eq!((linear.len(), measured.len()), (3, 3));
-    for (l, m) in linear.iter().zip(&measured) {
-        println!(
-            "mode {:.3} Hz zeta {:.4} (linear) vs {:.3} Hz zeta {:.4} (simulated)",
-            l.hz(),
-            l.zeta,
-            m.hz(),
-            m.zeta
-        );
-        assert!(
-            (m.omega_rad_s / l.omega_rad_s - 1.0).abs() < 0.02,
-            "{l:?} vs {m:?}"
-        );
-        // The slowest mode's damping comes from a fit over six cycles: 3 %.
-        assert!((m.zeta / l.zeta - 1.0).abs() < 0.03, "{l:?} vs {m:?}");
-    }
+    // The slowest mode's damping comes from a fit over six cycles: 3 %.
+    assert_modes_match(&linear, &measured, 0.03);
     // The two body modes in the published range of unsuspended tractors (dynamics.md s.4).
     for m in &measured[..2] {
         assert!((1.0..=7.0).contains(&m.hz()), "{} Hz", m.hz());

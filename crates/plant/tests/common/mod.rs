@@ -5,7 +5,7 @@ use hitchbench_plant::G_MPS2;
 use hitchbench_plant::config::{DynamicsModel, PlantConfig};
 use hitchbench_plant::field::FieldProfile;
 use hitchbench_plant::plant::{HitchInput, Plant, PlantInputs, PlantOutputs};
-use nalgebra::{Matrix3, Matrix6};
+use nalgebra::{Matrix2, Matrix3, Matrix6};
 
 /// Linear interpolation in the configured full-load table (flat outside).
 pub fn table_torque(cfg: &PlantConfig, n_rpm: f64) -> f64 {
@@ -140,31 +140,12 @@ pub fn linear_modes_on_the_hitch(
             j_lift += mass * (d1[b][0].powi(2) + d1[b][1].powi(2)) + inertia * d1[b][2].powi(2);
         }
     }
-    let t = &cfg.tractor;
-    let d = &cfg.dynamics;
-    for (s, kj, cj, fj) in [
-        (
-            [t.wheelbase_m, t.front_axle_dy_m, 0.0],
-            t.front_axle.vertical_stiffness_n_per_m,
-            d.front_tyre_damping_n_s_per_m,
-            eq.axle_loads_n[0],
-        ),
-        (
-            [0.0, 0.0, 0.0],
-            t.rear_axle.vertical_stiffness_n_per_m,
-            d.rear_tyre_damping_n_s_per_m,
-            eq.axle_loads_n[1],
-        ),
-    ] {
-        let [sx, sy] = rot(s);
-        k[(0, 0)] += kj;
-        k[(0, 1)] += kj * sx;
-        k[(1, 0)] += kj * sx;
-        k[(1, 1)] += kj * sx * sx + fj * sy;
-        c[(0, 0)] += cj;
-        c[(0, 1)] += cj * sx;
-        c[(1, 0)] += cj * sx;
-        c[(1, 1)] += cj * sx * sx;
+    let (kt, ct) = tyre_matrices(cfg, eq);
+    for r in 0..2 {
+        for col in 0..2 {
+            k[(r, col)] += kt[(r, col)];
+            c[(r, col)] += ct[(r, col)];
+        }
     }
     // The oil column: k = (n A)^2 beta (1 - p / beta) / V on the piston, r^2 on the arm; its
     // damper c = 2 zeta sqrt(k J / r^2) on the piston.
@@ -202,4 +183,42 @@ pub fn linear_modes_on_the_hitch(
         .collect();
     modes.sort_by(|x, y| x.0.total_cmp(&y.0));
     modes
+}
+
+/// The tyres' stiffness and damping in the tractor's heave y and pitch phi (origin at the rear
+/// axle centre) at the equilibrium `eq`: vertical springs and dampers at the axle centres,
+/// with the change of each tyre force's moment arm with pitch (F sy).
+pub fn tyre_matrices(cfg: &PlantConfig, eq: &PlantOutputs) -> (Matrix2<f64>, Matrix2<f64>) {
+    let t = &cfg.tractor;
+    let d = &cfg.dynamics;
+    let (sp, cp) = eq.pose.coordinates[2].sin_cos();
+    let mut k = Matrix2::zeros();
+    let mut c = Matrix2::zeros();
+    for (s, kj, cj, fj) in [
+        (
+            [t.wheelbase_m, t.front_axle_dy_m],
+            t.front_axle.vertical_stiffness_n_per_m,
+            d.front_tyre_damping_n_s_per_m,
+            eq.axle_loads_n[0],
+        ),
+        (
+            [0.0, 0.0],
+            t.rear_axle.vertical_stiffness_n_per_m,
+            d.rear_tyre_damping_n_s_per_m,
+            eq.axle_loads_n[1],
+        ),
+    ] {
+        let sx = cp * s[0] - sp * s[1];
+        let sy = sp * s[0] + cp * s[1];
+        k[(0, 0)] += kj;
+        k[(0, 1)] += kj * sx;
+        k[(1, 0)] += kj * sx;
+        // The tyre force's moment arm: k sx^2, and the arm's change with pitch: F sy.
+        k[(1, 1)] += kj * sx * sx + fj * sy;
+        c[(0, 0)] += cj;
+        c[(0, 1)] += cj * sx;
+        c[(1, 0)] += cj * sx;
+        c[(1, 1)] += cj * sx * sx;
+    }
+    (k, c)
 }

@@ -921,6 +921,13 @@ fn lockstep_process(
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let (cmd_tx, cmd_rx) = tokio::sync::mpsc::unbounded_channel();
         let mut remote = RemoteEcu::new(cmd_tx, ecu.is_some() || process.is_some());
+        // An ECU process is killed by its supervisor, apart from the bus: the loop waits for
+        // the kill before the next tick, so a killed ECU answers no tick after its kill.
+        let (kills_tx, kills_rx) = tokio::sync::watch::channel(0_u64);
+        let kills_done = process.is_some().then_some(kills_tx);
+        if kills_done.is_some() {
+            remote = remote.with_kills_done(kills_rx);
+        }
         let open_iface = iface.to_string();
         let sup = EcuSupervisor {
             open: Box::new(move || open_bus(&open_iface, allow_tx)),
@@ -938,6 +945,7 @@ fn lockstep_process(
             process.zip(Some(child)),
             stop_rx,
             cmd_rx,
+            kills_done,
         );
         let watch = Watch::new(Claimant::Plant, &plant_claim, iface);
         let plant_fut = async {
@@ -952,6 +960,9 @@ fn lockstep_process(
         p
     })
 }
+
+/// Longest wait of the lockstep loop for a killed ECU process to be reaped.
+const KILL_SETTLE: Duration = Duration::from_secs(5);
 
 /// The emulated ECU as its own process ([`ecu_process`]) for this run.
 fn ecu_process_of(
@@ -1003,11 +1014,14 @@ async fn ecu_host(
     process: Option<(EcuProcess, Option<Running>)>,
     stop: tokio::sync::watch::Receiver<bool>,
     commands: tokio::sync::mpsc::UnboundedReceiver<EcuCommand>,
+    kills_done: Option<tokio::sync::watch::Sender<u64>>,
 ) -> Result<Option<hitchbench_ecu::NodeStats>, ServiceError> {
     match process {
         Some((p, child)) => {
             let operator = p.config.operator;
-            p.run(child, operator, stop, commands).await.map(|()| None)
+            p.run(child, operator, stop, commands, kills_done)
+                .await
+                .map(|()| None)
         }
         None => sup.run(first, claim, stop, commands).await,
     }
@@ -1163,8 +1177,16 @@ async fn lockstep_on_bus<B: Bus>(
         // ECU's reach the node through them (frames held back are sent or delivered when due).
         let begin = driver.begin(node, &ctx.rec(), ecu)?;
         if ecu.take_sent() {
-            // The ECU's task (or process supervisor) takes the command before the tick.
+            // The ECU's task (or process supervisor) takes the command before the tick; a
+            // killed ECU process is gone before it (at most KILL_SETTLE: then the run goes on
+            // and says so).
             tokio::task::yield_now().await;
+            if !ecu.settle(KILL_SETTLE).await {
+                tracing::warn!(
+                    "the ECU process was not reaped within {} s of its kill",
+                    KILL_SETTLE.as_secs()
+                );
+            }
         }
         bus_faults(
             &mut third,
@@ -1840,6 +1862,8 @@ fn realtime(
             process.zip(Some(child)),
             ecu_stop,
             cmd_rx,
+            // Real time: a kill takes the time it takes, as on a real bench.
+            None,
         );
         // Consume step outputs on a blocking-friendly poll (the loop thread sends every step).
         let stats_bus = plant_bus.clone();

@@ -155,6 +155,9 @@ pub(crate) struct RemoteEcu {
     configured: bool,
     /// A command went out since [`RemoteEcu::take_sent`] last looked.
     sent: bool,
+    /// Kills sent, and (an ECU process) the count of kills its supervisor has carried out.
+    kills_sent: u64,
+    kills_done: Option<tokio::sync::watch::Receiver<u64>>,
 }
 
 impl RemoteEcu {
@@ -164,7 +167,30 @@ impl RemoteEcu {
             running: configured,
             configured,
             sent: false,
+            kills_sent: 0,
+            kills_done: None,
         }
+    }
+
+    /// With an ECU process: `done` counts the kills its supervisor has carried out (the child
+    /// reaped), so that [`RemoteEcu::settle`] can wait for them.
+    pub fn with_kills_done(mut self, done: tokio::sync::watch::Receiver<u64>) -> Self {
+        self.kills_done = Some(done);
+        self
+    }
+
+    /// Waits until every kill sent has been carried out (an ECU process: the child is gone, so
+    /// it cannot answer the next tick), at most `limit`. An ECU task of this process needs no
+    /// wait: it takes the kill before the tick's frame (its commands come first). Returns
+    /// false when the limit ran out.
+    pub async fn settle(&mut self, limit: std::time::Duration) -> bool {
+        let sent = self.kills_sent;
+        let Some(done) = self.kills_done.as_mut() else {
+            return true;
+        };
+        tokio::time::timeout(limit, done.wait_for(|n| *n >= sent))
+            .await
+            .is_ok_and(|r| r.is_ok())
     }
 
     /// Whether a command was sent since the last call: the loop then lets the ECU's task
@@ -186,7 +212,10 @@ impl EcuControl for RemoteEcu {
         let (cmd, event) = ecu_action(name, action, self.running, self.configured);
         if let Some(c) = cmd {
             match c {
-                EcuCommand::Kill => self.running = false,
+                EcuCommand::Kill => {
+                    self.running = false;
+                    self.kills_sent += 1;
+                }
                 EcuCommand::Start => self.running = true,
                 EcuCommand::Operator(_) => {}
             }
@@ -417,5 +446,53 @@ fn record_fault_events(rec: &Rec<'_>, inj: &mut FaultInjector) {
                 ),
             ),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    fn runtime() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+            .expect("runtime")
+    }
+
+    /// A kill of an ECU process is settled only once its supervisor has carried it out; an
+    /// ECU task of this process (no count) needs no wait; a supervisor that never reports
+    /// lets the wait run out.
+    #[test]
+    fn a_kill_settles_when_the_supervisor_has_carried_it_out() {
+        runtime().block_on(async {
+            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+            let mut task = RemoteEcu::new(tx, true);
+            task.apply("kill", &Action::EcuKill).expect("apply");
+            assert_eq!(rx.recv().await, Some(EcuCommand::Kill));
+            assert!(task.settle(Duration::from_millis(1)).await);
+
+            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+            let (done_tx, done_rx) = tokio::sync::watch::channel(0_u64);
+            let mut process = RemoteEcu::new(tx, true).with_kills_done(done_rx);
+            assert!(
+                process.settle(Duration::from_millis(1)).await,
+                "no kill yet"
+            );
+            process.apply("kill", &Action::EcuKill).expect("apply");
+            assert!(
+                !process.settle(Duration::from_millis(20)).await,
+                "settled before the supervisor reaped the child"
+            );
+            let supervisor = tokio::spawn(async move {
+                assert_eq!(rx.recv().await, Some(EcuCommand::Kill));
+                tokio::time::sleep(Duration::from_millis(30)).await;
+                done_tx.send_modify(|n| *n += 1);
+                done_tx
+            });
+            assert!(process.settle(Duration::from_secs(5)).await);
+            let _done_tx = supervisor.await.expect("supervisor");
+        });
     }
 }

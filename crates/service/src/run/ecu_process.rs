@@ -167,12 +167,16 @@ impl EcuProcess {
     /// Carries out the timeline's commands on the child until `stop` turns true or the
     /// commands end; then stops the child cleanly (standard input closed), killing it if it
     /// does not stop within [`STOP_TIMEOUT`].
+    ///
+    /// `kills_done` counts the kills carried out (the child reaped, or none left to kill), for
+    /// a lockstep loop that must not tick before the killed child is gone.
     pub async fn run(
         self,
         first: Option<Running>,
         mut operator: OperatorSettings,
         mut stop: tokio::sync::watch::Receiver<bool>,
         mut commands: tokio::sync::mpsc::UnboundedReceiver<EcuCommand>,
+        kills_done: Option<tokio::sync::watch::Sender<u64>>,
     ) -> Result<(), ServiceError> {
         let mut current = first;
         loop {
@@ -224,6 +228,9 @@ impl EcuProcess {
                             "ECU process {} killed with SIGKILL ({status})",
                             r.pid
                         ));
+                    }
+                    if let Some(done) = &kills_done {
+                        done.send_modify(|n| *n += 1);
                     }
                 }
                 Some(EcuCommand::Start) => {

@@ -164,6 +164,14 @@ pub struct HydraulicLiftParams {
     pub oil_column_damping_ratio: f64,
 }
 
+impl HydraulicLiftParams {
+    /// Flow through the fully open lowering orifice at pressure `p_pa` >= 0 [m^3/s]:
+    /// Q_ref sqrt(p / p_ref).
+    pub fn orifice_flow_m3_s(&self, p_pa: f64) -> f64 {
+        self.lower_flow_at_reference_m3_s * (p_pa / self.lower_reference_pressure_pa).sqrt()
+    }
+}
+
 impl Default for HydraulicLiftParams {
     fn default() -> Self {
         Self {
@@ -216,16 +224,9 @@ pub struct OilStep {
     /// Mean raise (>= 0) and lower (<= 0) spool openings over the step.
     pub spool_raise: f64,
     pub spool_lower: f64,
-    /// Total piston area n A [m^2] and the piston stroke S [m].
-    pub area_m2: f64,
-    pub stroke_m: f64,
-    pub relief_pa: f64,
-    pub relief_override_fraction: f64,
-    pub raise_flow_m3_s: f64,
-    pub lower_flow_at_reference_m3_s: f64,
-    pub lower_reference_pressure_pa: f64,
-    pub bulk_modulus_pa: f64,
-    pub dead_volume_m3: f64,
+    /// The lift's parameters and cylinders.
+    pub params: HydraulicLiftParams,
+    pub cylinders: LiftCylinders,
     pub min_oil_volume_m3: f64,
     /// Damper on the column's compression rate, c = 2 zeta sqrt(k M) at the step's start
     /// [N s/m].
@@ -250,19 +251,18 @@ impl OilStep {
     /// Flow into the cylinders at pressure `p` and its derivative dQ/dp (module docs).
     fn flow(&self, p: f64) -> (f64, f64, bool) {
         let p = p.max(0.0);
-        let p_ref = self.lower_reference_pressure_pa;
-        let q_ref = self.lower_flow_at_reference_m3_s;
-        let orifice = q_ref * (p / p_ref).sqrt();
+        let orifice = self.params.orifice_flow_m3_s(p);
         let d_orifice = if p > 0.0 { 0.5 * orifice / p } else { 0.0 };
-        let band = self.relief_override_fraction * self.relief_pa;
-        let (open, d_open) = if p <= self.relief_pa {
+        let relief = self.cylinders.relief_pressure_pa;
+        let band = self.params.relief_override_fraction.max(1e-6) * relief;
+        let (open, d_open) = if p <= relief {
             (0.0, 0.0)
-        } else if p >= self.relief_pa + band {
+        } else if p >= relief + band {
             (1.0, 0.0)
         } else {
-            ((p - self.relief_pa) / band, 1.0 / band)
+            ((p - relief) / band, 1.0 / band)
         };
-        let through = self.spool_raise * self.raise_flow_m3_s + self.spool_lower * orifice;
+        let through = self.spool_raise * self.params.raise_flow_m3_s + self.spool_lower * orifice;
         let d_through = self.spool_lower * d_orifice;
         let q = (1.0 - open) * through - open * orifice;
         let dq = -d_open * through + (1.0 - open) * d_through - d_open * orifice - open * d_orifice;
@@ -277,8 +277,9 @@ impl OilStep {
     /// Pressure, its slope, the flow and the relief valve at piston extension `piston_m`.
     /// Newton on the scalar balance, bracketed (bisection where a step leaves the bracket).
     pub fn pressure(&self, piston_m: f64) -> OilPressure {
-        let beta = self.bulk_modulus_pa;
-        let chamber = self.dead_volume_m3 + self.area_m2 * piston_m;
+        let beta = self.params.oil_bulk_modulus_pa;
+        let area = self.cylinders.area_m2;
+        let chamber = self.params.dead_volume_m3 + area * piston_m;
         // F(p) = p - beta (1 - chamber / V0'(p)) rises with p (Q and V0' fall).
         let balance = |p: f64| {
             let (q, dq, open) = self.flow(p);
@@ -291,9 +292,9 @@ impl OilStep {
             } else {
                 self.dt_s * self.to_free * dq
             };
-            (p - g, 1.0 - dg_dv * dv_dp, q, open, v)
+            (p - g, 1.0 - dg_dv * dv_dp, q, dq, open)
         };
-        let (f0, _, q0, open0, _) = balance(0.0);
+        let (f0, _, q0, _, open0) = balance(0.0);
         if !(f0.is_finite()) || f0 >= 0.0 {
             // Cavitation: the oil does not reach the chamber's volume at zero pressure.
             return OilPressure {
@@ -306,10 +307,10 @@ impl OilStep {
         }
         let (mut lo, mut hi) = (0.0, beta);
         let mut p = (-f0).min(beta * 0.5);
-        let mut out = (p, 1.0, q0, open0);
+        let mut out = (p, 1.0, q0, 0.0, open0);
         for _ in 0..60 {
-            let (f, df, q, open, _) = balance(p);
-            out = (p, df, q, open);
+            let (f, df, q, dq, open) = balance(p);
+            out = (p, df, q, dq, open);
             if !f.is_finite() {
                 break;
             }
@@ -328,15 +329,15 @@ impl OilStep {
                 0.5 * (lo + hi)
             };
         }
-        let (p, df, q, open) = out;
+        let (p, df, q, dq, open) = out;
         let v = self.oil_volume_after(q);
         // dp/dy from the balance: dF/dp dp + dF/dy dy = 0, dF/dy = beta n A / V0'.
-        let dp_dy = -(beta * self.area_m2 / v) / df;
+        let dp_dy = -(beta * area / v) / df;
         OilPressure {
             pressure_pa: p,
             dp_dy_pa_per_m: if dp_dy.is_finite() { dp_dy } else { 0.0 },
             flow_m3_s: q,
-            dq_dp_m3_s_per_pa: self.flow(p).1,
+            dq_dp_m3_s_per_pa: dq,
             relief_open: open,
         }
     }
@@ -347,14 +348,15 @@ impl OilStep {
     pub fn piston_force(&self, piston_m: f64, piston_mps: f64) -> (f64, f64, f64) {
         let o = self.pressure(piston_m);
         let c = self.damping_n_s_per_m;
-        let mut f = self.area_m2 * o.pressure_pa + c * (o.flow_m3_s / self.area_m2 - piston_mps);
-        let mut df_dy = self.area_m2 * o.dp_dy_pa_per_m
-            + c * o.dq_dp_m3_s_per_pa * o.dp_dy_pa_per_m / self.area_m2;
+        let area = self.cylinders.area_m2;
+        let stroke = self.cylinders.stroke_m;
+        let mut f = area * o.pressure_pa + c * (o.flow_m3_s / area - piston_mps);
+        let mut df_dy = area * o.dp_dy_pa_per_m + c * o.dq_dp_m3_s_per_pa * o.dp_dy_pa_per_m / area;
         if piston_m < 0.0 {
             f += -self.stop_stiffness_n_per_m * piston_m;
             df_dy += -self.stop_stiffness_n_per_m;
-        } else if piston_m > self.stroke_m {
-            f += -self.stop_stiffness_n_per_m * (piston_m - self.stroke_m);
+        } else if piston_m > stroke {
+            f += -self.stop_stiffness_n_per_m * (piston_m - stroke);
             df_dy += -self.stop_stiffness_n_per_m;
         }
         (f, df_dy, -c)
@@ -574,8 +576,7 @@ impl HydraulicLift {
     /// valve is open.
     fn flow(&self, s: f64, p: f64) -> (f64, bool) {
         let relief = self.cylinders.relief_pressure_pa;
-        let q_ref = self.params.lower_flow_at_reference_m3_s;
-        let orifice = q_ref * (p.max(0.0) / self.params.lower_reference_pressure_pa).sqrt();
+        let orifice = self.params.orifice_flow_m3_s(p.max(0.0));
         if p > relief {
             // The load is above what the relief valve holds: it opens in proportion to the
             // override and passes oil out, the full lowering flow at the full override.
@@ -595,7 +596,12 @@ impl HydraulicLift {
 
     /// `dt_s` split into n equal substeps of at most `h_max`: (n, their length, the spool's
     /// first-order step factor over one).
-    fn substeps(&self, dt_s: f64, h_max: f64) -> (usize, f64, f64) {
+    fn substeps(&self, dt_s: f64) -> (usize, f64, f64) {
+        let h_max = if self.params.substep_s > 0.0 {
+            self.params.substep_s
+        } else {
+            dt_s
+        };
         let n = ((dt_s / h_max).ceil() as usize).clamp(1, MAX_SUBSTEPS);
         let h = dt_s / n as f64;
         let lag = if self.params.spool_time_constant_s > 0.0 {
@@ -650,12 +656,7 @@ impl HydraulicLift {
         let chamber = self.params.dead_volume_m3 + a * self.piston_m.clamp(0.0, stroke);
         // The column's stiffness at the step's start: (n A)^2 beta (1 - p / beta) / V.
         let k = a * a * beta * (1.0 - self.pressure_pa / beta).max(0.0) / chamber.max(1e-9);
-        let h_max = if self.params.substep_s > 0.0 {
-            self.params.substep_s
-        } else {
-            dt_s
-        };
-        let (n, h, lag) = self.substeps(dt_s, h_max);
+        let (n, h, lag) = self.substeps(dt_s);
         let position = (self.piston_m / stroke).clamp(0.0, 1.0);
         let (mut raise, mut lower) = (0.0, 0.0);
         for i in 0..n {
@@ -672,15 +673,8 @@ impl HydraulicLift {
             to_free: 1.0 / (1.0 - p / beta),
             spool_raise: raise / n as f64,
             spool_lower: lower / n as f64,
-            area_m2: a,
-            stroke_m: stroke,
-            relief_pa: self.cylinders.relief_pressure_pa,
-            relief_override_fraction: self.params.relief_override_fraction.max(1e-6),
-            raise_flow_m3_s: self.params.raise_flow_m3_s,
-            lower_flow_at_reference_m3_s: self.params.lower_flow_at_reference_m3_s,
-            lower_reference_pressure_pa: self.params.lower_reference_pressure_pa,
-            bulk_modulus_pa: beta,
-            dead_volume_m3: self.params.dead_volume_m3,
+            params: self.params,
+            cylinders: self.cylinders,
             min_oil_volume_m3: self.oil_volume_for(0.0, 0.0) * 0.5,
             damping_n_s_per_m: 2.0
                 * self.params.oil_column_damping_ratio.max(0.0)
@@ -701,8 +695,9 @@ impl HydraulicLift {
         let o = step.pressure(piston_m);
         self.oil_volume_m3 = step.oil_volume_after(o.flow_m3_s);
         self.pressure_pa = o.pressure_pa;
-        self.piston_m = piston_m.clamp(0.0, step.stroke_m);
-        let position = (self.piston_m / step.stroke_m).clamp(0.0, 1.0);
+        let stroke = self.cylinders.stroke_m;
+        self.piston_m = piston_m.clamp(0.0, stroke);
+        let position = (self.piston_m / stroke).clamp(0.0, 1.0);
         self.last = LiftState {
             position_fraction: position,
             cylinder_pressure_pa: o.pressure_pa,
@@ -721,12 +716,7 @@ impl HydraulicLift {
             return self.last.position_fraction;
         }
         let p = self.cylinders.load_pressure_pa(lifting_torque_nm);
-        let h_max = if self.params.substep_s > 0.0 {
-            self.params.substep_s
-        } else {
-            dt_s
-        };
-        let (n, h, lag) = self.substeps(dt_s, h_max);
+        let (n, h, lag) = self.substeps(dt_s);
         // The cylinder never holds more than the relief pressure: the oil is compressed by
         // the smaller of the two.
         let p_cyl = p.min(self.cylinders.relief_pressure_pa);

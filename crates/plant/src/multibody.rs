@@ -754,14 +754,9 @@ impl Multibody {
     }
 
     /// The balance of the linkage along its own motion with the oil's force (row 14 with an
-    /// [`OilColumn`], unscaled) [N m].
-    /// None at a dead point of the linkage.
-    pub fn hitch_balance_nm(&self, q: &Coords, loads: &Loads, oil: &OilColumn) -> Option<f64> {
-        let mode = self.lift_mode(q)?;
-        Some(self.hitch_balance_with_mode_nm(q, loads, oil, &mode).0)
-    }
-
-    /// The balance with the linkage's mode `mode` held, and its gradient with respect to q.
+    /// [`OilColumn`], unscaled) [N m], with the linkage's mode `mode` held, and its gradient
+    /// with respect to q (for the tests: `eval` has the pieces already).
+    #[cfg(test)]
     fn hitch_balance_with_mode_nm(
         &self,
         q: &Coords,

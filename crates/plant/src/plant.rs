@@ -714,6 +714,17 @@ impl Plant {
         Ok(())
     }
 
+    /// The lift's oil column of the step being solved with the hitch geometry (None: the
+    /// hitch angle prescribed).
+    fn oil_column(&self) -> Option<OilColumn> {
+        let (theta_retracted_rad, piston_per_rad_m) = self.config.hitch.piston_geometry();
+        self.oil_step.map(|step| OilColumn {
+            step,
+            theta_retracted_rad,
+            piston_per_rad_m,
+        })
+    }
+
     fn step_once(&mut self, inputs: &PlantInputs, dt: f64) -> PlantOutputs {
         let out = self.step_solve(inputs, dt);
         self.dyn_terms = None;
@@ -849,11 +860,8 @@ impl Plant {
                         LIFTING_TORQUE_SIGN * solved.outputs.lift_arm_torque_quasi_static_nm,
                     );
                 }
-                if let (Some(step), Lift::Hydraulic(l)) = (&self.oil_step, &mut self.actuator) {
-                    let oil = self.config.hitch.piston_geometry();
-                    let q = &solved.warm.q;
-                    let y = (q[3 * LIFT_ARM + 2] - q[2] - oil.0) * oil.1;
-                    l.end_on_oil(step, y);
+                if let (Some(oil), Lift::Hydraulic(l)) = (self.oil_column(), &mut self.actuator) {
+                    l.end_on_oil(&oil.step, oil.piston_m(&solved.warm.q));
                 }
                 self.actuator.report(&mut solved.outputs, false);
                 if let (Some(terms), Some(_)) = (history_terms, &self.dynamics) {
@@ -1576,12 +1584,7 @@ impl Plant {
         }
         let mut loads = Loads::unloaded(x_m, theta);
         loads.dynamics = self.dyn_terms;
-        let oil_geometry = self.config.hitch.piston_geometry();
-        loads.oil = self.oil_step.map(|step| OilColumn {
-            step,
-            theta_retracted_rad: oil_geometry.0,
-            piston_per_rad_m: oil_geometry.1,
-        });
+        loads.oil = self.oil_column();
         // The forces, traction and speed the next pose solve holds (fixed point), or the
         // evaluation the forces are linearised about (Newton).
         let mut forces = warm_forces;
@@ -1709,7 +1712,7 @@ impl Plant {
         // On the oil the hitch is where the solve put it.
         let (theta, position_fraction) = match &held.oil {
             Some(oil) => {
-                let stroke = oil.step.stroke_m;
+                let stroke = oil.step.cylinders.stroke_m;
                 let y = oil.piston_m(&q);
                 (
                     q[3 * LIFT_ARM + 2] - q[2],

@@ -355,30 +355,15 @@ fn with_the_valve_closed_the_plant_stays_at_its_operating_point() {
 /// the configured masses and pitch inertias (rods: m l^2 / 12).
 fn lift_inertia_by_differences(cfg: &PlantConfig, x: f64) -> f64 {
     let h = &cfg.hitch;
-    // Bodies 1-5 (the tractor held).
-    let all = common::configured_bodies(cfg);
-    let bodies = &all[1..];
     let eps = 0.002;
-    let in_tractor_frame = |fraction: f64| {
-        let mut p = plant(cfg);
-        let o = step(&mut p, HitchInput::Measured(fraction));
-        assert!(o.flags.raised);
-        let q = o.pose.coordinates;
-        let (st, ct) = q[2].sin_cos();
-        let mut out = [[0.0; 3]; 5];
-        for (b, (_, cg, _)) in bodies.iter().enumerate() {
-            let i = 3 * (b + 1);
-            let (s, c) = q[i + 2].sin_cos();
-            let wx = q[i] + c * cg[0] - s * cg[1] - q[0];
-            let wy = q[i + 1] + s * cg[0] + c * cg[1] - q[1];
-            out[b] = [ct * wx + st * wy, -st * wx + ct * wy, q[i + 2] - q[2]];
-        }
-        out
-    };
-    let (lo, hi) = (in_tractor_frame(x - eps), in_tractor_frame(x + eps));
+    let (lo, hi) = (
+        common::cgs_in_tractor_frame(cfg, x - eps),
+        common::cgs_in_tractor_frame(cfg, x + eps),
+    );
     let dtheta = h.lift_arm_angle_rad(x + eps) - h.lift_arm_angle_rad(x - eps);
+    // Bodies 1-5 (the tractor held).
     let mut j = 0.0;
-    for (b, (m, _, inertia)) in bodies.iter().enumerate() {
+    for (b, (m, _, inertia)) in common::configured_bodies(cfg).iter().enumerate().skip(1) {
         let d: Vec<f64> = (0..3).map(|k| (hi[b][k] - lo[b][k]) / dtheta).collect();
         j += m * (d[0] * d[0] + d[1] * d[1]) + inertia * d[2] * d[2];
     }

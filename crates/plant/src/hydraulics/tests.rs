@@ -280,7 +280,7 @@ mod on_the_oil {
                     let p = o.pressure_pa;
                     prop_assert!(p.is_finite() && p >= 0.0, "pressure {p}");
                     if piston.is_finite() {
-                        let chamber = step.dead_volume_m3 + step.area_m2 * piston;
+                        let chamber = step.params.dead_volume_m3 + step.cylinders.area_m2 * piston;
                         let v = step.oil_volume_after(o.flow_m3_s);
                         let balance = beta * (1.0 - chamber / v);
                         if p > 0.0 {

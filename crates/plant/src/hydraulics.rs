@@ -194,7 +194,8 @@ impl Default for HydraulicLiftParams {
 }
 
 /// Stiffness of the cylinders' end stops over the oil column's stiffness (the piston at the
-/// end of its stroke meets steel, not oil).
+/// end of its stroke meets steel, not oil). \[E\] numerical: stiff against the oil; no
+/// measured stop stiffness used.
 pub const END_STOP_STIFFNESS_PER_OIL: f64 = 100.0;
 
 /// One step of the lift with the implement on the oil column solved together with the

@@ -49,6 +49,7 @@ pub mod candump;
 mod error;
 pub mod fields;
 pub mod json;
+mod mcap_out;
 mod path;
 pub mod pick;
 pub mod proto;

@@ -692,7 +692,8 @@ impl Recorder {
         let partial = LockedPartial::create(path, options.overwrite)?;
         let file = partial.file()?;
         let writer = RecordingWriter::new_tapped(
-            BufWriter::with_capacity(1 << 20, file),
+            // Small: the writer hands over whole compressed chunks, which bypass the buffer.
+            BufWriter::with_capacity(64 * 1024, file),
             path,
             &options.writer,
             info,
@@ -817,6 +818,13 @@ impl Drop for Recorder {
 /// Commands handled between two clock reads.
 const BATCH: usize = 1024;
 
+/// How long the writer thread waits after it has emptied the queue before it looks again.
+/// A writer parked on the queue costs the sender a wake-up (a futex call and a context switch)
+/// per record, because the writer is faster than the run and empties the queue at once; a
+/// recorded 1 km run spent 0.15-0.25 s in the kernel that way against 0.01-0.03 s with this
+/// pause (docs/performance.md). Records wait at most this long in the queue.
+const IDLE_PAUSE: Duration = Duration::from_millis(1);
+
 /// Commands an inline recorder handles between two clock reads (a clock read per record would
 /// cost ~3 % of a lockstep run; at 1 000 records/s this is 64 ms).
 const INLINE_CLOCK_EVERY: usize = 64;
@@ -847,6 +855,9 @@ fn writer_thread(
             handled += 1;
             if handled < BATCH {
                 cmd = rx.try_recv().ok();
+                if cmd.is_none() {
+                    std::thread::sleep(IDLE_PAUSE);
+                }
             }
         }
     }

@@ -5,10 +5,11 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use mcap::records::{MessageHeader, Metadata};
-use mcap::{Attachment, WriteOptions};
+use mcap::Attachment;
+use mcap::records::MessageHeader;
 
 use crate::RecordError;
+use crate::mcap_out::{McapOut, McapOutOptions};
 use crate::reader::{Damage, RecordingReader, SkippedRange};
 
 /// Name of the metadata record in which [`recover()`] reports what it skipped.
@@ -65,21 +66,18 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         action: "creating the recovered file",
         source,
     })?;
-    let mut w = WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_threads(0)
-        .library(format!(
-            "hitchbench-record {} (recover)",
-            env!("CARGO_PKG_VERSION")
-        ))
-        .create(BufWriter::with_capacity(1 << 20, file))
-        .map_err(out_err)?;
+    let defaults = crate::WriterOptions::default();
+    let mut w = McapOut::new(
+        BufWriter::with_capacity(1 << 20, file),
+        McapOutOptions {
+            chunk_size_bytes: usize::try_from(defaults.chunk_size_bytes).unwrap_or(usize::MAX),
+            zstd_level: defaults.zstd_level,
+            library: format!("hitchbench-record {} (recover)", env!("CARGO_PKG_VERSION")),
+        },
+    )
+    .map_err(out_err)?;
     for (name, metadata) in input.metadata() {
-        w.write_metadata(&Metadata {
-            name: name.clone(),
-            metadata: metadata.clone(),
-        })
-        .map_err(out_err)?;
+        w.write_metadata(name, metadata).map_err(out_err)?;
     }
     let skipped = input.skipped().to_vec();
     let known_lost: Option<u64> = skipped.iter().map(|s| s.messages_lost).sum();
@@ -105,11 +103,7 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
             );
             m.insert(format!("skipped.{i}.damage"), s.damage.to_string());
         }
-        w.write_metadata(&Metadata {
-            name: METADATA_RECOVER.to_string(),
-            metadata: m,
-        })
-        .map_err(out_err)?;
+        w.write_metadata(METADATA_RECOVER, &m).map_err(out_err)?;
     }
     for a in input.attachments() {
         w.attach(&Attachment {
@@ -146,7 +140,7 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         if write_err.is_some() {
             return;
         }
-        let res = w.write_to_known_channel(
+        let res = w.write_message(
             &MessageHeader {
                 channel_id: m.channel_id,
                 sequence: m.sequence,
@@ -164,11 +158,14 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         return Err(out_err(e));
     }
     w.finish().map_err(out_err)?;
-    w.into_inner().into_inner().map_err(|e| RecordError::Io {
-        path: out_path.to_path_buf(),
-        action: "writing the recovered file",
-        source: e.into_error(),
-    })?;
+    w.into_inner()
+        .map_err(out_err)?
+        .into_inner()
+        .map_err(|e| RecordError::Io {
+            path: out_path.to_path_buf(),
+            action: "writing the recovered file",
+            source: e.into_error(),
+        })?;
     let bytes_out = std::fs::metadata(out_path)
         .map_err(|source| RecordError::Io {
             path: out_path.to_path_buf(),

@@ -1,5 +1,6 @@
 //! [`RecordingWriter`]: the synchronous MCAP encoder of a run (no threads, no clock): typed
-//! records and JSON payloads in, a zstd-chunked MCAP out on any `Write + Seek`.
+//! records and JSON payloads in, a zstd-chunked MCAP out on any `Write + Seek` (through
+//! [`crate::mcap_out::McapOut`], whose chunks are compressed whole).
 //!
 //! Layout of a recording: header; metadata `hitchbench.run` (version, git revision, interface,
 //! clock mode, config name), `hitchbench.field_files` (name -> SHA-256 of the file's bytes),
@@ -12,12 +13,13 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
-use mcap::records::{MessageHeader, Metadata};
-use mcap::{Attachment, WriteOptions, Writer};
+use mcap::Attachment;
+use mcap::records::MessageHeader;
 use serde::Serialize;
 
 use crate::RecordError;
 use crate::json::{json_string, signal_keys_json, write_can_frame, write_decoded};
+use crate::mcap_out::{McapOut, McapOutOptions};
 use crate::path::sha256_hex;
 use crate::proto::{Encoding, PROTOBUF, ProtoMessage, ProtoWriter, can_frame_proto, decoded_proto};
 use crate::records::{
@@ -90,12 +92,9 @@ pub trait RecordTap: Send {
 pub struct WriterOptions {
     /// Target uncompressed chunk size; a chunk also ends on every flush.
     pub chunk_size_bytes: u64,
-    /// zstd level; 0 means zstd's default (3). Default 1: the fastest standard level (the
-    /// benchmark's CPU cost per frame drops by ~8 % against 3, the file size barely changes on
-    /// CAN traffic).
-    pub compression_level: u32,
-    /// zstd worker threads; 0 compresses on the writer thread itself.
-    pub compression_threads: u32,
+    /// zstd level of the chunks; negative levels are zstd's fast ones (docs/performance.md
+    /// gives the measurement behind the default).
+    pub zstd_level: i32,
     /// Message encoding of `/can/rx`, `/can/tx` and `/can/decoded/*` (and what
     /// [`crate::RecordHandle::encoding`] tells the caller to use for its state channels).
     pub encoding: Encoding,
@@ -105,8 +104,7 @@ impl Default for WriterOptions {
     fn default() -> Self {
         WriterOptions {
             chunk_size_bytes: 1024 * 1024,
-            compression_level: 1,
-            compression_threads: 0,
+            zstd_level: -1,
             encoding: Encoding::default(),
         }
     }
@@ -185,7 +183,7 @@ struct ChannelState {
 
 /// The synchronous encoder of a recording. See the module documentation for the layout.
 pub struct RecordingWriter<W: Write + Seek> {
-    mcap: Writer<W>,
+    mcap: McapOut<W>,
     path: PathBuf,
     channels: Vec<Option<ChannelState>>,
     interfaces_json: Vec<String>,
@@ -232,18 +230,19 @@ impl<W: Write + Seek> RecordingWriter<W> {
         tap: Option<Box<dyn RecordTap>>,
     ) -> Result<Self, RecordError> {
         let path = path.to_path_buf();
-        let mcap = WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(options.compression_level)
-            .compression_threads(options.compression_threads)
-            .chunk_size(Some(options.chunk_size_bytes.max(1)))
-            .profile("")
-            .library(format!("hitchbench-record {}", env!("CARGO_PKG_VERSION")))
-            .create(w)
-            .map_err(|source| RecordError::Write {
-                path: path.clone(),
-                source,
-            })?;
+        let mcap = McapOut::new(
+            w,
+            McapOutOptions {
+                chunk_size_bytes: usize::try_from(options.chunk_size_bytes.max(1))
+                    .unwrap_or(usize::MAX),
+                zstd_level: options.zstd_level,
+                library: format!("hitchbench-record {}", env!("CARGO_PKG_VERSION")),
+            },
+        )
+        .map_err(|source| RecordError::Write {
+            path: path.clone(),
+            source,
+        })?;
         let mut me = RecordingWriter {
             mcap,
             path,
@@ -300,6 +299,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
             &schema_bytes(&loop_timing_schema()),
             ChannelKind::Builtin,
         )?;
+        // The header, metadata and built-in channels reach the file now, so a reader of the
+        // file in progress finds a valid start from the first moment.
+        me.flush()?;
         Ok(me)
     }
 
@@ -550,7 +552,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         state.sequence = state.sequence.wrapping_add(1);
         state.count += 1;
         self.max_log_time_ns = self.max_log_time_ns.max(log_time_ns);
-        let res = self.mcap.write_to_known_channel(&header, &self.scratch);
+        let res = self.mcap.write_message(&header, &self.scratch);
         if res.is_ok()
             && let Some(tap) = self.tap.as_mut()
         {
@@ -702,10 +704,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         name: &str,
         metadata: BTreeMap<String, String>,
     ) -> Result<(), RecordError> {
-        let res = self.mcap.write_metadata(&Metadata {
-            name: name.to_string(),
-            metadata,
-        });
+        let res = self.mcap.write_metadata(name, &metadata);
         res.map_err(|e| self.mcap_err(e))
     }
 
@@ -782,9 +781,16 @@ impl<W: Write + Seek> RecordingWriter<W> {
         )?;
         let res = self.mcap.finish();
         res.map_err(|e| self.mcap_err(e))?;
-        let mut inner = self.mcap.into_inner();
+        let path = self.path.clone();
+        let mut inner = self
+            .mcap
+            .into_inner()
+            .map_err(|source| RecordError::Write {
+                path: path.clone(),
+                source,
+            })?;
         inner.flush().map_err(|source| RecordError::Io {
-            path: self.path.clone(),
+            path: path.clone(),
             action: "flushing the recording",
             source,
         })?;

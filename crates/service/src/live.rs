@@ -51,7 +51,10 @@ pub enum LiveError {
 pub struct LiveOptions {
     /// Where to listen (default 127.0.0.1:8765, Foxglove's default connection).
     pub addr: SocketAddr,
-    /// Messages the tap's queue holds before it drops (and counts) new ones.
+    /// Messages the tap's queue holds before it drops (and counts) new ones. Default 65 536,
+    /// the recorder's own queue: a lockstep run hands the tap its messages as fast as the
+    /// recorder writes them, faster than the forwarder passes them to the server for a while;
+    /// at most ~45 MB of plant states.
     pub queue_capacity: usize,
     /// Messages the server queues per client before it drops that client's oldest ones.
     pub message_backlog: usize,
@@ -64,7 +67,7 @@ impl Default for LiveOptions {
     fn default() -> Self {
         LiveOptions {
             addr: SocketAddr::from(([127, 0, 0, 1], 8765)),
-            queue_capacity: 8192,
+            queue_capacity: 65_536,
             message_backlog: 1024,
         }
     }

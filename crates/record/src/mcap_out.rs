@@ -69,6 +69,18 @@ pub(crate) struct McapOutOptions {
     pub library: String,
 }
 
+impl McapOutOptions {
+    /// The chunking and compression of `options`, with `library` in the header.
+    pub(crate) fn of(options: &crate::WriterOptions, library: String) -> Self {
+        McapOutOptions {
+            chunk_size_bytes: usize::try_from(options.chunk_size_bytes.max(1))
+                .unwrap_or(usize::MAX),
+            zstd_level: options.zstd_level,
+            library,
+        }
+    }
+}
+
 /// Little-endian record bodies (the specification's primitive types).
 struct Body(Vec<u8>);
 
@@ -159,6 +171,16 @@ struct SchemaDef {
     data: Vec<u8>,
 }
 
+impl SchemaDef {
+    fn new(name: &str, encoding: &str, data: &[u8]) -> Self {
+        SchemaDef {
+            name: name.to_string(),
+            encoding: encoding.to_string(),
+            data: data.to_vec(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Eq)]
 struct ChannelDef {
     schema_id: u16,
@@ -197,8 +219,6 @@ pub(crate) struct McapOut<W: Write + Seek> {
     channel_counts: Vec<u64>,
     message_bounds: Option<(u64, u64)>,
     indexes: Indexes,
-    attachment_count: u32,
-    metadata_count: u32,
     /// Set by the first failed write: the file is broken from there on.
     failed: bool,
     finished: bool,
@@ -232,8 +252,6 @@ impl<W: Write + Seek> McapOut<W> {
             channel_counts: Vec::new(),
             message_bounds: None,
             indexes: Indexes::default(),
-            attachment_count: 0,
-            metadata_count: 0,
             failed: false,
             finished: false,
         };
@@ -266,11 +284,7 @@ impl<W: Write + Seek> McapOut<W> {
         encoding: &str,
         data: &[u8],
     ) -> Result<u16, McapError> {
-        let def = SchemaDef {
-            name: name.to_string(),
-            encoding: encoding.to_string(),
-            data: data.to_vec(),
-        };
+        let def = SchemaDef::new(name, encoding, data);
         if let Some((id, _)) = self.schemas.iter().find(|(_, s)| **s == def) {
             return Ok(*id);
         }
@@ -294,11 +308,7 @@ impl<W: Write + Seek> McapOut<W> {
         encoding: &str,
         data: &[u8],
     ) -> Result<(), McapError> {
-        let def = SchemaDef {
-            name: name.to_string(),
-            encoding: encoding.to_string(),
-            data: data.to_vec(),
-        };
+        let def = SchemaDef::new(name, encoding, data);
         match self.schemas.get(&id) {
             _ if id == 0 => Err(McapError::UnknownSchema(name.to_string(), id)),
             Some(known) if *known == def => Ok(()),
@@ -473,7 +483,6 @@ impl<W: Write + Seek> McapOut<W> {
         let mut index = Body::new();
         index.u64(offset).u64(length).str(name);
         self.indexes.metadata.push(index.0);
-        self.metadata_count += 1;
         Ok(())
     }
 
@@ -500,7 +509,6 @@ impl<W: Write + Seek> McapOut<W> {
             .str(&a.name)
             .str(&a.media_type);
         self.indexes.attachments.push(index.0);
-        self.attachment_count += 1;
         Ok(())
     }
 
@@ -548,8 +556,8 @@ impl<W: Write + Seek> McapOut<W> {
                 .u64(me.channel_counts.iter().sum())
                 .u16(me.schemas.len() as u16)
                 .u32(me.channels.len() as u32)
-                .u32(me.attachment_count)
-                .u32(me.metadata_count)
+                .u32(me.indexes.attachments.len() as u32)
+                .u32(me.indexes.metadata.len() as u32)
                 .u32(me.indexes.chunks.len() as u32)
                 .u64(start_ns)
                 .u64(end_ns)

@@ -66,14 +66,12 @@ pub fn recover(in_path: &Path, out_path: &Path) -> Result<RecoverStats, RecordEr
         action: "creating the recovered file",
         source,
     })?;
-    let defaults = crate::WriterOptions::default();
     let mut w = McapOut::new(
         BufWriter::with_capacity(1 << 20, file),
-        McapOutOptions {
-            chunk_size_bytes: usize::try_from(defaults.chunk_size_bytes).unwrap_or(usize::MAX),
-            zstd_level: defaults.zstd_level,
-            library: format!("hitchbench-record {} (recover)", env!("CARGO_PKG_VERSION")),
-        },
+        McapOutOptions::of(
+            &crate::WriterOptions::default(),
+            format!("hitchbench-record {} (recover)", env!("CARGO_PKG_VERSION")),
+        ),
     )
     .map_err(out_err)?;
     for (name, metadata) in input.metadata() {

@@ -232,12 +232,10 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let path = path.to_path_buf();
         let mcap = McapOut::new(
             w,
-            McapOutOptions {
-                chunk_size_bytes: usize::try_from(options.chunk_size_bytes.max(1))
-                    .unwrap_or(usize::MAX),
-                zstd_level: options.zstd_level,
-                library: format!("hitchbench-record {}", env!("CARGO_PKG_VERSION")),
-            },
+            McapOutOptions::of(
+                options,
+                format!("hitchbench-record {}", env!("CARGO_PKG_VERSION")),
+            ),
         )
         .map_err(|source| RecordError::Write {
             path: path.clone(),

@@ -338,6 +338,19 @@ fn the_map_chooses_the_hitch_command_interface() {
         "\nhitch_command = \"valve\"",
     );
     assert_ne!(valve_text, text);
+    // The shipped valve map is exactly this, under its own header.
+    let shipped = include_str!("../../../bench-configs/can/isobus-valve-map.toml");
+    let first = text.lines().next().unwrap();
+    let body = &shipped[shipped.find(first).expect("the ISOBUS map's first line")..];
+    assert_eq!(
+        body, valve_text,
+        "isobus-valve-map.toml differs from isobus-map.toml"
+    );
+    assert!(
+        shipped[..shipped.len() - body.len()]
+            .lines()
+            .all(|l| l.starts_with('#'))
+    );
     let m = SignalMap::from_toml(&valve_text, "valve.toml").unwrap();
     let v = MappedCodec::new(Database::isobus(), &m, "valve.toml").unwrap();
     assert_eq!(v.hitch_command(), HitchCommandInterface::Valve);

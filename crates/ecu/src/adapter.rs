@@ -207,7 +207,8 @@ pub struct EcuNode {
     codec: MappedCodec,
     command_message: usize,
     /// Valve output (map `hitch_command = "valve"`): the node sends
-    /// [`crate::controller::valve_command`] of the position command every control step.
+    /// [`crate::controller::valve_command`] of the position command (or of ride control's
+    /// demanded velocity) every control step.
     valve: bool,
     /// The message carrying [`BenchSignal::LockstepAck`], when the map has one.
     ack_message: Option<usize>,
@@ -589,7 +590,8 @@ impl EcuNode {
         };
         let frame = if self.valve {
             let measured = self.slots[0].stamp_s.and(self.slots[0].value);
-            let u = crate::controller::valve_command(&self.params, command, measured);
+            let ride = self.last_outputs.and_then(|o| o.ride_velocity_per_s);
+            let u = crate::controller::valve_command(&self.params, command, measured, ride);
             self.codec.encode_with(mapped, |s| {
                 (s == BenchSignal::HitchValveCommand).then_some(u)
             })?

@@ -46,6 +46,11 @@
 //!    moves at a speed proportional to the pin force's deviation: against the implement's
 //!    oscillation, a damper between implement and tractor (Case US6196327, "EDC draft force
 //!    based ride controller"). Without a usable draft the offset decays to 0.
+//!    With the valve output the ECU commands that velocity itself: `v = K e + (c - x) /
+//!    ride_control_leak_s` with the centre `c` and the measured position `x` (only back
+//!    towards the centre once `|x - c| >= range`), turned into a valve demand by
+//!    [`valve_command`]. Through a position loop (the tractor's servo, or the valve output's
+//!    own) the offset is small against the loop's dead band and hardly moves the hitch.
 //! 9. **Deadband.** The held target moves to the new target only when they differ by more than
 //!    `position_deadband`.
 //! 10. **Rate limits.** The command slews to the held target at most `lift_rate_per_s` up and
@@ -406,6 +411,8 @@ impl HitchController {
 
         // 8. Mix (and ride control in transport).
         let ride = phase == Phase::Transport && p.ride_control_gain_per_s > 0.0;
+        let ride_centre = p.transport_position.min(1.0 - p.ride_control_range);
+        let mut ride_velocity = None;
         if ride {
             if let Some(f) = draft.value() {
                 let mean = self.ride_mean.update(
@@ -414,8 +421,18 @@ impl HitchController {
                     LowPass::tau_of_cutoff_s(p.ride_control_mean_cutoff_hz),
                 );
                 let e = (f - mean) / p.ride_control_force_scale_n;
-                self.ride_offset +=
-                    (p.ride_control_gain_per_s * e - self.ride_offset / p.ride_control_leak_s) * dt;
+                let rate = p.ride_control_gain_per_s * e;
+                self.ride_offset += (rate - self.ride_offset / p.ride_control_leak_s) * dt;
+                ride_velocity = position.value().map(|x| {
+                    let v = rate + (ride_centre - x) / p.ride_control_leak_s;
+                    if x >= ride_centre + p.ride_control_range {
+                        v.min(0.0)
+                    } else if x <= ride_centre - p.ride_control_range {
+                        v.max(0.0)
+                    } else {
+                        v
+                    }
+                });
             } else {
                 self.ride_offset -= self.ride_offset * (dt / p.ride_control_leak_s).min(1.0);
             }
@@ -427,9 +444,7 @@ impl HitchController {
             self.ride_mean.reset();
         }
         let target = match phase {
-            Phase::Transport if ride => (p.transport_position.min(1.0 - p.ride_control_range)
-                + self.ride_offset)
-                .clamp(0.0, 1.0),
+            Phase::Transport if ride => (ride_centre + self.ride_offset).clamp(0.0, 1.0),
             Phase::Transport => p.transport_position,
             Phase::Float => 0.0,
             Phase::Lowering | Phase::InWork => {
@@ -481,6 +496,7 @@ impl HitchController {
             exit_reason: ExitReason::Clear,
             missing_inputs: InputSet::NONE,
             diagnostics,
+            ride_velocity_per_s: ride_velocity,
         }
     }
 
@@ -513,6 +529,7 @@ impl HitchController {
             exit_reason,
             missing_inputs: missing,
             diagnostics,
+            ride_velocity_per_s: None,
         }
     }
 }
@@ -539,9 +556,25 @@ fn sanitize(op: &OperatorSettings) -> OperatorSettings {
 /// `hitch_command = "valve"`): u = clamp(valve_gain_per_fraction (command - measured), -1, 1),
 /// 0 inside `valve_deadband_fraction`, and 0 (valve closed) while there is no command or no
 /// measured position: a valve demand is never held blind.
-pub fn valve_command(params: &EcuParams, command: Option<f64>, measured: Option<f64>) -> f64 {
+///
+/// With ride control's demanded velocity `v` ([`ControllerOutputs::ride_velocity_per_s`])
+/// the position loop is out of the way: the flow fraction is `s = v / valve_raise_rate_per_s`
+/// (or `valve_lower_rate_per_s` for v < 0), clamped to 1, and the demand
+/// `sign(s) (c + |s| (1 - c))` with `c = valve_deadband_compensation`, so that the valve opens
+/// past its overlap. The hitch then moves at a velocity in proportion to the pin force's
+/// deviation, a damper between implement and tractor, without the position loop's dead band
+/// (issue 14: through a position loop's 1 % dead band the ride offset hardly moves the hitch).
+pub fn valve_command(
+    params: &EcuParams,
+    command: Option<f64>,
+    measured: Option<f64>,
+    ride_velocity_per_s: Option<f64>,
+) -> f64 {
     match (command, measured) {
         (Some(c), Some(x)) if c.is_finite() && x.is_finite() => {
+            if let Some(v) = ride_velocity_per_s.filter(|v| v.is_finite()) {
+                return ride_valve_demand(params, v);
+            }
             let e = c - x;
             if e.abs() <= params.valve_deadband_fraction {
                 0.0
@@ -551,4 +584,19 @@ pub fn valve_command(params: &EcuParams, command: Option<f64>, measured: Option<
         }
         _ => 0.0,
     }
+}
+
+/// The valve demand for ride control's hitch velocity `v` (see [`valve_command`]).
+fn ride_valve_demand(params: &EcuParams, v: f64) -> f64 {
+    let full = if v >= 0.0 {
+        params.valve_raise_rate_per_s
+    } else {
+        params.valve_lower_rate_per_s
+    };
+    let s = (v / full).clamp(-1.0, 1.0);
+    if s == 0.0 {
+        return 0.0;
+    }
+    let c = params.valve_deadband_compensation.clamp(0.0, 1.0);
+    s.signum() * (c + s.abs() * (1.0 - c))
 }

@@ -282,4 +282,9 @@ pub struct ControllerOutputs {
     pub missing_inputs: InputSet,
     /// Internal values for recording.
     pub diagnostics: Diagnostics,
+    /// Ride control's demanded hitch velocity [fraction of stroke/s], including its centring
+    /// term: `Some` in transport with ride control on and both draft and hitch position
+    /// usable. The valve output turns it into a valve demand
+    /// ([`crate::controller::valve_command`]); a position output uses the command instead.
+    pub ride_velocity_per_s: Option<f64>,
 }

@@ -159,6 +159,12 @@ ecu_params! {
         "With the valve output, valve command = clamp(gain * (position command - measured position), -1, 1): the ECU's own position loop (full opening at 10 % error by default).";
     valve_deadband_fraction: "fraction of stroke", default 0.01, range 0.0 ..= 0.1,
         "With the valve output, the valve stays closed while |position command - measured position| is at most this.";
+    valve_raise_rate_per_s: "fraction of stroke/s", default 0.3, range 0.01 ..= 5.0,
+        "With the valve output, the hitch speed at full raise opening that ride control assumes when it turns a demanded hitch velocity into a valve demand [E] (0.27-0.33 measured on the default plant with its plough raised to 0.5-0.9: 63 l/min into 2 x 105 mm cylinders).";
+    valve_lower_rate_per_s: "fraction of stroke/s", default 0.5, range 0.01 ..= 5.0,
+        "With the valve output, the hitch speed at full lower opening that ride control assumes [E] (0.47-0.54 measured on the default plant with its plough raised to 0.5-0.9; it grows with the load).";
+    valve_deadband_compensation: "valve demand", default 0.05, range 0.0 ..= 0.5,
+        "With the valve output, ride control's valve demand for a flow fraction s is sign(s) (c + |s| (1 - c)): it opens past the valve's overlap at once, so a small demanded flow is a small flow (c = the plant's valve_deadband, 5 % [E]).";
     // --- Rate limits ---------------------------------------------------------------------
     lift_rate_per_s: "fraction of stroke/s", default 0.5, range 0.01 ..= 5.0,
         "Largest rise of the command per second (full stroke in 1/lift_rate_per_s s).";
@@ -211,9 +217,9 @@ ecu_params! {
     ride_control_mean_cutoff_hz: "Hz", default 0.16, range 0.01 ..= 2.0,
         "Cut-off of the first-order low-pass that gives the draft's slow mean (the static load the ride control ignores).";
     ride_control_leak_s: "s", default 1.0, range 0.05 ..= 100.0,
-        "Time constant with which the ride-control offset returns to zero (a leaky integrator, so the hitch stays centred).";
+        "Time constant with which the ride-control offset returns to zero (a leaky integrator, so the hitch stays centred); with the valve output, the time constant of the centring velocity (centre - measured position) / leak.";
     ride_control_range: "fraction of stroke", default 0.1, range 0.0 ..= 0.5,
-        "Largest ride-control offset either way; with ride control on the transport position is at most 1 - range, so the hitch can move both ways.";
+        "Largest ride-control offset either way; with ride control on the transport position is at most 1 - range, so the hitch can move both ways. With the valve output, outside centre +- range ride control only moves the hitch back.";
 }
 
 impl EcuParams {

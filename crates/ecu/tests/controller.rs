@@ -731,17 +731,120 @@ fn valve_output_is_the_clamped_proportional_position_error_and_closes_without_in
     let k = p.valve_gain_per_fraction;
     // Proportional inside the clamp: a 5 % error at gain 10 asks for half the valve.
     let e = 0.5 / k;
-    assert!((valve_command(&p, Some(0.5), Some(0.5 - e)) - 0.5).abs() < 1e-12);
-    assert!((valve_command(&p, Some(0.5), Some(0.5 + e)) + 0.5).abs() < 1e-12);
+    assert!((valve_command(&p, Some(0.5), Some(0.5 - e), None) - 0.5).abs() < 1e-12);
+    assert!((valve_command(&p, Some(0.5), Some(0.5 + e), None) + 0.5).abs() < 1e-12);
     // Clamped to +-1.
-    assert_eq!(valve_command(&p, Some(1.0), Some(0.0)), 1.0);
-    assert_eq!(valve_command(&p, Some(0.0), Some(1.0)), -1.0);
+    assert_eq!(valve_command(&p, Some(1.0), Some(0.0), None), 1.0);
+    assert_eq!(valve_command(&p, Some(0.0), Some(1.0), None), -1.0);
     // Closed inside the dead band, and with no command or no measured position.
     let db = p.valve_deadband_fraction;
-    assert_eq!(valve_command(&p, Some(0.5), Some(0.5 - 0.9 * db)), 0.0);
-    assert_eq!(valve_command(&p, None, Some(0.2)), 0.0);
-    assert_eq!(valve_command(&p, Some(0.2), None), 0.0);
-    assert_eq!(valve_command(&p, Some(f64::NAN), Some(0.2)), 0.0);
+    assert_eq!(
+        valve_command(&p, Some(0.5), Some(0.5 - 0.9 * db), None),
+        0.0
+    );
+    assert_eq!(valve_command(&p, None, Some(0.2), None), 0.0);
+    assert_eq!(valve_command(&p, Some(0.2), None, None), 0.0);
+    assert_eq!(valve_command(&p, Some(f64::NAN), Some(0.2), None), 0.0);
+}
+
+/// Ride control with the valve output: the demanded hitch velocity is K times the pin force's
+/// deviation from its slow mean (the first-order high-pass s tau_m / (1 + s tau_m), computed
+/// here) plus the centring (centre - x) / leak, only back towards the centre outside the range;
+/// the valve demand is the flow fraction of that velocity, opened past the overlap.
+#[test]
+fn ride_control_with_the_valve_output_demands_a_velocity_and_opens_past_the_overlap() {
+    use hitchbench_ecu::controller::valve_command;
+    let p = EcuParams {
+        ride_control_gain_per_s: 0.2,
+        ride_control_leak_s: 0.5,
+        ..EcuParams::default()
+    };
+    let centre = p.transport_position.min(1.0 - p.ride_control_range);
+    let (f_hz, amp_n) = (1.0, 10_000.0);
+    let transport = |x: f64, draft: Option<f64>| ControllerInputs {
+        hitch_position: Measurement::fresh(x),
+        draft_n: draft.map_or(Measurement::missing(), Measurement::fresh),
+        operator: OperatorSettings {
+            request: HitchRequest::Transport,
+            ..op(ControlMode::Position, 0.3)
+        },
+        ..ControllerInputs::default()
+    };
+    // The hitch held 0.02 below the centre, the force oscillating about -20 kN.
+    let x = centre - 0.02;
+    let mut ctl = HitchController::new(p);
+    let mut t = 0.0;
+    let mut samples = Vec::new();
+    for k in 0..3000 {
+        let f = -20_000.0 + amp_n * (TAU * f_hz * t).sin();
+        let o = ctl.step(&transport(x, Some(f)), DT);
+        t += DT;
+        if k >= 2000 {
+            samples.push((t, o.ride_velocity_per_s.expect("ride velocity")));
+        }
+    }
+    let n = samples.len() as f64;
+    let mean = samples.iter().map(|s| s.1).sum::<f64>() / n;
+    let w = TAU * f_hz;
+    // The force sampled at the start of each step (t - DT).
+    let proj = |g: fn(f64) -> f64| {
+        samples
+            .iter()
+            .map(|(t, v)| (v - mean) * g(w * (t - DT)))
+            .sum::<f64>()
+            * 2.0
+            / n
+    };
+    let (a, b) = (proj(f64::sin), proj(f64::cos));
+    let tau_m = 1.0 / (TAU * p.ride_control_mean_cutoff_hz);
+    let hp = (w * tau_m) / (1.0 + (w * tau_m).powi(2)).sqrt();
+    let want = p.ride_control_gain_per_s * amp_n / p.ride_control_force_scale_n * hp;
+    let want_phase = (1.0 / (w * tau_m)).atan();
+    println!(
+        "velocity {:.5} at {:.2} deg, want {want:.5} at {:.2} deg; mean {mean:.5}",
+        a.hypot(b),
+        b.atan2(a).to_degrees(),
+        want_phase.to_degrees()
+    );
+    assert!((a.hypot(b) / want - 1.0).abs() < 0.02, "{a} {b} vs {want}");
+    assert!((b.atan2(a) - want_phase).abs() < 3f64.to_radians());
+    assert!((mean - 0.02 / p.ride_control_leak_s).abs() < 2e-3, "{mean}");
+
+    // Outside the range only back towards the centre; no draft: no velocity (the valve output
+    // falls back to its position loop).
+    let mut ctl = HitchController::new(p);
+    let above = centre + p.ride_control_range + 0.01;
+    for k in 0..200 {
+        let f = -20_000.0 + amp_n * (TAU * f_hz * k as f64 * DT).sin();
+        let v = ctl
+            .step(&transport(above, Some(f)), DT)
+            .ride_velocity_per_s
+            .unwrap();
+        assert!(v <= 0.0, "{v}");
+    }
+    let mut ctl = HitchController::new(p);
+    assert_eq!(
+        ctl.step(&transport(centre, None), DT).ride_velocity_per_s,
+        None
+    );
+    let work = ControllerInputs {
+        operator: op(ControlMode::Position, 0.3),
+        ..transport(centre, Some(-20_000.0))
+    };
+    assert_eq!(ctl.step(&work, DT).ride_velocity_per_s, None);
+
+    // The valve demand: flow fraction v / full-opening rate, then past the overlap c.
+    let c = p.valve_deadband_compensation;
+    let up = 0.5 * p.valve_raise_rate_per_s;
+    let down = -0.25 * p.valve_lower_rate_per_s;
+    let u = |v| valve_command(&p, Some(centre), Some(centre), Some(v));
+    assert!((u(up) - (c + 0.5 * (1.0 - c))).abs() < 1e-12);
+    assert!((u(down) + (c + 0.25 * (1.0 - c))).abs() < 1e-12);
+    assert_eq!(u(10.0), 1.0);
+    assert_eq!(u(-10.0), -1.0);
+    assert_eq!(u(0.0), 0.0);
+    // No measured position: closed, as without ride control.
+    assert_eq!(valve_command(&p, Some(centre), None, Some(up)), 0.0);
 }
 
 /// Ride control: a sinusoidal pin force in transport moves the command by the law's transfer

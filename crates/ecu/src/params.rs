@@ -174,7 +174,7 @@ ecu_params! {
         "Largest fall of the command per second while dropping into work from transport or into float (manuals: a full drop >= 2 s); the smaller of this and lower_rate_per_s applies.";
     // --- Draft control -------------------------------------------------------------------
     draft_filter_cutoff_hz: "Hz", default 2.9, range 0.05 ..= 20.0,
-        "Cut-off of the first-order low-pass filter on the measured draft (US5143159: ~3.2 Hz, 0.5 Hz during fast lever moves; 2.9 Hz tuned with draft_gain_per_ref on the battery's dynamic plant, issue 14).";
+        "Cut-off of the first-order low-pass filter on the measured draft (US5143159: ~3.2 Hz, 0.5 Hz during fast lever moves; 2.9 Hz tuned with draft_gain_per_ref on the battery's dynamic plant, issue 14; kept on the implement-on-oil plant, where a re-tune gains 1.5 %, all on the undulating field, and a tune holding that field out stays near 2.9 Hz).";
     draft_gain_per_ref: "fraction of stroke per unit relative draft error", default 0.18, range 0.0 ..= 10.0,
         "Proportional draft gain: lift = gain * (draft - reference) / max(reference, draft_reference_floor_n) (0.18: tuned on the battery's dynamic plant; 0.5 drives the pitch mode into a limit cycle on patchy clay and hard pan).";
     draft_integral_gain_per_ref_s: "fraction of stroke per (unit relative draft error * s)", default 0.0, range 0.0 ..= 10.0,

@@ -10,8 +10,9 @@
 //! of the electro-hydraulic lift; `--dynamic`: pitch and bounce, `[dynamics] model =
 //! "rigid_body"`, instead of the static solve; the shipped drive is the engine with a CVT (its
 //! dynamic vehicle motion, the wheel speed an outcome, starting from rest); `--engine` keeps
-//! it, `--prescribed`: `drive = "prescribed_wheel_speed"`, the paper's mode; `--on-oil`: the
-//! implement on the lift's oil column, `actuator.hydraulic.implement_on_oil`). Also prints the
+//! it, `--prescribed`: `drive = "prescribed_wheel_speed"`, the paper's mode; `--oil-compliance`:
+//! with `--dynamic`, the oil as a static compliance, `actuator.hydraulic.implement_on_oil =
+//! false`, instead of the implement on the oil column, the default). Also prints the
 //! mean coupling passes and Newton iterations per step, and the per-step wall time's median,
 //! 99th percentile and maximum.
 
@@ -31,8 +32,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if std::env::args().any(|a| a == "--first-order") {
         cfg.actuator.model = hitchbench_plant::hitch_actuator::ActuatorModel::FirstOrder;
     }
-    if std::env::args().any(|a| a == "--on-oil") {
-        cfg.actuator.hydraulic.implement_on_oil = true;
+    if std::env::args().any(|a| a == "--oil-compliance") {
+        cfg.actuator.hydraulic.implement_on_oil = false;
     }
     let dynamic = std::env::args().any(|a| a == "--dynamic");
     if dynamic {

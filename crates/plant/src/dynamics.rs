@@ -37,9 +37,9 @@
 //! linkage's external forces, see [`crate::multibody::Multibody::reactions`]), so the draft
 //! signal shows the bounce (Crolla 1976).
 //!
-//! By default the oil column is a static compliance: the lift sees the quasi-static lifting
-//! torque (without inertial forces) and the hitch angle is prescribed in the step. With
-//! `actuator.hydraulic.implement_on_oil` the hitch angle is a degree of freedom of the same
+//! With `actuator.hydraulic.implement_on_oil = false` the oil column is a static compliance:
+//! the lift sees the quasi-static lifting torque (without inertial forces) and the hitch angle
+//! is prescribed in the step. With it on (the default) the hitch angle is a degree of freedom of the same
 //! Newton system: row 14 becomes the linkage's balance along its own motion with the oil's
 //! force ([`crate::multibody::OilColumn`], [`crate::hydraulics::OilStep`]), so every inertial
 //! force, the tractor's pitch and bounce included, loads the oil, and the oil's spring and

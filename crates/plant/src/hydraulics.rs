@@ -46,7 +46,7 @@
 //!   gives no flow, above it the opening rises from 0 to 1 as |u| goes from the dead band to 1;
 //!   the spool follows the opening with the first-order time constant tau.
 //!
-//! # Implement on the oil (`implement_on_oil`, off by default; the dynamic plant)
+//! # Implement on the oil (`implement_on_oil`, on by default; the dynamic plant)
 //! The hitch angle becomes a degree of freedom of the linkage's Newton system instead of a
 //! position the lift prescribes: the oil's force on the pistons balances the linkage along its
 //! own motion, every inertial force included ([`crate::multibody::OilColumn`]), so the
@@ -155,8 +155,8 @@ pub struct HydraulicLiftParams {
     /// The implement on the oil column (the dynamic plant): the hitch angle is a degree of
     /// freedom of the linkage's solve, balanced by the oil's force, so the implement moves on
     /// the oil spring against its own and the tractor's inertial forces ("Implement on the
-    /// oil" below). Off: the oil is a static compliance (the hitch droops with the load, no
-    /// mode of its own): the default, and always in the static plant.
+    /// oil" below); the default. Off, and always in the static plant: the oil is a static
+    /// compliance (the hitch droops with the load, no mode of its own).
     pub implement_on_oil: bool,
     /// Damping ratio of the implement-on-oil mode (valve leakage, seal friction, the oil's
     /// losses). \[E\] 0.15: valve-controlled cylinders are lightly damped, hydraulic damping
@@ -187,7 +187,7 @@ impl Default for HydraulicLiftParams {
             dead_volume_m3: 1.0e-3,
             substep_s: 0.5e-3,
             relief_override_fraction: 0.05,
-            implement_on_oil: false,
+            implement_on_oil: true,
             oil_column_damping_ratio: 0.15,
         }
     }

@@ -7,8 +7,9 @@
 //! `--fixed-point`: the reference coupling instead of Newton; `--command`: the hitch held by a
 //! position command through the lift (the tractor's servo and the electro-hydraulic lift's
 //! substeps) instead of a measured position; `--first-order`: the first-order actuator instead
-//! of the electro-hydraulic lift; `--dynamic`: pitch and bounce, `[dynamics] model =
-//! "rigid_body"`, instead of the static solve; the shipped drive is the engine with a CVT (its
+//! of the electro-hydraulic lift; `--static`: the static solve, `[dynamics] model = "static"`,
+//! instead of pitch and bounce (`--dynamic`, "rigid_body", the default); the shipped drive is
+//! the engine with a CVT (its
 //! dynamic vehicle motion, the wheel speed an outcome, starting from rest); `--engine` keeps
 //! it, `--prescribed`: `drive = "prescribed_wheel_speed"`, the paper's mode; `--oil-compliance`:
 //! with `--dynamic`, the oil as a static compliance, `actuator.hydraulic.implement_on_oil =
@@ -35,9 +36,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if std::env::args().any(|a| a == "--oil-compliance") {
         cfg.actuator.hydraulic.implement_on_oil = false;
     }
-    let dynamic = std::env::args().any(|a| a == "--dynamic");
-    if dynamic {
+    if std::env::args().any(|a| a == "--dynamic") {
         cfg.dynamics.model = hitchbench_plant::config::DynamicsModel::RigidBody;
+    }
+    if std::env::args().any(|a| a == "--static") {
+        cfg.dynamics.model = hitchbench_plant::config::DynamicsModel::Static;
     }
     if std::env::args().any(|a| a == "--engine") {
         cfg.driveline.drive = hitchbench_plant::driveline::Drive::Engine;
@@ -54,6 +57,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         FieldProfile::uniform(cfg.soil, 0.0, 2000.0)
     };
+    let dynamic = cfg.dynamics.model == hitchbench_plant::config::DynamicsModel::RigidBody;
+    let on_oil = dynamic && cfg.actuator.hydraulic.implement_on_oil;
     let mut plant = Plant::new(cfg, field)?;
     let op = plant.steady_state(OperatingHitch::MeanDepth(0.25), 7.0 / 3.6)?;
     let inputs = PlantInputs {
@@ -111,10 +116,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         } else {
             "electro-hydraulic lift"
         },
-        if dynamic {
-            "pitch and bounce"
-        } else {
-            "static"
+        match (dynamic, on_oil) {
+            (true, true) => "pitch and bounce, implement on the oil",
+            (true, false) => "pitch and bounce, oil compliance",
+            (false, _) => "static",
         },
         pct(0.5),
         pct(0.99),

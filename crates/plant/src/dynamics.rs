@@ -48,7 +48,10 @@
 //! and 9.4 Hz (the implement on the oil, 0.29), equal to the hand-derived 3-DOF eigenvalues
 //! within 0.2 % (tests/dynamics.rs). The same BDF2 scheme integrates it; the oil volume is
 //! backward Euler (below, "Integration"). The cost: 6.2 -> 8.1 us per step median on the
-//! uniform field, 27.5 -> 43.6 us on the undulating field (km_bench, 2026-12-24).
+//! uniform field, 27.5 -> 43.6 us on the undulating field (km_bench, 2026-12-24). With the
+//! hitch held by a position command on the undulating field (session 19, one sitting, medians
+//! of 3): static 16.6 us (p99 46), oil compliance 29.3 us (p99 63), on the oil 47.1 us (p99
+//! 94); criterion 18.7 / 42.7 / 64.4 us.
 //!
 //! `[dynamics] model = "rigid_body"` (the default) turns it on; `"static"` solves the static
 //! equilibrium every step (the paper's model). Known limit, with the quasi-static motion (the

@@ -116,7 +116,11 @@ fn recorder_end_to_end(c: &mut Criterion) {
         g.bench_function("can_frames_record_blocking", |b| {
             b.iter(|| {
                 let path = dir.path().join("r.mcap");
-                let opts = RecorderOptions::default();
+                // The same file every iteration (a recorder refuses to replace one unasked).
+                let opts = RecorderOptions {
+                    overwrite: true,
+                    ..RecorderOptions::default()
+                };
                 let rec = Recorder::create(&path, &opts, &RunInfo::default()).unwrap();
                 let iface = rec.add_can_interface("vcan0").unwrap();
                 for i in 0..N {
@@ -140,6 +144,7 @@ fn recorder_end_to_end(c: &mut Criterion) {
             let path = dir.path().join("t.mcap");
             let opts = RecorderOptions {
                 queue_capacity: N as usize,
+                overwrite: true,
                 ..RecorderOptions::default()
             };
             let rec = Recorder::create(&path, &opts, &RunInfo::default()).unwrap();
@@ -199,6 +204,7 @@ fn recorder_cpu(c: &mut Criterion) {
                 let path = dir.path().join("c.mcap");
                 let opts = RecorderOptions {
                     queue_capacity: (N * 5) as usize,
+                    overwrite: true,
                     ..RecorderOptions::default()
                 };
                 let t0 = process_cpu_time();

@@ -211,7 +211,7 @@ ecu_params! {
         "Largest lift the engine-droop term adds to the work target.";
     // --- Ride control (transport) ----------------------------------------------------------
     ride_control_gain_per_s: "fraction of stroke/s per unit relative draft deviation", default 0.0, range 0.0 ..= 5.0,
-        "Ride control in transport (0 = off): the hitch moves at gain * (draft - slow mean) / ride_control_force_scale_n fraction of stroke per second, raising as the pin force rises above its mean (the Case US6196327 idea: the hitch works against the implement's oscillation). Tuned 0.1 on the rough track (bench-configs/runs/transport-rough-track.toml).";
+        "Ride control in transport (0 = off): the hitch moves at gain * (draft - slow mean) / ride_control_force_scale_n fraction of stroke per second, raising as the pin force rises above its mean (the Case US6196327 idea: the hitch works against the implement's oscillation). With the valve output the ECU commands that velocity (plus centring) as a valve flow: tuned 0.1 with ride_control_leak_s = 0.13 on the rough track (bench-configs/runs/transport-rough-track.toml).";
     ride_control_force_scale_n: "N", default 10000.0, range 100.0 ..= 1000000.0,
         "Force that normalises the ride-control draft deviation.";
     ride_control_mean_cutoff_hz: "Hz", default 0.16, range 0.01 ..= 2.0,

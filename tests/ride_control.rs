@@ -49,8 +49,8 @@ def dft(x, f):
 # without ride control's).
 f0 = float(sys.argv[2]) if len(sys.argv) > 2 else max(
     (abs(dft(q2, f / 100)), f / 100) for f in range(50, 300, 2))[1]
-# At the pitch mode: the pitch rate's amplitude, and the hitch's velocity against the pitch
-# rate and against the pin force (phase in degrees, positive: the hitch leads).
+# At the pitch mode: the pitch rate's amplitude, the hitch's velocity against the pitch rate
+# and the valve spool against the pin force (phase in degrees, positive: the first leads).
 phase = lambda a, b: math.degrees(cmath.phase(dft(a, f0) / dft(b, f0)))
 print(json.dumps({
     "pitch_rate_rms": rms(q), "cab_rms": rms([r[3] for r in w]),
